@@ -1,0 +1,288 @@
+//! The model blob: what `flashmix export` writes and a board flashes.
+//!
+//! ```text
+//! postcard( magic "FMXB", version u16, ModelConfig, Precision, payload: &[u8] ) ++ CRC-32 (LE)
+//! ```
+//!
+//! The CRC (ISO-HDLC, the zip/Ethernet CRC-32) covers every byte before it. The payload
+//! holds the tensors in the order of [`ModelConfig::for_each_tensor`], each laid out as
+//! [`crate::model::TensorSpec::stored_len`] says: vectors as little-endian f32; a linear
+//! layer as its weights (f32, f16 or i8, row-major), its f32 bias, and for int8 one f32
+//! scale per row and the f32 scale of its input.
+//!
+//! [`Blob::new_checked`] validates everything once (magic, version, checksum, postcard
+//! structure, config limits, payload length) and then borrows the payload: nothing is
+//! copied, so on a board the weights are read from flash. Every failure is a
+//! [`BlobError`]; no input makes it panic.
+
+use crate::model::{ConfigError, ModelConfig, Precision, TensorSpec};
+use crate::quant;
+use serde::{Deserialize, Serialize};
+
+/// First four bytes of every blob.
+pub const MAGIC: [u8; 4] = *b"FMXB";
+/// The format version this core reads and writes.
+pub const VERSION: u16 = 1;
+/// Bytes of the trailing checksum.
+pub const CRC_LEN: usize = 4;
+const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// CRC-32 (ISO-HDLC) of `bytes`, the checksum blobs carry.
+pub fn crc32(bytes: &[u8]) -> u32 {
+    CRC.checksum(bytes)
+}
+
+/// Why bytes are not a usable model blob.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum BlobError {
+    /// Too short to hold a header and a checksum, or a tensor runs past the payload.
+    Truncated,
+    /// The first bytes are not `FMXB`: not a FlashMix model.
+    BadMagic,
+    /// Written by another format version.
+    UnsupportedVersion {
+        /// The version in the blob.
+        found: u16,
+        /// The version this core reads.
+        supported: u16,
+    },
+    /// The stored checksum does not match the bytes (corrupted or cut short).
+    Checksum {
+        /// Checksum stored in the blob.
+        stored: u32,
+        /// Checksum of the bytes.
+        computed: u32,
+    },
+    /// The header does not decode (postcard error), or bytes follow the payload.
+    Malformed,
+    /// The config is outside the limits the core supports.
+    InvalidConfig(ConfigError),
+    /// The payload length does not match the config's dimensions.
+    PayloadLength {
+        /// Bytes the config needs.
+        expected: usize,
+        /// Bytes present.
+        found: usize,
+    },
+    /// Internal capacity exceeded (a config the limits should have refused).
+    Config,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Header {
+    magic: [u8; 4],
+    version: u16,
+    config: ModelConfig,
+    precision: Precision,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Repr<'a> {
+    header: Header,
+    #[serde(borrow)]
+    payload: &'a [u8],
+}
+
+/// A validated blob: its config and precision, and the payload it borrows.
+#[derive(Clone, Copy, Debug)]
+pub struct Blob<'a> {
+    /// The network's shape.
+    pub config: ModelConfig,
+    /// How linear weights are stored.
+    pub precision: Precision,
+    /// The tensors (see the module docs), borrowed from the input bytes.
+    pub payload: &'a [u8],
+    /// The CRC-32 the blob carries (and matches).
+    pub checksum: u32,
+}
+
+impl<'a> Blob<'a> {
+    /// Checks `bytes` and borrows its payload.
+    pub fn new_checked(bytes: &'a [u8]) -> Result<Self, BlobError> {
+        if bytes.len() < MAGIC.len() + 1 + CRC_LEN {
+            return Err(BlobError::Truncated);
+        }
+        if bytes[..4] != MAGIC {
+            return Err(BlobError::BadMagic);
+        }
+        let (_, version) = postcard::take_from_bytes::<([u8; 4], u16)>(bytes)
+            .map_err(|_| BlobError::Malformed)?
+            .0;
+        if version != VERSION {
+            return Err(BlobError::UnsupportedVersion { found: version, supported: VERSION });
+        }
+        let (body, tail) = bytes.split_at(bytes.len() - CRC_LEN);
+        let stored = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
+        let computed = crc32(body);
+        if stored != computed {
+            return Err(BlobError::Checksum { stored, computed });
+        }
+        let (repr, rest) =
+            postcard::take_from_bytes::<Repr<'a>>(body).map_err(|_| BlobError::Malformed)?;
+        if !rest.is_empty() {
+            return Err(BlobError::Malformed);
+        }
+        let Header { config, precision, .. } = repr.header;
+        config.validate().map_err(BlobError::InvalidConfig)?;
+        let expected = config.payload_len(precision);
+        if repr.payload.len() != expected {
+            return Err(BlobError::PayloadLength { expected, found: repr.payload.len() });
+        }
+        Ok(Blob { config, precision, payload: repr.payload, checksum: stored })
+    }
+}
+
+/// Why a model could not be encoded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum EncodeError {
+    /// The config is outside the supported limits.
+    InvalidConfig(ConfigError),
+    /// The flat parameter vector has the wrong length.
+    ParamLength {
+        /// `config.param_count()`.
+        expected: usize,
+        /// Length given.
+        given: usize,
+    },
+    /// An int8 model needs one input scale per linear layer.
+    ScaleCount {
+        /// `config.linear_count()`.
+        expected: usize,
+        /// Scales given.
+        given: usize,
+    },
+    /// A parameter or scale is NaN or infinite.
+    NonFinite {
+        /// Index into the parameter vector (or, past it, into the scales).
+        index: usize,
+    },
+    /// The output buffer is too small.
+    OutputTooSmall {
+        /// Bytes needed ([`encoded_len`]).
+        needed: usize,
+        /// Bytes given.
+        given: usize,
+    },
+    /// postcard could not write the header.
+    Header,
+}
+
+fn header(config: ModelConfig, precision: Precision) -> Header {
+    Header { magic: MAGIC, version: VERSION, config, precision }
+}
+
+/// Bytes of postcard's varint for `v`.
+fn varint_len(mut v: usize) -> usize {
+    let mut n = 1;
+    while v >= 0x80 {
+        v >>= 7;
+        n += 1;
+    }
+    n
+}
+
+/// Exact size of the blob of `config` at `precision`.
+pub fn encoded_len(config: &ModelConfig, precision: Precision) -> Result<usize, EncodeError> {
+    config.validate().map_err(EncodeError::InvalidConfig)?;
+    let h = postcard::experimental::serialized_size(&header(*config, precision))
+        .map_err(|_| EncodeError::Header)?;
+    let p = config.payload_len(precision);
+    Ok(h + varint_len(p) + p + CRC_LEN)
+}
+
+/// Writes the blob of a model given as its flat f32 parameter vector (the order of
+/// [`ModelConfig::for_each_tensor`], each linear's weights row-major then its bias).
+///
+/// `input_scales` (int8 only; ignored otherwise) holds one calibrated input scale per
+/// linear layer, in order. Returns the number of bytes written.
+pub fn encode(
+    config: &ModelConfig,
+    precision: Precision,
+    params: &[f32],
+    input_scales: &[f32],
+    out: &mut [u8],
+) -> Result<usize, EncodeError> {
+    let needed = encoded_len(config, precision)?;
+    if params.len() != config.param_count() {
+        return Err(EncodeError::ParamLength { expected: config.param_count(), given: params.len() });
+    }
+    if precision == Precision::Int8 && input_scales.len() != config.linear_count() {
+        return Err(EncodeError::ScaleCount {
+            expected: config.linear_count(),
+            given: input_scales.len(),
+        });
+    }
+    if let Some(i) = params.iter().position(|v| !v.is_finite()) {
+        return Err(EncodeError::NonFinite { index: i });
+    }
+    if precision == Precision::Int8 {
+        if let Some(i) = input_scales.iter().position(|v| !v.is_finite() || *v < 0.0) {
+            return Err(EncodeError::NonFinite { index: params.len() + i });
+        }
+    }
+    if out.len() < needed {
+        return Err(EncodeError::OutputTooSmall { needed, given: out.len() });
+    }
+    let out = &mut out[..needed];
+    let h = postcard::to_slice(&header(*config, precision), out).map_err(|_| EncodeError::Header)?.len();
+    let payload_len = config.payload_len(precision);
+    let v = postcard::to_slice(&payload_len, &mut out[h..]).map_err(|_| EncodeError::Header)?.len();
+    let (body, crc) = out.split_at_mut(needed - CRC_LEN);
+    write_payload(config, precision, params, input_scales, &mut body[h + v..]);
+    let sum = crc32(body);
+    crc.copy_from_slice(&sum.to_le_bytes());
+    Ok(needed)
+}
+
+fn put_f32s(values: &[f32], out: &mut [u8]) {
+    for (c, v) in out.chunks_exact_mut(4).zip(values) {
+        c.copy_from_slice(&v.to_le_bytes());
+    }
+}
+
+/// The payload, tensor by tensor; lengths were checked by the caller.
+fn write_payload(
+    config: &ModelConfig,
+    precision: Precision,
+    params: &[f32],
+    input_scales: &[f32],
+    out: &mut [u8],
+) {
+    let (mut p, mut o, mut k) = (0usize, 0usize, 0usize);
+    let _ = config.for_each_tensor::<()>(|t| {
+        let dst = &mut out[o..o + t.stored_len(precision)];
+        let src = &params[p..p + t.param_len()];
+        match t {
+            TensorSpec::Vector { .. } => put_f32s(src, dst),
+            TensorSpec::Linear { rows, cols } => {
+                let (w, b) = src.split_at(rows * cols);
+                let wb = rows * cols * precision.weight_bytes();
+                let (dw, rest) = dst.split_at_mut(wb);
+                let (db, rest) = rest.split_at_mut(4 * rows);
+                put_f32s(b, db);
+                match precision {
+                    Precision::F32 => put_f32s(w, dw),
+                    Precision::F16 => {
+                        for (c, &v) in dw.chunks_exact_mut(2).zip(w) {
+                            c.copy_from_slice(&half::f16::from_f32(v).to_bits().to_le_bytes());
+                        }
+                    }
+                    Precision::Int8 => {
+                        let (ds, di) = rest.split_at_mut(4 * rows);
+                        for (r, (qrow, wrow)) in dw.chunks_exact_mut(cols).zip(w.chunks_exact(cols)).enumerate() {
+                            let s = quant::quantize_row(wrow, qrow);
+                            ds[4 * r..4 * r + 4].copy_from_slice(&s.to_le_bytes());
+                        }
+                        di.copy_from_slice(&input_scales[k].to_le_bytes());
+                    }
+                }
+                k += 1;
+            }
+        }
+        p += t.param_len();
+        o += t.stored_len(precision);
+        Ok(())
+    });
+}

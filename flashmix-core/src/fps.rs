@@ -1,0 +1,240 @@
+//! Farthest point sampling: pick `M` of `N` points, each new one the point farthest from
+//! those already picked.
+//!
+//! One algorithm serves two coordinate types through [`SamplePoint`]:
+//! - `[f32; 3]` (metres, f32 squared distances) for boards and hosts with an FPU;
+//! - [`Fixed3`] (`i16` fixed point, exact `i32` squared distances) for boards without
+//!   fast floats; [`quantize_points`] converts, with a resolution such as 1 cm.
+//!
+//! The result equals, index for index, the brute-force definition: at each step the
+//! unpicked point with the largest distance to its nearest picked point, ties going to
+//! the lowest index. Picked points are marked, so indices are distinct whenever
+//! `N >= M`, even with duplicate points. When `N < M` every point is picked once, in
+//! FPS order, and the list is padded by repeating that order from the start
+//! (`out[k] = out[k % N]`), which is deterministic where the reference draws at random.
+//!
+//! The only working memory is the caller's `min_dist` slice (one entry per point);
+//! time is `O(N * M)`.
+
+/// Why sampling could not run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum FpsError {
+    /// There are no points to sample from.
+    Empty,
+    /// The start index is not below the number of points.
+    StartOutOfRange {
+        /// The start index given.
+        start: usize,
+        /// The number of points.
+        points: usize,
+    },
+    /// `min_dist` is shorter than the point list.
+    ScratchTooSmall {
+        /// Entries needed.
+        needed: usize,
+        /// Entries given.
+        given: usize,
+    },
+    /// A point cannot be represented in fixed point at the requested resolution, or is
+    /// not finite.
+    CoordinateOutOfRange {
+        /// Index of the offending point.
+        index: usize,
+    },
+    /// More points than `u32` indices can name.
+    TooManyPoints,
+}
+
+/// A point type that farthest point sampling can measure.
+pub trait SamplePoint: Copy {
+    /// Squared-distance type.
+    type Dist: Copy + PartialOrd;
+    /// Initial "infinitely far" distance of unpicked points.
+    const FAR: Self::Dist;
+    /// Marker of picked points, below every real distance.
+    const PICKED: Self::Dist;
+    /// Squared Euclidean distance.
+    fn dist2(&self, other: &Self) -> Self::Dist;
+}
+
+impl SamplePoint for [f32; 3] {
+    type Dist = f32;
+    const FAR: f32 = f32::INFINITY;
+    const PICKED: f32 = -1.0;
+    #[inline(always)]
+    fn dist2(&self, o: &Self) -> f32 {
+        let (dx, dy, dz) = (self[0] - o[0], self[1] - o[1], self[2] - o[2]);
+        dx * dx + dy * dy + dz * dz
+    }
+}
+
+/// Largest absolute fixed-point coordinate: differences then stay within 15 bits and a
+/// squared distance (three squares) within `i32`.
+pub const FIXED_LIMIT: i16 = 8191;
+
+/// A point in `i16` fixed point (`coordinate / resolution`, within [`FIXED_LIMIT`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Fixed3(pub [i16; 3]);
+
+impl SamplePoint for Fixed3 {
+    type Dist = i32;
+    const FAR: i32 = i32::MAX;
+    const PICKED: i32 = -1;
+    #[inline(always)]
+    fn dist2(&self, o: &Self) -> i32 {
+        let d = |a: i16, b: i16| {
+            let x = a as i32 - b as i32;
+            x * x
+        };
+        d(self.0[0], o.0[0]) + d(self.0[1], o.0[1]) + d(self.0[2], o.0[2])
+    }
+}
+
+/// Converts points to fixed point, rounding `coordinate / resolution_m`. Fails on a
+/// non-finite coordinate or one beyond `FIXED_LIMIT * resolution_m` (81.91 m at 1 cm).
+pub fn quantize_points(
+    points: &[[f32; 3]],
+    resolution_m: f32,
+    out: &mut [Fixed3],
+) -> Result<(), FpsError> {
+    if out.len() < points.len() {
+        return Err(FpsError::ScratchTooSmall { needed: points.len(), given: out.len() });
+    }
+    let limit = FIXED_LIMIT as f32;
+    for (index, (p, o)) in points.iter().zip(out.iter_mut()).enumerate() {
+        let mut q = [0i16; 3];
+        for (qc, &c) in q.iter_mut().zip(p) {
+            let v = libm::roundf(c / resolution_m);
+            if !(v.abs() <= limit) {
+                return Err(FpsError::CoordinateOutOfRange { index });
+            }
+            *qc = v as i16;
+        }
+        *o = Fixed3(q);
+    }
+    Ok(())
+}
+
+/// Farthest point sampling of `out.len()` indices from `points`, starting at `start`.
+///
+/// `min_dist` must hold at least `points.len()` entries; its contents on return are the
+/// squared distance of every point to the picked set (`P::PICKED` for picked points).
+/// Returns the number of distinct points picked, `min(N, M)`; the rest of `out` repeats
+/// them.
+pub fn farthest_point_sample<P: SamplePoint>(
+    points: &[P],
+    start: usize,
+    out: &mut [u32],
+    min_dist: &mut [P::Dist],
+) -> Result<usize, FpsError> {
+    let n = points.len();
+    if n == 0 {
+        return Err(FpsError::Empty);
+    }
+    if start >= n {
+        return Err(FpsError::StartOutOfRange { start, points: n });
+    }
+    if min_dist.len() < n {
+        return Err(FpsError::ScratchTooSmall { needed: n, given: min_dist.len() });
+    }
+    if u32::try_from(n).is_err() {
+        return Err(FpsError::TooManyPoints);
+    }
+    let Some((first, rest)) = out.split_first_mut() else {
+        return Ok(0);
+    };
+    let md = &mut min_dist[..n];
+    md.fill(P::FAR);
+    md[start] = P::PICKED;
+    *first = start as u32;
+    let picked = rest.len().min(n - 1) + 1;
+    let mut last = points[start];
+    for slot in rest.iter_mut().take(picked - 1) {
+        let mut best = 0usize;
+        let mut best_d = P::PICKED;
+        for (i, (p, d)) in points.iter().zip(md.iter_mut()).enumerate() {
+            let nd = p.dist2(&last);
+            if nd < *d {
+                *d = nd;
+            }
+            if *d > best_d {
+                best_d = *d;
+                best = i;
+            }
+        }
+        md[best] = P::PICKED;
+        last = points[best];
+        *slot = best as u32;
+    }
+    for k in picked..out.len() {
+        out[k] = out[k % picked];
+    }
+    Ok(picked)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn picks_the_far_corner_second() {
+        // After the far corner (2), point 3 (5 from the start, 25 from 2) beats point 1 (1).
+        let pts = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [5.0, 5.0, 0.0], [2.0, 1.0, 0.0]];
+        let mut out = [0u32; 3];
+        let mut md = [0f32; 4];
+        assert_eq!(farthest_point_sample(&pts, 0, &mut out, &mut md), Ok(3));
+        assert_eq!(out, [0, 2, 3]);
+    }
+
+    #[test]
+    fn pads_by_repeating_when_too_few_points() {
+        let pts = [[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]];
+        let mut out = [9u32; 5];
+        let mut md = [0f32; 2];
+        assert_eq!(farthest_point_sample(&pts, 1, &mut out, &mut md), Ok(2));
+        assert_eq!(out, [1, 0, 1, 0, 1]);
+    }
+
+    #[test]
+    fn duplicates_still_give_distinct_indices() {
+        let pts = [[1.0f32, 1.0, 1.0]; 4];
+        let mut out = [0u32; 4];
+        let mut md = [0f32; 4];
+        farthest_point_sample(&pts, 2, &mut out, &mut md).unwrap();
+        assert_eq!(out, [2, 0, 1, 3]);
+    }
+
+    #[test]
+    fn errors_instead_of_panics() {
+        let mut out = [0u32; 2];
+        let mut md = [0f32; 1];
+        let none: [[f32; 3]; 0] = [];
+        assert_eq!(farthest_point_sample(&none, 0, &mut out, &mut md), Err(FpsError::Empty));
+        let one = [[0.0f32; 3]];
+        assert_eq!(
+            farthest_point_sample(&one, 1, &mut out, &mut md),
+            Err(FpsError::StartOutOfRange { start: 1, points: 1 })
+        );
+        let two = [[0.0f32; 3]; 2];
+        assert_eq!(
+            farthest_point_sample(&two, 0, &mut out, &mut md),
+            Err(FpsError::ScratchTooSmall { needed: 2, given: 1 })
+        );
+    }
+
+    #[test]
+    fn fixed_point_rejects_far_and_nan_points() {
+        let mut out = [Fixed3::default(); 2];
+        assert!(quantize_points(&[[81.0, 0.0, 0.0]], 0.01, &mut out).is_ok());
+        assert_eq!(
+            quantize_points(&[[0.0; 3], [90.0, 0.0, 0.0]], 0.01, &mut out),
+            Err(FpsError::CoordinateOutOfRange { index: 1 })
+        );
+        assert_eq!(
+            quantize_points(&[[f32::NAN, 0.0, 0.0]], 0.01, &mut out),
+            Err(FpsError::CoordinateOutOfRange { index: 0 })
+        );
+    }
+}

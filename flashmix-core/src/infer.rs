@@ -1,0 +1,391 @@
+//! The scene regressor's forward pass (the network drawn in [`crate::model`]), written
+//! once over [`Linear`] views so the f32, f16 and int8 models share every line of it.
+//!
+//! Nonlinear and normalising work (standardisation, LayerNorm, GELU, ReLU, the mean over
+//! points) is f32 in every precision; only the linears change element type.
+
+use crate::blob::{Blob, BlobError};
+use crate::fps::{self, FpsError};
+use crate::linear::{F32s, Linear};
+use crate::model::{
+    AGG_BLOCK, HEAD_OUT, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH, ModelConfig, Precision,
+};
+use crate::pose::{Pose, Quat};
+use heapless::Vec;
+
+/// Added to the standard deviation before standardising descriptors (the reference's).
+pub const STD_EPS: f32 = 1e-6;
+/// LayerNorm epsilon (PyTorch's default).
+pub const LN_EPS: f32 = 1e-5;
+
+/// Why a forward pass could not run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum InferError {
+    /// The scratch buffer is shorter than the config needs.
+    ScratchTooSmall {
+        /// f32 entries needed.
+        needed: usize,
+        /// f32 entries given.
+        given: usize,
+    },
+    /// The input has the wrong number of values.
+    InputLength {
+        /// Values expected.
+        expected: usize,
+        /// Values given.
+        given: usize,
+    },
+    /// A point or descriptor is NaN or infinite.
+    NonFinite {
+        /// Index of the offending point.
+        index: usize,
+    },
+    /// Sampling failed (for example, no points).
+    Sampling(FpsError),
+}
+
+impl From<FpsError> for InferError {
+    fn from(e: FpsError) -> Self {
+        InferError::Sampling(e)
+    }
+}
+
+/// Named points of the forward pass, reported to an [`Observer`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Stage {
+    /// Standardised input tokens (M x d).
+    Standardized,
+    /// Residual stream after the token-mixing MLP of Mixer layer `k` (M x d).
+    TokenMixed(u8),
+    /// Residual stream after the channel-mixing MLP of Mixer layer `k` (M x d).
+    ChannelMixed(u8),
+    /// The global descriptor (l).
+    Pooled,
+    /// Output of predictor layer `k`.
+    Predictor(u8),
+    /// Raw head output: translation (before un-centring) then log-quaternion.
+    Head,
+}
+
+/// A tap on the forward pass, for calibration and for comparing precisions stage by
+/// stage. `()` observes nothing and costs nothing.
+pub trait Observer {
+    /// Called with each stage's output.
+    fn stage(&mut self, _stage: Stage, _values: &[f32]) {}
+    /// Called with the f32 input of linear layer `index` (one call per batch it sees).
+    fn linear_input(&mut self, _index: usize, _values: &[f32]) {}
+}
+
+impl Observer for () {}
+
+/// The regressor's answer for one scan.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct PoseEstimate {
+    /// Sensor-to-world pose.
+    pub pose: Pose,
+    /// The predicted log-quaternion (before `exp`).
+    pub log_q: [f32; 3],
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Norm<'a> {
+    gamma: F32s<'a>,
+    beta: F32s<'a>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct MixerLayer<'a> {
+    token_norm: Norm<'a>,
+    token_in: Linear<'a>,
+    token_out: Linear<'a>,
+    channel_norm: Norm<'a>,
+    channel_in: Linear<'a>,
+    channel_out: Linear<'a>,
+}
+
+/// A scene regressor whose weights borrow a blob's bytes.
+#[derive(Clone, Debug)]
+pub struct Regressor<'a> {
+    config: ModelConfig,
+    precision: Precision,
+    input_mean: F32s<'a>,
+    input_std: F32s<'a>,
+    mixers: Vec<MixerLayer<'a>, MAX_MIXER_LAYERS>,
+    agg_norm: Norm<'a>,
+    agg: Linear<'a>,
+    predictor: Vec<Linear<'a>, MAX_PREDICTOR_DEPTH>,
+    head: Linear<'a>,
+    translation_mean: F32s<'a>,
+    translation_scale: f32,
+}
+
+/// Walks a payload in the tensor order of [`ModelConfig::for_each_tensor`].
+struct Cursor<'a> {
+    rest: &'a [u8],
+    precision: Precision,
+    linears: usize,
+}
+
+impl<'a> Cursor<'a> {
+    fn vector(&mut self, len: usize) -> Result<F32s<'a>, BlobError> {
+        let (v, rest) = self.rest.split_at_checked(4 * len).ok_or(BlobError::Truncated)?;
+        self.rest = rest;
+        Ok(F32s::new(v))
+    }
+    fn norm(&mut self, len: usize) -> Result<Norm<'a>, BlobError> {
+        Ok(Norm { gamma: self.vector(len)?, beta: self.vector(len)? })
+    }
+    fn linear(&mut self, rows: usize, cols: usize) -> Result<Linear<'a>, BlobError> {
+        let (l, rest) = Linear::parse(self.rest, rows, cols, self.precision, self.linears)
+            .ok_or(BlobError::Truncated)?;
+        self.rest = rest;
+        self.linears += 1;
+        Ok(l)
+    }
+}
+
+impl<'a> Regressor<'a> {
+    /// The regressor stored in a checked blob.
+    pub fn new(blob: &Blob<'a>) -> Result<Self, BlobError> {
+        let cfg = blob.config;
+        let (m, d, l) = (cfg.m(), cfg.d(), cfg.l());
+        let (th, ch) = (cfg.token_hidden as usize, cfg.channel_hidden as usize);
+        let mut c = Cursor { rest: blob.payload, precision: blob.precision, linears: 0 };
+        let input_mean = c.vector(d)?;
+        let input_std = c.vector(d)?;
+        let mut mixers = Vec::new();
+        for _ in 0..cfg.mixer_layers {
+            let layer = MixerLayer {
+                token_norm: c.norm(d)?,
+                token_in: c.linear(th, m)?,
+                token_out: c.linear(m, th)?,
+                channel_norm: c.norm(d)?,
+                channel_in: c.linear(ch, d)?,
+                channel_out: c.linear(d, ch)?,
+            };
+            mixers.push(layer).map_err(|_| BlobError::Config)?;
+        }
+        let agg_norm = c.norm(d)?;
+        let agg = c.linear(l, d)?;
+        let mut predictor = Vec::new();
+        let mut width = l;
+        for _ in 0..cfg.predictor_depth {
+            let lin = c.linear(cfg.predictor_width as usize, width)?;
+            width = lin.rows;
+            predictor.push(lin).map_err(|_| BlobError::Config)?;
+        }
+        let head = c.linear(HEAD_OUT, width)?;
+        let translation_mean = c.vector(3)?;
+        let translation_scale = c.vector(1)?.get(0);
+        if !c.rest.is_empty() {
+            return Err(BlobError::PayloadLength {
+                expected: blob.payload.len() - c.rest.len(),
+                found: blob.payload.len(),
+            });
+        }
+        Ok(Regressor {
+            config: cfg,
+            precision: blob.precision,
+            input_mean,
+            input_std,
+            mixers,
+            agg_norm,
+            agg,
+            predictor,
+            head,
+            translation_mean,
+            translation_scale,
+        })
+    }
+
+    /// The model's shape.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// The weights' precision.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Regresses the pose from `M x d` descriptors already sampled to M points (raw, not
+    /// standardised: the model standardises them).
+    pub fn forward(
+        &self,
+        tokens: &[f32],
+        scratch: &mut [f32],
+        obs: &mut impl Observer,
+    ) -> Result<PoseEstimate, InferError> {
+        let (m, d) = (self.config.m(), self.config.d());
+        if tokens.len() != m * d {
+            return Err(InferError::InputLength { expected: m * d, given: tokens.len() });
+        }
+        let (x, rest) = self.split_scratch(scratch, 0)?;
+        for (i, (xr, tr)) in x.chunks_exact_mut(d).zip(tokens.chunks_exact(d)).enumerate() {
+            if tr.iter().any(|v| !v.is_finite()) {
+                return Err(InferError::NonFinite { index: i });
+            }
+            self.standardize(tr, xr);
+        }
+        Ok(self.run(x, rest, obs))
+    }
+
+    /// The whole on-board pipeline for one scan: farthest point sampling of M of the `N`
+    /// voxel points from `start`, then [`Regressor::forward`] on their descriptors.
+    /// `descriptors` is `N x d`; `scratch` needs [`ModelConfig::scratch_len`]`(N)` values.
+    pub fn localize(
+        &self,
+        points: &[[f32; 3]],
+        descriptors: &[f32],
+        start: usize,
+        scratch: &mut [f32],
+        obs: &mut impl Observer,
+    ) -> Result<PoseEstimate, InferError> {
+        let (m, d, n) = (self.config.m(), self.config.d(), points.len());
+        if descriptors.len() != n * d {
+            return Err(InferError::InputLength { expected: n * d, given: descriptors.len() });
+        }
+        if let Some(index) = points.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+            return Err(InferError::NonFinite { index });
+        }
+        let (x, rest) = self.split_scratch(scratch, n + m)?;
+        let (rest, tail) = rest.split_at_mut(rest.len() - (n + m));
+        let (min_dist, idx) = tail.split_at_mut(n);
+        let idx: &mut [u32] = bytemuck::cast_slice_mut(idx);
+        fps::farthest_point_sample(points, start, idx, min_dist)?;
+        for (xr, &i) in x.chunks_exact_mut(d).zip(idx.iter()) {
+            let i = i as usize;
+            let desc = &descriptors[i * d..(i + 1) * d];
+            if desc.iter().any(|v| !v.is_finite()) {
+                return Err(InferError::NonFinite { index: i });
+            }
+            self.standardize(desc, xr);
+        }
+        Ok(self.run(x, rest, obs))
+    }
+
+    fn split_scratch<'s>(
+        &self,
+        scratch: &'s mut [f32],
+        extra: usize,
+    ) -> Result<(&'s mut [f32], &'s mut [f32]), InferError> {
+        let needed = self.config.forward_scratch_len() + extra;
+        if scratch.len() < needed {
+            return Err(InferError::ScratchTooSmall { needed, given: scratch.len() });
+        }
+        Ok(scratch[..needed].split_at_mut(self.config.m() * self.config.d()))
+    }
+
+    fn standardize(&self, raw: &[f32], out: &mut [f32]) {
+        for (c, (o, &v)) in out.iter_mut().zip(raw).enumerate() {
+            *o = (v - self.input_mean.get(c)) / (self.input_std.get(c) + STD_EPS);
+        }
+    }
+
+    /// The network after standardisation: `x` holds M x d tokens, `rest` the other
+    /// working memory (sized by `forward_scratch_len`).
+    fn run(&self, x: &mut [f32], rest: &mut [f32], obs: &mut impl Observer) -> PoseEstimate {
+        let cfg = &self.config;
+        let (m, d) = (cfg.m(), cfg.d());
+        let p = cfg.predictor_max();
+        let (a, rest) = rest.split_at_mut(m * d);
+        let hidden_len = rest.len() - 2 * p - cfg.quant_bytes().div_ceil(4);
+        let (h, rest) = rest.split_at_mut(hidden_len);
+        let (v0, rest) = rest.split_at_mut(p);
+        let (v1, q) = rest.split_at_mut(p);
+        let q: &mut [i8] = bytemuck::cast_slice_mut(q);
+        obs.stage(Stage::Standardized, x);
+
+        for (k, layer) in self.mixers.iter().enumerate() {
+            // Token mixing on the transposed LayerNorm output: d rows of M values.
+            layer_norm(x, d, layer.token_norm, a, true);
+            let th = layer.token_in.rows;
+            apply(&layer.token_in, &a[..d * m], &mut h[..d * th], q, obs);
+            gelu(&mut h[..d * th]);
+            apply(&layer.token_out, &h[..d * th], &mut a[..d * m], q, obs);
+            for (t, xr) in x.chunks_exact_mut(d).enumerate() {
+                for (c, xv) in xr.iter_mut().enumerate() {
+                    *xv += a[c * m + t];
+                }
+            }
+            obs.stage(Stage::TokenMixed(k as u8), x);
+            // Channel mixing: M rows of d values.
+            layer_norm(x, d, layer.channel_norm, a, false);
+            let ch = layer.channel_in.rows;
+            apply(&layer.channel_in, a, &mut h[..m * ch], q, obs);
+            gelu(&mut h[..m * ch]);
+            apply(&layer.channel_out, &h[..m * ch], a, q, obs);
+            for (xv, av) in x.iter_mut().zip(a.iter()) {
+                *xv += av;
+            }
+            obs.stage(Stage::ChannelMixed(k as u8), x);
+        }
+
+        // Aggregation: LN -> Linear(d -> l) -> ReLU, averaged over points, block by block.
+        let l = cfg.l();
+        layer_norm(x, d, self.agg_norm, a, false);
+        let pooled = &mut v0[..l];
+        pooled.fill(0.0);
+        for block in a.chunks(AGG_BLOCK * d) {
+            let out = &mut h[..block.len() / d * l];
+            apply(&self.agg, block, out, q, obs);
+            for row in out.chunks_exact(l) {
+                for (pv, &o) in pooled.iter_mut().zip(row) {
+                    *pv += o.max(0.0);
+                }
+            }
+        }
+        let inv_m = 1.0 / m as f32;
+        pooled.iter_mut().for_each(|v| *v *= inv_m);
+        obs.stage(Stage::Pooled, pooled);
+
+        // Pose predictor (BatchNorm folded into each linear), ping-ponging two vectors.
+        let (mut cur, mut next) = (v0, v1);
+        let mut width = l;
+        for (k, lin) in self.predictor.iter().enumerate() {
+            apply(lin, &cur[..width], &mut next[..lin.rows], q, obs);
+            next[..lin.rows].iter_mut().for_each(|v| *v = v.max(0.0));
+            obs.stage(Stage::Predictor(k as u8), &next[..lin.rows]);
+            width = lin.rows;
+            core::mem::swap(&mut cur, &mut next);
+        }
+        let mut out = [0.0f32; HEAD_OUT];
+        apply(&self.head, &cur[..width], &mut out, q, obs);
+        obs.stage(Stage::Head, &out);
+
+        let s = self.translation_scale;
+        let translation = core::array::from_fn(|i| out[i] * s + self.translation_mean.get(i));
+        let log_q = [out[3], out[4], out[5]];
+        PoseEstimate { pose: Pose { translation, rotation: Quat::exp(log_q) }, log_q }
+    }
+}
+
+/// One linear layer call, reported to the observer first.
+fn apply(lin: &Linear<'_>, x: &[f32], y: &mut [f32], q: &mut [i8], obs: &mut impl Observer) {
+    obs.linear_input(lin.index, x);
+    lin.forward(x, y, q);
+}
+
+/// LayerNorm over each `d`-wide row of `x` into `out`, transposed (`d x M`) if asked.
+fn layer_norm(x: &[f32], d: usize, norm: Norm<'_>, out: &mut [f32], transpose: bool) {
+    let m = x.len() / d;
+    for (t, row) in x.chunks_exact(d).enumerate() {
+        let mean = row.iter().sum::<f32>() / d as f32;
+        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+        let inv = 1.0 / libm::sqrtf(var + LN_EPS);
+        for (c, &v) in row.iter().enumerate() {
+            let y = (v - mean) * inv * norm.gamma.get(c) + norm.beta.get(c);
+            out[if transpose { c * m + t } else { t * d + c }] = y;
+        }
+    }
+}
+
+/// Exact GELU, `x * Phi(x)`, in place.
+fn gelu(v: &mut [f32]) {
+    for x in v {
+        *x = 0.5 * *x * (1.0 + libm::erff(*x * core::f32::consts::FRAC_1_SQRT_2));
+    }
+}

@@ -1,0 +1,44 @@
+//! # flashmix-core
+//!
+//! The part of FlashMix that runs on the robot: `no_std`, no allocator, no `unsafe`.
+//!
+//! Given the voxel points of one LiDAR scan and the frozen backbone's descriptor for each
+//! point, the core
+//!
+//! 1. picks `M` points by farthest point sampling ([`fps`]),
+//! 2. standardises their descriptors and runs the MLP-Mixer scene regressor ([`infer`]),
+//!    in f32, f16 or int8 weights through one layer structure ([`linear`], [`quant`]),
+//! 3. turns the predicted log-quaternion into a rotation ([`pose`]).
+//!
+//! The regressor comes as a postcard blob ([`blob`]) that is read in place: weight slices
+//! borrow the blob's bytes, so on a board they stay in flash. Its shape is a
+//! [`model::ModelConfig`], with the reference's `paper` preset and a `compact` preset sized
+//! for a Cortex-M7. All working memory is one caller-provided `&mut [f32]` whose length
+//! [`model::ModelConfig::scratch_len`] gives.
+//!
+//! ```
+//! use flashmix_core::model::ModelConfig;
+//! let cfg = ModelConfig::PAPER;
+//! assert_eq!(cfg.points, 1024);
+//! assert!(cfg.param_count() > 8_400_000 && cfg.param_count() < 8_500_000);
+//! ```
+#![no_std]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+#[cfg(test)]
+extern crate std;
+
+pub mod blob;
+pub mod fps;
+pub mod infer;
+pub mod linear;
+pub mod model;
+pub mod pose;
+pub mod quant;
+
+pub use blob::{Blob, BlobError};
+pub use fps::FpsError;
+pub use infer::{InferError, PoseEstimate, Regressor};
+pub use model::{ModelConfig, Precision};
+pub use pose::{Pose, Quat};

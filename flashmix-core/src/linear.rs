@@ -1,0 +1,235 @@
+//! The one linear layer of the network, `y = W x + b`, over weights borrowed from a
+//! blob's bytes, in any [`Precision`]: the network is written once against [`Linear`]
+//! and only the inner dot product changes with the element type.
+//!
+//! A call applies the layer to a batch of `n` input rows (`x` is `n x cols`, row-major)
+//! and writes `n x rows`. The weight row stays in cache while the batch streams past it,
+//! which is what makes token mixing (d = 32 rows of M values) cheap.
+//!
+//! Arithmetic is deterministic on every target: the f32 dot product sums in eight fixed
+//! lanes, the int8 one in i32 (exact), so a board and a host give identical results.
+
+use crate::model::Precision;
+use crate::quant;
+use half::f16;
+
+/// A little-endian f32 array inside a byte slice (blob bytes need no alignment).
+#[derive(Clone, Copy, Debug)]
+pub struct F32s<'a>(&'a [u8]);
+
+impl<'a> F32s<'a> {
+    /// Views `bytes` (a multiple of 4 long) as f32 values.
+    pub fn new(bytes: &'a [u8]) -> Self {
+        F32s(bytes)
+    }
+    /// Number of values.
+    pub fn len(&self) -> usize {
+        self.0.len() / 4
+    }
+    /// Whether there are no values.
+    pub fn is_empty(&self) -> bool {
+        self.0.len() < 4
+    }
+    /// Value `i` (0 past the end).
+    #[inline(always)]
+    pub fn get(&self, i: usize) -> f32 {
+        match self.0.get(4 * i..4 * i + 4) {
+            Some(&[a, b, c, d]) => f32::from_le_bytes([a, b, c, d]),
+            _ => 0.0,
+        }
+    }
+    /// The values in order.
+    pub fn iter(&self) -> impl Iterator<Item = f32> + 'a {
+        self.0.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+    }
+}
+
+/// Weight storage of one linear layer.
+#[derive(Clone, Copy, Debug)]
+pub enum Weights<'a> {
+    /// `rows x cols` little-endian f32.
+    F32(&'a [u8]),
+    /// `rows x cols` little-endian IEEE half.
+    F16(&'a [u8]),
+    /// `rows x cols` i8, a scale per row, and the layer's calibrated input scale.
+    Int8 {
+        /// Quantised weights, one byte each.
+        q: &'a [u8],
+        /// Per-row weight scale.
+        row_scale: F32s<'a>,
+        /// Scale of the layer's int8 inputs.
+        input_scale: f32,
+    },
+}
+
+/// A linear layer view.
+#[derive(Clone, Copy, Debug)]
+pub struct Linear<'a> {
+    /// Output width.
+    pub rows: usize,
+    /// Input width.
+    pub cols: usize,
+    /// Ordinal of this layer among the model's linears (calibration and tracing).
+    pub index: usize,
+    weights: Weights<'a>,
+    bias: F32s<'a>,
+}
+
+impl<'a> Linear<'a> {
+    /// Splits a `rows x cols` layer of precision `p` off the front of `bytes`, in the
+    /// layout of [`crate::model::TensorSpec::stored_len`]. `None` if `bytes` is short.
+    pub fn parse(
+        bytes: &'a [u8],
+        rows: usize,
+        cols: usize,
+        p: Precision,
+        index: usize,
+    ) -> Option<(Self, &'a [u8])> {
+        let (w, rest) = bytes.split_at_checked(rows * cols * p.weight_bytes())?;
+        let (bias, rest) = rest.split_at_checked(4 * rows)?;
+        let (weights, rest) = match p {
+            Precision::F32 => (Weights::F32(w), rest),
+            Precision::F16 => (Weights::F16(w), rest),
+            Precision::Int8 => {
+                let (scales, rest) = rest.split_at_checked(4 * rows)?;
+                let (inp, rest) = rest.split_at_checked(4)?;
+                let input_scale = F32s::new(inp).get(0);
+                (Weights::Int8 { q: w, row_scale: F32s::new(scales), input_scale }, rest)
+            }
+        };
+        Some((Linear { rows, cols, index, weights, bias: F32s::new(bias) }, rest))
+    }
+
+    /// The weight storage.
+    pub fn weights(&self) -> &Weights<'a> {
+        &self.weights
+    }
+
+    /// The bias.
+    pub fn bias(&self) -> F32s<'a> {
+        self.bias
+    }
+
+    /// `y[i] = W x[i] + b` for each of the `n = x.len() / cols` rows of `x`.
+    ///
+    /// `y` must hold `n * rows` values and `q` (int8 only) `n * cols`; the caller (the
+    /// network, which sized the scratch from the config) guarantees both, and shorter
+    /// slices only shorten the batch.
+    pub fn forward(&self, x: &[f32], y: &mut [f32], q: &mut [i8]) {
+        let (rows, cols) = (self.rows, self.cols);
+        let n = (x.len() / cols).min(y.len() / rows);
+        match self.weights {
+            Weights::F32(w) => self.rows_by(w, 4 * cols, x, n, y, |wr, xi| {
+                dot_f32(wr, xi, 4, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            }),
+            Weights::F16(w) => self.rows_by(w, 2 * cols, x, n, y, |wr, xi| {
+                dot_f32(wr, xi, 2, |b| f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32())
+            }),
+            Weights::Int8 { q: wq, row_scale, input_scale } => {
+                let n = n.min(q.len() / cols);
+                let qx = &mut q[..n * cols];
+                quant::quantize_slice(&x[..n * cols], input_scale, qx);
+                let qx = &*qx;
+                for (r, wr) in wq.chunks_exact(cols).enumerate().take(rows) {
+                    let s = row_scale.get(r) * input_scale;
+                    let b = self.bias.get(r);
+                    for i in 0..n {
+                        let acc = dot_i8(wr, &qx[i * cols..(i + 1) * cols]);
+                        y[i * rows + r] = acc as f32 * s + b;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The float paths: for each weight row (of `row_bytes` bytes) and batch row, a dot.
+    #[inline(always)]
+    fn rows_by(
+        &self,
+        w: &[u8],
+        row_bytes: usize,
+        x: &[f32],
+        n: usize,
+        y: &mut [f32],
+        dot: impl Fn(&[u8], &[f32]) -> f32,
+    ) {
+        let (rows, cols) = (self.rows, self.cols);
+        for (r, wr) in w.chunks_exact(row_bytes).enumerate().take(rows) {
+            let b = self.bias.get(r);
+            for i in 0..n {
+                y[i * rows + r] = dot(wr, &x[i * cols..(i + 1) * cols]) + b;
+            }
+        }
+    }
+}
+
+/// Dot product of encoded weights (`width` bytes each, decoded by `dec`) with `x`, summed
+/// in eight fixed lanes then pairwise, so the order (and the result) is the same on every
+/// target.
+#[inline(always)]
+fn dot_f32(w: &[u8], x: &[f32], width: usize, dec: impl Fn(&[u8]) -> f32) -> f32 {
+    const LANES: usize = 8;
+    let mut acc = [0.0f32; LANES];
+    let wc = w.chunks_exact(width * LANES);
+    let xc = x.chunks_exact(LANES);
+    let (wt, xt) = (wc.remainder(), xc.remainder());
+    for (wb, xb) in wc.zip(xc) {
+        for k in 0..LANES {
+            acc[k] += dec(&wb[k * width..(k + 1) * width]) * xb[k];
+        }
+    }
+    for (k, (wb, &xv)) in wt.chunks_exact(width).zip(xt).enumerate() {
+        acc[k] += dec(wb) * xv;
+    }
+    let a = [acc[0] + acc[4], acc[1] + acc[5], acc[2] + acc[6], acc[3] + acc[7]];
+    (a[0] + a[2]) + (a[1] + a[3])
+}
+
+/// Exact i8 dot product in i32 (no overflow below 133 k inputs).
+#[inline(always)]
+fn dot_i8(w: &[u8], x: &[i8]) -> i32 {
+    w.iter().zip(x).map(|(&a, &b)| (a as i8 as i32) * (b as i32)).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bytes_f32(v: &[f32], out: &mut [u8]) {
+        for (c, x) in out.chunks_exact_mut(4).zip(v) {
+            c.copy_from_slice(&x.to_le_bytes());
+        }
+    }
+
+    #[test]
+    fn f32_layer_matches_hand_arithmetic() {
+        // W = [[1, 2, 3], [-1, 0, 0.5]], b = [0.5, -1]
+        let mut buf = [0u8; 32];
+        bytes_f32(&[1.0, 2.0, 3.0, -1.0, 0.0, 0.5, 0.5, -1.0], &mut buf);
+        let (lin, rest) = Linear::parse(&buf, 2, 3, Precision::F32, 0).unwrap();
+        assert!(rest.is_empty());
+        let x = [1.0, 1.0, 1.0, 2.0, 0.0, -2.0];
+        let mut y = [0.0; 4];
+        lin.forward(&x, &mut y, &mut []);
+        assert_eq!(y, [6.5, -1.5, -3.5, -4.0]);
+    }
+
+    #[test]
+    fn short_bytes_do_not_parse() {
+        // f32 2x3: 24 + 8 bytes; int8: 6 + 8 + 8 + 4 bytes.
+        assert!(Linear::parse(&[0u8; 31], 2, 3, Precision::F32, 0).is_none());
+        assert!(Linear::parse(&[0u8; 32], 2, 3, Precision::F32, 0).is_some());
+        assert!(Linear::parse(&[0u8; 25], 2, 3, Precision::Int8, 0).is_none());
+        assert!(Linear::parse(&[0u8; 26], 2, 3, Precision::Int8, 0).is_some());
+    }
+
+    #[test]
+    fn long_dot_products_use_every_lane_and_the_tail() {
+        let w: [f32; 19] = core::array::from_fn(|i| i as f32);
+        let mut buf = [0u8; 76];
+        bytes_f32(&w, &mut buf);
+        let x = [1.0f32; 19];
+        let d = dot_f32(&buf, &x, 4, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+        assert_eq!(d, 171.0);
+    }
+}

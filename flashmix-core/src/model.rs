@@ -1,0 +1,379 @@
+//! The regressor's shape: one [`ModelConfig`] that the trainer, the exporter, the blob
+//! and the inference core all read, its two presets, and the order of its tensors.
+//!
+//! The network (DESIGN.md, reference numbers in brackets):
+//!
+//! ```text
+//! descriptors M x d ──(x - mean) / (std + 1e-6)──▶ x
+//! repeat mixer_layers [1]:
+//!     x += TokenMLP(LN(x)ᵀ)ᵀ      Linear(M -> token_hidden [M]) -> GELU -> Linear(-> M)
+//!     x += ChannelMLP(LN(x))      Linear(d -> channel_hidden [d]) -> GELU -> Linear(-> d)
+//! g = mean over points of ReLU(Linear(d -> l [1024])(LN(x)))
+//! repeat predictor_depth [6]:  g = ReLU(Linear(-> predictor_width [1024])(g))  (BatchNorm folded in)
+//! [t, log q] = Linear(-> 6)(g)   rows 0..3 translation head, rows 3..6 log-quaternion head
+//! translation = t * translation_scale + translation_mean
+//! ```
+//!
+//! Sizes (multiply-adds per scan count the linears; `cargo test -p flashmix-core` checks
+//! these figures):
+//!
+//! | preset | M | d | l | predictor | parameters | multiply-adds | int8 blob |
+//! |---|---|---|---|---|---|---|---|
+//! | `PAPER` | 1024 | 32 | 1024 | 6 x 1024 | 8,439,114 | 109.1 M (67.1 M token mixing) | 8.50 MB |
+//! | `PAPER_INDOOR` | 512 | 32 | 1024 | 6 x 1024 | 6,865,226 | 40.9 M | 6.89 MB |
+//! | `COMPACT` | 256 | 32 | 512 | 4 x 512 | 1,204,554 | 10.0 M | 1.23 MB |
+//!
+//! The parameter count is for inference, BatchNorm folded (the reference's 8.45 M counts
+//! BatchNorm's 12,288 separately). `COMPACT` fits a 2 MB-flash Cortex-M7 with room to spare
+//! (1.5 MB budget) and needs [`ModelConfig::scratch_len`] floats of RAM: 108 KB for the
+//! forward pass plus 4 bytes per input point and per sampled point (`PAPER`: 428 KB).
+
+use serde::{Deserialize, Serialize};
+
+/// How the linear layers' weights are stored (small vectors are always f32).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Precision {
+    /// 32-bit float weights: the reference path.
+    F32,
+    /// IEEE half weights (`half::f16`), f32 arithmetic: half the flash of f32.
+    F16,
+    /// Symmetric int8 weights with one f32 scale per output row; inputs quantised to int8
+    /// with a calibrated per-layer scale; i32 accumulation.
+    Int8,
+}
+
+impl Precision {
+    /// Bytes of one linear-layer weight.
+    pub const fn weight_bytes(self) -> usize {
+        match self {
+            Precision::F32 => 4,
+            Precision::F16 => 2,
+            Precision::Int8 => 1,
+        }
+    }
+}
+
+/// Most Mixer layers a config may have (the reference uses 1).
+pub const MAX_MIXER_LAYERS: usize = 4;
+/// Most predictor layers a config may have (the reference uses 6).
+pub const MAX_PREDICTOR_DEPTH: usize = 8;
+/// Largest width of any dimension.
+pub const MAX_DIM: u16 = 8192;
+/// Tokens per block when the aggregation layer is applied (bounds its scratch).
+pub const AGG_BLOCK: usize = 16;
+/// Outputs of the head: translation (3) then log-quaternion (3).
+pub const HEAD_OUT: usize = 6;
+
+/// The shape of a scene regressor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ModelConfig {
+    /// M: points (tokens) per scan after farthest point sampling.
+    pub points: u16,
+    /// d: descriptor channels per point, from the backbone.
+    pub channels: u16,
+    /// Mixer layers.
+    pub mixer_layers: u8,
+    /// Hidden width of the token-mixing MLP (the reference: M).
+    pub token_hidden: u16,
+    /// Hidden width of the channel-mixing MLP (the reference: d).
+    pub channel_hidden: u16,
+    /// l: width of the global descriptor.
+    pub descriptor: u16,
+    /// Linear+ReLU layers in the pose predictor.
+    pub predictor_depth: u8,
+    /// Width of the predictor layers.
+    pub predictor_width: u16,
+}
+
+/// Why a config is unusable.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ConfigError {
+    /// A dimension is zero or above [`MAX_DIM`].
+    BadDimension,
+    /// `mixer_layers` is above [`MAX_MIXER_LAYERS`].
+    TooManyMixerLayers,
+    /// `predictor_depth` is zero or above [`MAX_PREDICTOR_DEPTH`].
+    BadPredictorDepth,
+}
+
+/// One tensor of the stored model, in storage order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TensorSpec {
+    /// A vector of f32 (standardisation, LayerNorm, output offset).
+    Vector {
+        /// Number of values.
+        len: usize,
+    },
+    /// A linear layer `y = W x + b`, `W` row-major `rows x cols`.
+    Linear {
+        /// Output width.
+        rows: usize,
+        /// Input width.
+        cols: usize,
+    },
+}
+
+impl TensorSpec {
+    /// Values of this tensor in the flat f32 parameter vector (weights then bias).
+    pub const fn param_len(&self) -> usize {
+        match *self {
+            TensorSpec::Vector { len } => len,
+            TensorSpec::Linear { rows, cols } => rows * cols + rows,
+        }
+    }
+
+    /// Bytes of this tensor in a blob payload of the given precision.
+    pub const fn stored_len(&self, p: Precision) -> usize {
+        match *self {
+            TensorSpec::Vector { len } => 4 * len,
+            TensorSpec::Linear { rows, cols } => {
+                let extra = match p {
+                    // Per-row scale, and the layer's input scale.
+                    Precision::Int8 => 4 * rows + 4,
+                    _ => 0,
+                };
+                rows * cols * p.weight_bytes() + 4 * rows + extra
+            }
+        }
+    }
+}
+
+impl ModelConfig {
+    /// The reference: M = 1024, d = 32, one Mixer layer, l = 1024, 6 x 1024 predictor.
+    pub const PAPER: ModelConfig = ModelConfig {
+        points: 1024,
+        channels: 32,
+        mixer_layers: 1,
+        token_hidden: 1024,
+        channel_hidden: 32,
+        descriptor: 1024,
+        predictor_depth: 6,
+        predictor_width: 1024,
+    };
+
+    /// The reference's indoor variant (M = 512), 6.87 M parameters.
+    pub const PAPER_INDOOR: ModelConfig = ModelConfig {
+        points: 512,
+        token_hidden: 512,
+        ..ModelConfig::PAPER
+    };
+
+    /// Sized for a Cortex-M7 with 2 MB flash / 1 MB RAM: int8 blob under 1.5 MB, scratch
+    /// well under 512 KB. M = 256, l = 512, 4 x 512 predictor.
+    pub const COMPACT: ModelConfig = ModelConfig {
+        points: 256,
+        channels: 32,
+        mixer_layers: 1,
+        token_hidden: 256,
+        channel_hidden: 32,
+        descriptor: 512,
+        predictor_depth: 4,
+        predictor_width: 512,
+    };
+
+    /// A preset by name: `paper`, `paper-indoor` or `compact`.
+    pub fn preset(name: &str) -> Option<ModelConfig> {
+        match name {
+            "paper" => Some(Self::PAPER),
+            "paper-indoor" => Some(Self::PAPER_INDOOR),
+            "compact" => Some(Self::COMPACT),
+            _ => None,
+        }
+    }
+
+    /// Checks every dimension against the limits above.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let dims = [
+            self.points,
+            self.channels,
+            self.token_hidden,
+            self.channel_hidden,
+            self.descriptor,
+            self.predictor_width,
+        ];
+        if dims.iter().any(|&v| v == 0 || v > MAX_DIM) {
+            return Err(ConfigError::BadDimension);
+        }
+        if self.mixer_layers as usize > MAX_MIXER_LAYERS {
+            return Err(ConfigError::TooManyMixerLayers);
+        }
+        if self.predictor_depth == 0 || self.predictor_depth as usize > MAX_PREDICTOR_DEPTH {
+            return Err(ConfigError::BadPredictorDepth);
+        }
+        Ok(())
+    }
+
+    /// M as usize.
+    pub const fn m(&self) -> usize {
+        self.points as usize
+    }
+    /// d as usize.
+    pub const fn d(&self) -> usize {
+        self.channels as usize
+    }
+    /// l as usize.
+    pub const fn l(&self) -> usize {
+        self.descriptor as usize
+    }
+
+    /// The tensors in storage order; `visit` is called once per tensor.
+    ///
+    /// Order: input mean, input std; per Mixer layer: token LN gamma, beta, token linear 1,
+    /// token linear 2, channel LN gamma, beta, channel linear 1, channel linear 2; then
+    /// aggregation LN gamma, beta, aggregation linear; predictor linears; head; translation
+    /// mean (3); translation scale (1).
+    pub fn for_each_tensor<E>(
+        &self,
+        mut visit: impl FnMut(TensorSpec) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let (m, d, l) = (self.m(), self.d(), self.l());
+        let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
+        let w = self.predictor_width as usize;
+        let vec = |len| TensorSpec::Vector { len };
+        let lin = |rows, cols| TensorSpec::Linear { rows, cols };
+        visit(vec(d))?;
+        visit(vec(d))?;
+        for _ in 0..self.mixer_layers {
+            for t in [vec(d), vec(d), lin(th, m), lin(m, th)] {
+                visit(t)?;
+            }
+            for t in [vec(d), vec(d), lin(ch, d), lin(d, ch)] {
+                visit(t)?;
+            }
+        }
+        visit(vec(d))?;
+        visit(vec(d))?;
+        visit(lin(l, d))?;
+        let mut width = l;
+        for _ in 0..self.predictor_depth {
+            visit(lin(w, width))?;
+            width = w;
+        }
+        visit(lin(HEAD_OUT, width))?;
+        visit(vec(3))?;
+        visit(vec(1))
+    }
+
+    fn sum(&self, f: impl Fn(TensorSpec) -> usize) -> usize {
+        let mut total = 0;
+        let _ = self.for_each_tensor::<()>(|t| {
+            total += f(t);
+            Ok(())
+        });
+        total
+    }
+
+    /// Length of the flat f32 parameter vector (all tensors, weights then bias).
+    pub fn param_count(&self) -> usize {
+        self.sum(|t| t.param_len())
+    }
+
+    /// Number of linear layers (each has one calibrated input scale in int8).
+    pub fn linear_count(&self) -> usize {
+        self.sum(|t| matches!(t, TensorSpec::Linear { .. }) as usize)
+    }
+
+    /// Bytes of the blob payload at the given precision.
+    pub fn payload_len(&self, p: Precision) -> usize {
+        self.sum(|t| t.stored_len(p))
+    }
+
+    /// Multiply-adds of one forward pass (linear layers only).
+    pub fn multiply_adds(&self) -> usize {
+        let (m, d) = (self.m(), self.d());
+        let per_layer = self.mixer_layers as usize
+            * (2 * d * m * self.token_hidden as usize + 2 * m * d * self.channel_hidden as usize);
+        let agg = m * d * self.l();
+        let w = self.predictor_width as usize;
+        let pred = self.l() * w + (self.predictor_depth as usize - 1) * w * w + w * HEAD_OUT;
+        per_layer + agg + pred
+    }
+
+    /// Multiply-adds spent on token mixing.
+    pub fn token_mixing_multiply_adds(&self) -> usize {
+        self.mixer_layers as usize * 2 * self.d() * self.m() * self.token_hidden as usize
+    }
+
+    /// Widest vector the predictor sees.
+    pub(crate) const fn predictor_max(&self) -> usize {
+        max(max(self.descriptor as usize, self.predictor_width as usize), HEAD_OUT)
+    }
+
+    /// Bytes of int8 inputs the widest linear call sees (`batch x cols`).
+    pub(crate) const fn quant_bytes(&self) -> usize {
+        let (m, d) = (self.points as usize, self.channels as usize);
+        let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
+        max(max(d * m, d * th), max(max(m * ch, AGG_BLOCK * d), self.predictor_max()))
+    }
+
+    /// f32 entries of the forward pass's working memory (without sampling).
+    pub const fn forward_scratch_len(&self) -> usize {
+        let (m, d) = (self.points as usize, self.channels as usize);
+        let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
+        // Residual stream x and LayerNorm output a (M x d each); hidden activations or an
+        // aggregation block; the predictor's two vectors; int8 inputs, four to a slot.
+        let hidden = max(max(d * th, m * ch), AGG_BLOCK * self.descriptor as usize);
+        2 * m * d + hidden + 2 * self.predictor_max() + self.quant_bytes().div_ceil(4)
+    }
+
+    /// f32 entries of all working memory for a scan of `n_points` voxel points: the
+    /// forward pass plus sampling (one distance per point and M indices).
+    pub const fn scratch_len(&self, n_points: usize) -> usize {
+        self.forward_scratch_len() + n_points + self.points as usize
+    }
+}
+
+const fn max(a: usize, b: usize) -> usize {
+    if a > b { a } else { b }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_sizes_match_the_reference() {
+        let c = ModelConfig::PAPER;
+        c.validate().unwrap();
+        // 8.45 M in the reference, of which 12,288 are BatchNorm (folded here).
+        assert_eq!(c.param_count(), 8_439_114);
+        assert_eq!(c.param_count() + 12_288 - 68, 8_451_334);
+        // About 107 M multiply-adds, 67 M in token mixing.
+        assert_eq!(c.token_mixing_multiply_adds(), 67_108_864);
+        assert_eq!(c.multiply_adds(), 109_058_048);
+        assert_eq!(c.payload_len(Precision::Int8), 8_504_944);
+        assert_eq!(ModelConfig::PAPER_INDOOR.multiply_adds(), 40_900_608);
+        let indoor = ModelConfig::PAPER_INDOOR;
+        assert_eq!(indoor.param_count() + 12_288 - 68, 6_877_446);
+    }
+
+    #[test]
+    fn compact_fits_the_board_budget() {
+        let c = ModelConfig::COMPACT;
+        c.validate().unwrap();
+        assert_eq!(c.param_count(), 1_204_554);
+        assert_eq!(c.multiply_adds(), 9_964_544);
+        assert_eq!(c.payload_len(Precision::Int8), 1_227_368);
+        assert_eq!(c.forward_scratch_len(), 27_648);
+        assert!(c.payload_len(Precision::Int8) < 1_500_000);
+        // 8 k voxel points of input sampling scratch included, still under 512 KB.
+        assert!(4 * c.scratch_len(8192) < 512 * 1024);
+        assert!(c.scratch_len(0) >= c.forward_scratch_len() + c.m());
+    }
+
+    #[test]
+    fn bad_configs_are_rejected() {
+        let mut c = ModelConfig::COMPACT;
+        c.points = 0;
+        assert_eq!(c.validate(), Err(ConfigError::BadDimension));
+        let mut c = ModelConfig::COMPACT;
+        c.predictor_depth = 9;
+        assert_eq!(c.validate(), Err(ConfigError::BadPredictorDepth));
+        let mut c = ModelConfig::COMPACT;
+        c.mixer_layers = 5;
+        assert_eq!(c.validate(), Err(ConfigError::TooManyMixerLayers));
+    }
+}
