@@ -1,1 +1,43 @@
-fn main() {}
+//! Farthest point sampling: 1024 of 30 k points and 4096 of 50 k points, f32 and fixed
+//! point. `cargo bench -p flashmix-core --bench fps`; `bench/fps_vs_fpsample.py` runs the
+//! same sizes against the `fpsample` Python package in one go.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use flashmix_core::fps::{Fixed3, farthest_point_sample, quantize_points};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use std::hint::black_box;
+
+/// A LiDAR-like cloud: points on a disc of 60 m radius, z within +-3 m.
+fn cloud(n: usize) -> Vec<[f32; 3]> {
+    let mut rng = StdRng::seed_from_u64(1);
+    (0..n)
+        .map(|_| {
+            let (r, a): (f32, f32) = (rng.random_range(1.0..60.0), rng.random_range(0.0..6.283));
+            [r * a.cos(), r * a.sin(), rng.random_range(-3.0..3.0)]
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let mut g = c.benchmark_group("fps");
+    g.sample_size(10);
+    for (n, m) in [(30_000usize, 1024usize), (50_000, 4096)] {
+        let pts = cloud(n);
+        let mut out = vec![0u32; m];
+        let mut md = vec![0f32; n];
+        g.bench_function(format!("f32/{m}_of_{n}"), |b| {
+            b.iter(|| farthest_point_sample(black_box(&pts), 0, &mut out, &mut md).unwrap())
+        });
+        let mut q = vec![Fixed3::default(); n];
+        quantize_points(&pts, 0.01, &mut q).unwrap();
+        let mut mdq = vec![0i32; n];
+        g.bench_function(format!("fixed/{m}_of_{n}"), |b| {
+            b.iter(|| farthest_point_sample(black_box(&q), 0, &mut out, &mut mdq).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

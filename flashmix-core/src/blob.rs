@@ -110,7 +110,10 @@ impl<'a> Blob<'a> {
             .map_err(|_| BlobError::Malformed)?
             .0;
         if version != VERSION {
-            return Err(BlobError::UnsupportedVersion { found: version, supported: VERSION });
+            return Err(BlobError::UnsupportedVersion {
+                found: version,
+                supported: VERSION,
+            });
         }
         let (body, tail) = bytes.split_at(bytes.len() - CRC_LEN);
         let stored = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
@@ -123,13 +126,23 @@ impl<'a> Blob<'a> {
         if !rest.is_empty() {
             return Err(BlobError::Malformed);
         }
-        let Header { config, precision, .. } = repr.header;
+        let Header {
+            config, precision, ..
+        } = repr.header;
         config.validate().map_err(BlobError::InvalidConfig)?;
         let expected = config.payload_len(precision);
         if repr.payload.len() != expected {
-            return Err(BlobError::PayloadLength { expected, found: repr.payload.len() });
+            return Err(BlobError::PayloadLength {
+                expected,
+                found: repr.payload.len(),
+            });
         }
-        Ok(Blob { config, precision, payload: repr.payload, checksum: stored })
+        Ok(Blob {
+            config,
+            precision,
+            payload: repr.payload,
+            checksum: stored,
+        })
     }
 }
 
@@ -170,7 +183,12 @@ pub enum EncodeError {
 }
 
 fn header(config: ModelConfig, precision: Precision) -> Header {
-    Header { magic: MAGIC, version: VERSION, config, precision }
+    Header {
+        magic: MAGIC,
+        version: VERSION,
+        config,
+        precision,
+    }
 }
 
 /// Bytes of postcard's varint for `v`.
@@ -206,7 +224,10 @@ pub fn encode(
 ) -> Result<usize, EncodeError> {
     let needed = encoded_len(config, precision)?;
     if params.len() != config.param_count() {
-        return Err(EncodeError::ParamLength { expected: config.param_count(), given: params.len() });
+        return Err(EncodeError::ParamLength {
+            expected: config.param_count(),
+            given: params.len(),
+        });
     }
     if precision == Precision::Int8 && input_scales.len() != config.linear_count() {
         return Err(EncodeError::ScaleCount {
@@ -219,16 +240,25 @@ pub fn encode(
     }
     if precision == Precision::Int8 {
         if let Some(i) = input_scales.iter().position(|v| !v.is_finite() || *v < 0.0) {
-            return Err(EncodeError::NonFinite { index: params.len() + i });
+            return Err(EncodeError::NonFinite {
+                index: params.len() + i,
+            });
         }
     }
     if out.len() < needed {
-        return Err(EncodeError::OutputTooSmall { needed, given: out.len() });
+        return Err(EncodeError::OutputTooSmall {
+            needed,
+            given: out.len(),
+        });
     }
     let out = &mut out[..needed];
-    let h = postcard::to_slice(&header(*config, precision), out).map_err(|_| EncodeError::Header)?.len();
+    let h = postcard::to_slice(&header(*config, precision), out)
+        .map_err(|_| EncodeError::Header)?
+        .len();
     let payload_len = config.payload_len(precision);
-    let v = postcard::to_slice(&payload_len, &mut out[h..]).map_err(|_| EncodeError::Header)?.len();
+    let v = postcard::to_slice(&payload_len, &mut out[h..])
+        .map_err(|_| EncodeError::Header)?
+        .len();
     let (body, crc) = out.split_at_mut(needed - CRC_LEN);
     write_payload(config, precision, params, input_scales, &mut body[h + v..]);
     let sum = crc32(body);
@@ -271,7 +301,11 @@ fn write_payload(
                     }
                     Precision::Int8 => {
                         let (ds, di) = rest.split_at_mut(4 * rows);
-                        for (r, (qrow, wrow)) in dw.chunks_exact_mut(cols).zip(w.chunks_exact(cols)).enumerate() {
+                        for (r, (qrow, wrow)) in dw
+                            .chunks_exact_mut(cols)
+                            .zip(w.chunks_exact(cols))
+                            .enumerate()
+                        {
                             let s = quant::quantize_row(wrow, qrow);
                             ds[4 * r..4 * r + 4].copy_from_slice(&s.to_le_bytes());
                         }

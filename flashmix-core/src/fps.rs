@@ -100,14 +100,17 @@ pub fn quantize_points(
     out: &mut [Fixed3],
 ) -> Result<(), FpsError> {
     if out.len() < points.len() {
-        return Err(FpsError::ScratchTooSmall { needed: points.len(), given: out.len() });
+        return Err(FpsError::ScratchTooSmall {
+            needed: points.len(),
+            given: out.len(),
+        });
     }
     let limit = FIXED_LIMIT as f32;
     for (index, (p, o)) in points.iter().zip(out.iter_mut()).enumerate() {
         let mut q = [0i16; 3];
         for (qc, &c) in q.iter_mut().zip(p) {
             let v = libm::roundf(c / resolution_m);
-            if !(v.abs() <= limit) {
+            if !v.is_finite() || v.abs() > limit {
                 return Err(FpsError::CoordinateOutOfRange { index });
             }
             *qc = v as i16;
@@ -137,7 +140,10 @@ pub fn farthest_point_sample<P: SamplePoint>(
         return Err(FpsError::StartOutOfRange { start, points: n });
     }
     if min_dist.len() < n {
-        return Err(FpsError::ScratchTooSmall { needed: n, given: min_dist.len() });
+        return Err(FpsError::ScratchTooSmall {
+            needed: n,
+            given: min_dist.len(),
+        });
     }
     if u32::try_from(n).is_err() {
         return Err(FpsError::TooManyPoints);
@@ -152,6 +158,7 @@ pub fn farthest_point_sample<P: SamplePoint>(
     let picked = rest.len().min(n - 1) + 1;
     let mut last = points[start];
     for slot in rest.iter_mut().take(picked - 1) {
+        // One pass: update each distance and track the first largest.
         let mut best = 0usize;
         let mut best_d = P::PICKED;
         for (i, (p, d)) in points.iter().zip(md.iter_mut()).enumerate() {
@@ -181,7 +188,12 @@ mod tests {
     #[test]
     fn picks_the_far_corner_second() {
         // After the far corner (2), point 3 (5 from the start, 25 from 2) beats point 1 (1).
-        let pts = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [5.0, 5.0, 0.0], [2.0, 1.0, 0.0]];
+        let pts = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [5.0, 5.0, 0.0],
+            [2.0, 1.0, 0.0],
+        ];
         let mut out = [0u32; 3];
         let mut md = [0f32; 4];
         assert_eq!(farthest_point_sample(&pts, 0, &mut out, &mut md), Ok(3));
@@ -211,16 +223,25 @@ mod tests {
         let mut out = [0u32; 2];
         let mut md = [0f32; 1];
         let none: [[f32; 3]; 0] = [];
-        assert_eq!(farthest_point_sample(&none, 0, &mut out, &mut md), Err(FpsError::Empty));
+        assert_eq!(
+            farthest_point_sample(&none, 0, &mut out, &mut md),
+            Err(FpsError::Empty)
+        );
         let one = [[0.0f32; 3]];
         assert_eq!(
             farthest_point_sample(&one, 1, &mut out, &mut md),
-            Err(FpsError::StartOutOfRange { start: 1, points: 1 })
+            Err(FpsError::StartOutOfRange {
+                start: 1,
+                points: 1
+            })
         );
         let two = [[0.0f32; 3]; 2];
         assert_eq!(
             farthest_point_sample(&two, 0, &mut out, &mut md),
-            Err(FpsError::ScratchTooSmall { needed: 2, given: 1 })
+            Err(FpsError::ScratchTooSmall {
+                needed: 2,
+                given: 1
+            })
         );
     }
 

@@ -6,7 +6,7 @@
 
 use crate::blob::{Blob, BlobError};
 use crate::fps::{self, FpsError};
-use crate::linear::{F32s, Linear};
+use crate::linear::{F32s, Linear, QuantBuf};
 use crate::model::{
     AGG_BLOCK, HEAD_OUT, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH, ModelConfig, Precision,
 };
@@ -131,12 +131,18 @@ struct Cursor<'a> {
 
 impl<'a> Cursor<'a> {
     fn vector(&mut self, len: usize) -> Result<F32s<'a>, BlobError> {
-        let (v, rest) = self.rest.split_at_checked(4 * len).ok_or(BlobError::Truncated)?;
+        let (v, rest) = self
+            .rest
+            .split_at_checked(4 * len)
+            .ok_or(BlobError::Truncated)?;
         self.rest = rest;
         Ok(F32s::new(v))
     }
     fn norm(&mut self, len: usize) -> Result<Norm<'a>, BlobError> {
-        Ok(Norm { gamma: self.vector(len)?, beta: self.vector(len)? })
+        Ok(Norm {
+            gamma: self.vector(len)?,
+            beta: self.vector(len)?,
+        })
     }
     fn linear(&mut self, rows: usize, cols: usize) -> Result<Linear<'a>, BlobError> {
         let (l, rest) = Linear::parse(self.rest, rows, cols, self.precision, self.linears)
@@ -153,7 +159,11 @@ impl<'a> Regressor<'a> {
         let cfg = blob.config;
         let (m, d, l) = (cfg.m(), cfg.d(), cfg.l());
         let (th, ch) = (cfg.token_hidden as usize, cfg.channel_hidden as usize);
-        let mut c = Cursor { rest: blob.payload, precision: blob.precision, linears: 0 };
+        let mut c = Cursor {
+            rest: blob.payload,
+            precision: blob.precision,
+            linears: 0,
+        };
         let input_mean = c.vector(d)?;
         let input_std = c.vector(d)?;
         let mut mixers = Vec::new();
@@ -221,10 +231,17 @@ impl<'a> Regressor<'a> {
     ) -> Result<PoseEstimate, InferError> {
         let (m, d) = (self.config.m(), self.config.d());
         if tokens.len() != m * d {
-            return Err(InferError::InputLength { expected: m * d, given: tokens.len() });
+            return Err(InferError::InputLength {
+                expected: m * d,
+                given: tokens.len(),
+            });
         }
         let (x, rest) = self.split_scratch(scratch, 0)?;
-        for (i, (xr, tr)) in x.chunks_exact_mut(d).zip(tokens.chunks_exact(d)).enumerate() {
+        for (i, (xr, tr)) in x
+            .chunks_exact_mut(d)
+            .zip(tokens.chunks_exact(d))
+            .enumerate()
+        {
             if tr.iter().any(|v| !v.is_finite()) {
                 return Err(InferError::NonFinite { index: i });
             }
@@ -246,7 +263,10 @@ impl<'a> Regressor<'a> {
     ) -> Result<PoseEstimate, InferError> {
         let (m, d, n) = (self.config.m(), self.config.d(), points.len());
         if descriptors.len() != n * d {
-            return Err(InferError::InputLength { expected: n * d, given: descriptors.len() });
+            return Err(InferError::InputLength {
+                expected: n * d,
+                given: descriptors.len(),
+            });
         }
         if let Some(index) = points.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
             return Err(InferError::NonFinite { index });
@@ -274,7 +294,10 @@ impl<'a> Regressor<'a> {
     ) -> Result<(&'s mut [f32], &'s mut [f32]), InferError> {
         let needed = self.config.forward_scratch_len() + extra;
         if scratch.len() < needed {
-            return Err(InferError::ScratchTooSmall { needed, given: scratch.len() });
+            return Err(InferError::ScratchTooSmall {
+                needed,
+                given: scratch.len(),
+            });
         }
         Ok(scratch[..needed].split_at_mut(self.config.m() * self.config.d()))
     }
@@ -292,11 +315,15 @@ impl<'a> Regressor<'a> {
         let (m, d) = (cfg.m(), cfg.d());
         let p = cfg.predictor_max();
         let (a, rest) = rest.split_at_mut(m * d);
-        let hidden_len = rest.len() - 2 * p - cfg.quant_bytes().div_ceil(4);
+        let hidden_len = rest.len() - 2 * p - cfg.quant_bytes().div_ceil(4) - cfg.max_batch();
         let (h, rest) = rest.split_at_mut(hidden_len);
         let (v0, rest) = rest.split_at_mut(p);
-        let (v1, q) = rest.split_at_mut(p);
-        let q: &mut [i8] = bytemuck::cast_slice_mut(q);
+        let (v1, rest) = rest.split_at_mut(p);
+        let (scales, values) = rest.split_at_mut(cfg.max_batch());
+        let q = &mut QuantBuf {
+            values: bytemuck::cast_slice_mut(values),
+            scales,
+        };
         obs.stage(Stage::Standardized, x);
 
         for (k, layer) in self.mixers.iter().enumerate() {
@@ -359,12 +386,24 @@ impl<'a> Regressor<'a> {
         let s = self.translation_scale;
         let translation = core::array::from_fn(|i| out[i] * s + self.translation_mean.get(i));
         let log_q = [out[3], out[4], out[5]];
-        PoseEstimate { pose: Pose { translation, rotation: Quat::exp(log_q) }, log_q }
+        PoseEstimate {
+            pose: Pose {
+                translation,
+                rotation: Quat::exp(log_q),
+            },
+            log_q,
+        }
     }
 }
 
 /// One linear layer call, reported to the observer first.
-fn apply(lin: &Linear<'_>, x: &[f32], y: &mut [f32], q: &mut [i8], obs: &mut impl Observer) {
+fn apply(
+    lin: &Linear<'_>,
+    x: &[f32],
+    y: &mut [f32],
+    q: &mut QuantBuf<'_>,
+    obs: &mut impl Observer,
+) {
     obs.linear_input(lin.index, x);
     lin.forward(x, y, q);
 }

@@ -40,7 +40,9 @@ impl<'a> F32s<'a> {
     }
     /// The values in order.
     pub fn iter(&self) -> impl Iterator<Item = f32> + 'a {
-        self.0.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        self.0
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
     }
 }
 
@@ -51,7 +53,8 @@ pub enum Weights<'a> {
     F32(&'a [u8]),
     /// `rows x cols` little-endian IEEE half.
     F16(&'a [u8]),
-    /// `rows x cols` i8, a scale per row, and the layer's calibrated input scale.
+    /// `rows x cols` i8, a scale per row, and the layer's input scale: calibrated
+    /// (static, > 0), or 0 for a scale computed from each input row (dynamic).
     Int8 {
         /// Quantised weights, one byte each.
         q: &'a [u8],
@@ -60,6 +63,15 @@ pub enum Weights<'a> {
         /// Scale of the layer's int8 inputs.
         input_scale: f32,
     },
+}
+
+/// Working memory of the int8 path: the quantised inputs and one scale per input row.
+#[derive(Debug, Default)]
+pub struct QuantBuf<'s> {
+    /// `n x cols` quantised inputs.
+    pub values: &'s mut [i8],
+    /// Scale of each of the `n` input rows.
+    pub scales: &'s mut [f32],
 }
 
 /// A linear layer view.
@@ -94,10 +106,26 @@ impl<'a> Linear<'a> {
                 let (scales, rest) = rest.split_at_checked(4 * rows)?;
                 let (inp, rest) = rest.split_at_checked(4)?;
                 let input_scale = F32s::new(inp).get(0);
-                (Weights::Int8 { q: w, row_scale: F32s::new(scales), input_scale }, rest)
+                (
+                    Weights::Int8 {
+                        q: w,
+                        row_scale: F32s::new(scales),
+                        input_scale,
+                    },
+                    rest,
+                )
             }
         };
-        Some((Linear { rows, cols, index, weights, bias: F32s::new(bias) }, rest))
+        Some((
+            Linear {
+                rows,
+                cols,
+                index,
+                weights,
+                bias: F32s::new(bias),
+            },
+            rest,
+        ))
     }
 
     /// The weight storage.
@@ -112,10 +140,10 @@ impl<'a> Linear<'a> {
 
     /// `y[i] = W x[i] + b` for each of the `n = x.len() / cols` rows of `x`.
     ///
-    /// `y` must hold `n * rows` values and `q` (int8 only) `n * cols`; the caller (the
-    /// network, which sized the scratch from the config) guarantees both, and shorter
-    /// slices only shorten the batch.
-    pub fn forward(&self, x: &[f32], y: &mut [f32], q: &mut [i8]) {
+    /// `y` must hold `n * rows` values and `q` (int8 only) `n * cols` values and `n`
+    /// scales; the caller (the network, which sized the scratch from the config)
+    /// guarantees both, and shorter slices only shorten the batch.
+    pub fn forward(&self, x: &[f32], y: &mut [f32], q: &mut QuantBuf<'_>) {
         let (rows, cols) = (self.rows, self.cols);
         let n = (x.len() / cols).min(y.len() / rows);
         match self.weights {
@@ -123,19 +151,34 @@ impl<'a> Linear<'a> {
                 dot_f32(wr, xi, 4, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
             }),
             Weights::F16(w) => self.rows_by(w, 2 * cols, x, n, y, |wr, xi| {
-                dot_f32(wr, xi, 2, |b| f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32())
+                dot_f32(wr, xi, 2, |b| {
+                    f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32()
+                })
             }),
-            Weights::Int8 { q: wq, row_scale, input_scale } => {
-                let n = n.min(q.len() / cols);
-                let qx = &mut q[..n * cols];
-                quant::quantize_slice(&x[..n * cols], input_scale, qx);
-                let qx = &*qx;
+            Weights::Int8 {
+                q: wq,
+                row_scale,
+                input_scale,
+            } => {
+                let n = n.min(q.values.len() / cols).min(q.scales.len());
+                let (qx, scales) = (&mut q.values[..n * cols], &mut q.scales[..n]);
+                // The calibrated input scale, or each input row's own when it is 0.
+                let rows_in = x.chunks_exact(cols).zip(qx.chunks_exact_mut(cols));
+                for ((xr, qr), s) in rows_in.zip(scales.iter_mut()) {
+                    *s = if input_scale > 0.0 {
+                        input_scale
+                    } else {
+                        quant::scale_for(quant::max_abs(xr))
+                    };
+                    quant::quantize_slice(xr, *s, qr);
+                }
+                let (qx, scales) = (&*qx, &*scales);
                 for (r, wr) in wq.chunks_exact(cols).enumerate().take(rows) {
-                    let s = row_scale.get(r) * input_scale;
+                    let sr = row_scale.get(r);
                     let b = self.bias.get(r);
                     for i in 0..n {
                         let acc = dot_i8(wr, &qx[i * cols..(i + 1) * cols]);
-                        y[i * rows + r] = acc as f32 * s + b;
+                        y[i * rows + r] = acc as f32 * (sr * scales[i]) + b;
                     }
                 }
             }
@@ -181,14 +224,20 @@ fn dot_f32(w: &[u8], x: &[f32], width: usize, dec: impl Fn(&[u8]) -> f32) -> f32
     for (k, (wb, &xv)) in wt.chunks_exact(width).zip(xt).enumerate() {
         acc[k] += dec(wb) * xv;
     }
-    let a = [acc[0] + acc[4], acc[1] + acc[5], acc[2] + acc[6], acc[3] + acc[7]];
+    let a = [
+        acc[0] + acc[4],
+        acc[1] + acc[5],
+        acc[2] + acc[6],
+        acc[3] + acc[7],
+    ];
     (a[0] + a[2]) + (a[1] + a[3])
 }
 
-/// Exact i8 dot product in i32 (no overflow below 133 k inputs).
+/// Exact i8 dot product in i32 (no overflow below 133 k inputs); each product fits i16
+/// (|q| <= 127), which lets the compiler use 16-bit multiplies.
 #[inline(always)]
 fn dot_i8(w: &[u8], x: &[i8]) -> i32 {
-    w.iter().zip(x).map(|(&a, &b)| (a as i8 as i32) * (b as i32)).sum()
+    w.iter().zip(x).map(|(&a, &b)| (a as i8 as i16 * b as i16) as i32).sum()
 }
 
 #[cfg(test)]
@@ -210,7 +259,7 @@ mod tests {
         assert!(rest.is_empty());
         let x = [1.0, 1.0, 1.0, 2.0, 0.0, -2.0];
         let mut y = [0.0; 4];
-        lin.forward(&x, &mut y, &mut []);
+        lin.forward(&x, &mut y, &mut QuantBuf::default());
         assert_eq!(y, [6.5, -1.5, -3.5, -4.0]);
     }
 
@@ -229,7 +278,9 @@ mod tests {
         let mut buf = [0u8; 76];
         bytes_f32(&w, &mut buf);
         let x = [1.0f32; 19];
-        let d = dot_f32(&buf, &x, 4, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+        let d = dot_f32(&buf, &x, 4, |b| {
+            f32::from_le_bytes([b[0], b[1], b[2], b[3]])
+        });
         assert_eq!(d, 171.0);
     }
 }

@@ -299,14 +299,26 @@ impl ModelConfig {
 
     /// Widest vector the predictor sees.
     pub(crate) const fn predictor_max(&self) -> usize {
-        max(max(self.descriptor as usize, self.predictor_width as usize), HEAD_OUT)
+        max(
+            max(self.descriptor as usize, self.predictor_width as usize),
+            HEAD_OUT,
+        )
     }
 
     /// Bytes of int8 inputs the widest linear call sees (`batch x cols`).
     pub(crate) const fn quant_bytes(&self) -> usize {
         let (m, d) = (self.points as usize, self.channels as usize);
         let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
-        max(max(d * m, d * th), max(max(m * ch, AGG_BLOCK * d), self.predictor_max()))
+        max(
+            max(d * m, d * th),
+            max(max(m * ch, AGG_BLOCK * d), self.predictor_max()),
+        )
+    }
+
+    /// Most input rows one linear call sees: d (token mixing), M (channel mixing) or an
+    /// aggregation block.
+    pub(crate) const fn max_batch(&self) -> usize {
+        max(max(self.points as usize, self.channels as usize), AGG_BLOCK)
     }
 
     /// f32 entries of the forward pass's working memory (without sampling).
@@ -314,9 +326,14 @@ impl ModelConfig {
         let (m, d) = (self.points as usize, self.channels as usize);
         let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
         // Residual stream x and LayerNorm output a (M x d each); hidden activations or an
-        // aggregation block; the predictor's two vectors; int8 inputs, four to a slot.
+        // aggregation block; the predictor's two vectors; int8 input scales and inputs
+        // (four to a slot).
         let hidden = max(max(d * th, m * ch), AGG_BLOCK * self.descriptor as usize);
-        2 * m * d + hidden + 2 * self.predictor_max() + self.quant_bytes().div_ceil(4)
+        2 * m * d
+            + hidden
+            + 2 * self.predictor_max()
+            + self.max_batch()
+            + self.quant_bytes().div_ceil(4)
     }
 
     /// f32 entries of all working memory for a scan of `n_points` voxel points: the
@@ -357,7 +374,7 @@ mod tests {
         assert_eq!(c.param_count(), 1_204_554);
         assert_eq!(c.multiply_adds(), 9_964_544);
         assert_eq!(c.payload_len(Precision::Int8), 1_227_368);
-        assert_eq!(c.forward_scratch_len(), 27_648);
+        assert_eq!(c.forward_scratch_len(), 27_904);
         assert!(c.payload_len(Precision::Int8) < 1_500_000);
         // 8 k voxel points of input sampling scratch included, still under 512 KB.
         assert!(4 * c.scratch_len(8192) < 512 * 1024);

@@ -28,7 +28,12 @@ pub struct Quat {
 
 impl Quat {
     /// The identity rotation.
-    pub const IDENTITY: Quat = Quat { w: 1.0, x: 0.0, y: 0.0, z: 0.0 };
+    pub const IDENTITY: Quat = Quat {
+        w: 1.0,
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+    };
 
     /// A quaternion from its four components (not normalised).
     pub const fn new(w: f32, x: f32, y: f32, z: f32) -> Self {
@@ -87,9 +92,18 @@ impl Quat {
 
     /// Angle between two rotations in degrees: `2 acos |<q1, q2>|` on unit quaternions.
     /// Symmetric, zero for equal rotations and for `q` against `-q`.
+    ///
+    /// Computed as `2 atan2(|v|, |w|)` of the relative rotation `conj(q1) q2` (whose `w` is
+    /// `<q1, q2>`): the same angle, but without `acos`'s loss of precision near 1, so equal
+    /// rotations give 0 rather than f32's 0.04 degree floor.
     pub fn angle_deg(&self, other: &Quat) -> f32 {
-        let d = libm::fabsf(self.normalized().dot(&other.normalized())).min(1.0);
-        2.0 * libm::acosf(d).to_degrees()
+        let (a, b) = (self.normalized(), other.normalized());
+        let w = a.dot(&b);
+        let x = a.w * b.x - a.x * b.w - (a.y * b.z - a.z * b.y);
+        let y = a.w * b.y - a.y * b.w - (a.z * b.x - a.x * b.z);
+        let z = a.w * b.z - a.z * b.w - (a.x * b.y - a.y * b.x);
+        let v = libm::sqrtf(x * x + y * y + z * z);
+        2.0 * libm::atan2f(v, libm::fabsf(w)).to_degrees()
     }
 
     /// As an nalgebra unit quaternion.
@@ -136,23 +150,35 @@ pub struct Pose {
 
 impl Pose {
     /// The identity transform.
-    pub const IDENTITY: Pose = Pose { translation: [0.0; 3], rotation: Quat::IDENTITY };
+    pub const IDENTITY: Pose = Pose {
+        translation: [0.0; 3],
+        rotation: Quat::IDENTITY,
+    };
 
     /// A pose from a translation and a rotation.
     pub fn new(translation: [f32; 3], rotation: Quat) -> Self {
-        Pose { translation, rotation: rotation.normalized() }
+        Pose {
+            translation,
+            rotation: rotation.normalized(),
+        }
     }
 
     /// As an nalgebra isometry.
     pub fn to_isometry(&self) -> Isometry3<f32> {
         let t = self.translation;
-        Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), self.rotation.to_nalgebra())
+        Isometry3::from_parts(
+            Translation3::new(t[0], t[1], t[2]),
+            self.rotation.to_nalgebra(),
+        )
     }
 
     /// From an nalgebra isometry.
     pub fn from_isometry(iso: &Isometry3<f32>) -> Pose {
         let t = iso.translation.vector;
-        Pose { translation: [t.x, t.y, t.z], rotation: Quat::from_nalgebra(&iso.rotation) }
+        Pose {
+            translation: [t.x, t.y, t.z],
+            rotation: Quat::from_nalgebra(&iso.rotation),
+        }
     }
 
     /// `self * other`: apply `other` first, then `self`.

@@ -23,7 +23,11 @@ pub fn quantize(v: f32, inv_scale: f32) -> i8 {
 
 /// The scale that maps `max_abs` to 127; 0 when `max_abs` is 0 or not finite.
 pub fn scale_for(max_abs: f32) -> f32 {
-    if max_abs > 0.0 && max_abs.is_finite() { max_abs / QMAX } else { 0.0 }
+    if max_abs > 0.0 && max_abs.is_finite() {
+        max_abs / QMAX
+    } else {
+        0.0
+    }
 }
 
 /// `1 / scale`, or 0 for a zero scale (everything quantises to 0).

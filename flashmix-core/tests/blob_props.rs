@@ -1,0 +1,173 @@
+//! The model blob: round trips, and every kind of damage decodes to an error.
+
+use flashmix_core::blob::{self, BlobError, EncodeError, MAGIC, VERSION};
+use flashmix_core::model::{ModelConfig, Precision};
+use flashmix_core::{Blob, Regressor};
+use proptest::prelude::*;
+
+const TINY: ModelConfig = ModelConfig {
+    points: 6,
+    channels: 4,
+    mixer_layers: 1,
+    token_hidden: 5,
+    channel_hidden: 3,
+    descriptor: 8,
+    predictor_depth: 2,
+    predictor_width: 7,
+};
+
+fn params(cfg: &ModelConfig) -> Vec<f32> {
+    (0..cfg.param_count())
+        .map(|i| ((i * 7919 % 1000) as f32 / 500.0 - 1.0) * 0.3)
+        .collect()
+}
+
+fn blob_of(cfg: &ModelConfig, p: Precision) -> Vec<u8> {
+    let scales = vec![0.02; cfg.linear_count()];
+    let mut out = vec![0u8; blob::encoded_len(cfg, p).unwrap()];
+    blob::encode(cfg, p, &params(cfg), &scales, &mut out).unwrap();
+    out
+}
+
+#[test]
+fn round_trip_every_precision() {
+    for p in [Precision::F32, Precision::F16, Precision::Int8] {
+        let bytes = blob_of(&TINY, p);
+        let b = Blob::new_checked(&bytes).unwrap();
+        assert_eq!(b.config, TINY);
+        assert_eq!(b.precision, p);
+        assert_eq!(b.payload.len(), TINY.payload_len(p));
+        assert_eq!(b.checksum, blob::crc32(&bytes[..bytes.len() - 4]));
+        // The payload is borrowed in place, not copied.
+        let start = b.payload.as_ptr() as usize - bytes.as_ptr() as usize;
+        assert!(start < 32 && start + b.payload.len() == bytes.len() - 4);
+        Regressor::new(&b).unwrap();
+    }
+}
+
+#[test]
+fn f32_payload_holds_the_parameters_in_layout_order() {
+    let bytes = blob_of(&TINY, Precision::F32);
+    let b = Blob::new_checked(&bytes).unwrap();
+    let stored: Vec<f32> = b
+        .payload
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    assert_eq!(stored, params(&TINY));
+}
+
+#[test]
+fn known_header_bytes() {
+    let bytes = blob_of(&TINY, Precision::Int8);
+    assert_eq!(&bytes[..4], &MAGIC);
+    assert_eq!(bytes[4], VERSION as u8); // postcard varint of 1
+    // config as varints: 6, 4, 1, 5, 3, 8, 2, 7; precision Int8 = variant 2
+    assert_eq!(&bytes[5..14], &[6, 4, 1, 5, 3, 8, 2, 7, 2]);
+}
+
+#[test]
+fn wrong_magic_version_and_config_are_named() {
+    let mut bytes = blob_of(&TINY, Precision::F32);
+    bytes[0] = b'X';
+    assert_eq!(Blob::new_checked(&bytes).unwrap_err(), BlobError::BadMagic);
+
+    let mut bytes = blob_of(&TINY, Precision::F32);
+    bytes[4] = 2;
+    assert_eq!(
+        Blob::new_checked(&bytes).unwrap_err(),
+        BlobError::UnsupportedVersion {
+            found: 2,
+            supported: VERSION
+        }
+    );
+
+    // A config the core refuses, with a valid checksum.
+    let mut bytes = blob_of(&TINY, Precision::F32);
+    bytes[11] = 0; // predictor_depth = 0
+    let n = bytes.len();
+    let crc = blob::crc32(&bytes[..n - 4]);
+    bytes[n - 4..].copy_from_slice(&crc.to_le_bytes());
+    assert!(matches!(
+        Blob::new_checked(&bytes).unwrap_err(),
+        BlobError::InvalidConfig(_)
+    ));
+
+    // Dimensions that disagree with the payload, with a valid checksum.
+    let mut bytes = blob_of(&TINY, Precision::F32);
+    bytes[12] = 8; // predictor_width 7 -> 8
+    let crc = blob::crc32(&bytes[..n - 4]);
+    bytes[n - 4..].copy_from_slice(&crc.to_le_bytes());
+    assert!(matches!(
+        Blob::new_checked(&bytes).unwrap_err(),
+        BlobError::PayloadLength { .. }
+    ));
+}
+
+#[test]
+fn every_truncation_is_an_error() {
+    for p in [Precision::F32, Precision::Int8] {
+        let bytes = blob_of(&TINY, p);
+        for len in 0..bytes.len() {
+            assert!(
+                Blob::new_checked(&bytes[..len]).is_err(),
+                "length {len} decoded"
+            );
+        }
+    }
+}
+
+#[test]
+fn encode_rejects_bad_input() {
+    let cfg = TINY;
+    let mut out = vec![0u8; blob::encoded_len(&cfg, Precision::Int8).unwrap()];
+    let mut p = params(&cfg);
+    let scales = vec![0.02; cfg.linear_count()];
+    assert!(matches!(
+        blob::encode(&cfg, Precision::F32, &p[1..], &[], &mut out),
+        Err(EncodeError::ParamLength { .. })
+    ));
+    assert!(matches!(
+        blob::encode(&cfg, Precision::Int8, &p, &scales[1..], &mut out),
+        Err(EncodeError::ScaleCount { .. })
+    ));
+    assert!(matches!(
+        blob::encode(&cfg, Precision::Int8, &p, &scales, &mut out[1..]),
+        Err(EncodeError::OutputTooSmall { .. })
+    ));
+    p[3] = f32::NAN;
+    assert_eq!(
+        blob::encode(&cfg, Precision::F32, &p, &[], &mut out),
+        Err(EncodeError::NonFinite { index: 3 })
+    );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+
+    #[test]
+    fn byte_flips_never_panic(flips in prop::collection::vec((any::<usize>(), 1u8..=255), 1..4),
+                              int8 in any::<bool>()) {
+        let p = if int8 { Precision::Int8 } else { Precision::F32 };
+        let mut bytes = blob_of(&TINY, p);
+        let n = bytes.len();
+        for (pos, x) in flips {
+            bytes[pos % n] ^= x;
+        }
+        // Either an error, or (checksum collision) a model that still runs.
+        if let Ok(b) = Blob::new_checked(&bytes) {
+            let r = Regressor::new(&b).unwrap();
+            let mut scratch = vec![0.0; b.config.forward_scratch_len()];
+            let tokens = vec![0.5; b.config.m() * b.config.d()];
+            r.forward(&tokens, &mut scratch, &mut ()).unwrap();
+        }
+    }
+
+    #[test]
+    fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..200)) {
+        let _ = Blob::new_checked(&bytes);
+        let mut with_magic = MAGIC.to_vec();
+        with_magic.extend_from_slice(&bytes);
+        let _ = Blob::new_checked(&with_magic);
+    }
+}

@@ -1,0 +1,92 @@
+//! Farthest point sampling against its brute-force definition.
+
+use flashmix_core::fps::{Fixed3, SamplePoint, farthest_point_sample, quantize_points};
+use proptest::prelude::*;
+
+/// The definition, recomputed from scratch at every step: the unpicked point whose
+/// nearest picked point is farthest, lowest index on ties.
+fn brute_force<P: SamplePoint>(points: &[P], start: usize, m: usize) -> Vec<u32> {
+    let mut picked = vec![start];
+    while picked.len() < m.min(points.len()) {
+        let mut best: Option<(usize, P::Dist)> = None;
+        for (i, p) in points.iter().enumerate() {
+            if picked.contains(&i) {
+                continue;
+            }
+            let mut nearest = P::FAR;
+            for &j in &picked {
+                let d = p.dist2(&points[j]);
+                if d < nearest {
+                    nearest = d;
+                }
+            }
+            if best.is_none_or(|(_, bd)| nearest > bd) {
+                best = Some((i, nearest));
+            }
+        }
+        picked.push(best.unwrap().0);
+    }
+    let k = picked.len();
+    (0..m).map(|s| picked[s % k] as u32).collect()
+}
+
+fn cloud() -> impl Strategy<Value = Vec<[f32; 3]>> {
+    // Coarse coordinates make exact ties common, which is where orderings differ.
+    prop::collection::vec(
+        prop::array::uniform3((-20i32..20).prop_map(|v| v as f32 * 0.5)),
+        1..120,
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(200))]
+
+    #[test]
+    fn f32_equals_brute_force(pts in cloud(), m in 1usize..40, start_seed in any::<usize>()) {
+        let start = start_seed % pts.len();
+        let mut out = vec![0u32; m];
+        let mut md = vec![0f32; pts.len()];
+        let k = farthest_point_sample(&pts, start, &mut out, &mut md).unwrap();
+        prop_assert_eq!(k, m.min(pts.len()));
+        prop_assert_eq!(&out, &brute_force(&pts, start, m));
+        if pts.len() >= m {
+            let mut sorted = out.clone();
+            sorted.sort_unstable();
+            sorted.dedup();
+            prop_assert_eq!(sorted.len(), m, "indices must be distinct when N >= M");
+        } else {
+            for (s, &i) in out.iter().enumerate() {
+                prop_assert_eq!(i, out[s % pts.len()], "padding repeats the FPS order");
+            }
+        }
+    }
+
+    #[test]
+    fn fixed_point_equals_brute_force(pts in cloud(), m in 1usize..40, start_seed in any::<usize>()) {
+        let start = start_seed % pts.len();
+        let mut q = vec![Fixed3::default(); pts.len()];
+        quantize_points(&pts, 0.01, &mut q).unwrap();
+        let mut out = vec![0u32; m];
+        let mut md = vec![0i32; q.len()];
+        farthest_point_sample(&q, start, &mut out, &mut md).unwrap();
+        prop_assert_eq!(&out, &brute_force(&q, start, m));
+        // Half-metre grid points are exact in centimetres: same picks as f32.
+        let mut out_f = vec![0u32; m];
+        let mut md_f = vec![0f32; pts.len()];
+        farthest_point_sample(&pts, start, &mut out_f, &mut md_f).unwrap();
+        prop_assert_eq!(out, out_f);
+    }
+
+    #[test]
+    fn fixed_point_extremes_do_not_overflow(n in 2usize..50) {
+        // Opposite corners of the representable cube: the largest squared distance.
+        let pts: Vec<Fixed3> = (0..n)
+            .map(|i| if i % 2 == 0 { Fixed3([8191; 3]) } else { Fixed3([-8191; 3]) })
+            .collect();
+        let mut out = vec![0u32; 2];
+        let mut md = vec![0i32; n];
+        farthest_point_sample(&pts, 0, &mut out, &mut md).unwrap();
+        prop_assert_eq!(out, vec![0, 1]);
+        prop_assert_eq!(pts[0].dist2(&pts[1]), 3 * 16382 * 16382);
+    }
+}
