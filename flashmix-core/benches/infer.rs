@@ -12,10 +12,17 @@ use std::hint::black_box;
 fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("infer");
     g.sample_size(20);
-    for (name, cfg) in [("paper", ModelConfig::PAPER), ("compact", ModelConfig::COMPACT)] {
+    for (name, cfg) in [
+        ("paper", ModelConfig::PAPER),
+        ("compact", ModelConfig::COMPACT),
+    ] {
         let mut rng = StdRng::seed_from_u64(2);
-        let params: Vec<f32> = (0..cfg.param_count()).map(|_| rng.random_range(-0.05..0.05)).collect();
-        let tokens: Vec<f32> = (0..cfg.m() * cfg.d()).map(|_| rng.random_range(0.0..3.0)).collect();
+        let params: Vec<f32> = (0..cfg.param_count())
+            .map(|_| rng.random_range(-0.05..0.05))
+            .collect();
+        let tokens: Vec<f32> = (0..cfg.m() * cfg.d())
+            .map(|_| rng.random_range(0.0..3.0))
+            .collect();
         let scales = vec![0.0; cfg.linear_count()];
         let mut scratch = vec![0.0; cfg.forward_scratch_len()];
         for p in [Precision::F32, Precision::F16, Precision::Int8] {
@@ -24,7 +31,10 @@ fn bench(c: &mut Criterion) {
             let b = Blob::new_checked(&bytes).unwrap();
             let r = Regressor::new(&b).unwrap();
             g.bench_function(format!("{name}/{p:?}"), |bch| {
-                bch.iter(|| r.forward(black_box(&tokens), &mut scratch, &mut ()).unwrap())
+                bch.iter(|| {
+                    r.forward(black_box(&tokens), &mut scratch, &mut ())
+                        .unwrap()
+                })
             });
         }
     }

@@ -14,13 +14,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let bytes = std::fs::read(&args[1]).map_err(|e| format!("{}: {e}", args[1]))?;
     if bytes.len() % 12 != 0 {
-        return Err(format!("{}: {} bytes is not a whole number of xyz f32 triples", args[1], bytes.len()).into());
+        return Err(format!(
+            "{}: {} bytes is not a whole number of xyz f32 triples",
+            args[1],
+            bytes.len()
+        )
+        .into());
     }
     let pts: Vec<[f32; 3]> = bytes
         .chunks_exact(12)
-        .map(|c| core::array::from_fn(|k| f32::from_le_bytes(c[4 * k..4 * k + 4].try_into().unwrap())))
+        .map(|c| {
+            core::array::from_fn(|k| f32::from_le_bytes(c[4 * k..4 * k + 4].try_into().unwrap()))
+        })
         .collect();
-    let (m, start, reps): (usize, usize, usize) = (args[2].parse()?, args[3].parse()?, args[4].parse()?);
+    let (m, start, reps): (usize, usize, usize) =
+        (args[2].parse()?, args[3].parse()?, args[4].parse()?);
     let mut out = vec![0u32; m];
     let mut md = vec![0f32; pts.len()];
     let mut best = f64::INFINITY;

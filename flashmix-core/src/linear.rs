@@ -237,7 +237,10 @@ fn dot_f32(w: &[u8], x: &[f32], width: usize, dec: impl Fn(&[u8]) -> f32) -> f32
 /// (|q| <= 127), which lets the compiler use 16-bit multiplies.
 #[inline(always)]
 fn dot_i8(w: &[u8], x: &[i8]) -> i32 {
-    w.iter().zip(x).map(|(&a, &b)| (a as i8 as i16 * b as i16) as i32).sum()
+    w.iter()
+        .zip(x)
+        .map(|(&a, &b)| (a as i8 as i16 * b as i16) as i32)
+        .sum()
 }
 
 #[cfg(test)]

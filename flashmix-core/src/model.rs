@@ -25,8 +25,8 @@
 //!
 //! The parameter count is for inference, BatchNorm folded (the reference's 8.45 M counts
 //! BatchNorm's 12,288 separately). `COMPACT` fits a 2 MB-flash Cortex-M7 with room to spare
-//! (1.5 MB budget) and needs [`ModelConfig::scratch_len`] floats of RAM: 108 KB for the
-//! forward pass plus 4 bytes per input point and per sampled point (`PAPER`: 428 KB).
+//! (1.5 MB budget) and needs [`ModelConfig::scratch_len`] floats of RAM: 112 KB for the
+//! forward pass plus 4 bytes per input point and per sampled point (`PAPER`: 438 KB).
 
 use serde::{Deserialize, Serialize};
 
@@ -363,6 +363,7 @@ mod tests {
         assert_eq!(c.multiply_adds(), 109_058_048);
         assert_eq!(c.payload_len(Precision::Int8), 8_504_944);
         assert_eq!(ModelConfig::PAPER_INDOOR.multiply_adds(), 40_900_608);
+        assert_eq!(4 * c.forward_scratch_len(), 438_272);
         let indoor = ModelConfig::PAPER_INDOOR;
         assert_eq!(indoor.param_count() + 12_288 - 68, 6_877_446);
     }
@@ -374,7 +375,7 @@ mod tests {
         assert_eq!(c.param_count(), 1_204_554);
         assert_eq!(c.multiply_adds(), 9_964_544);
         assert_eq!(c.payload_len(Precision::Int8), 1_227_368);
-        assert_eq!(c.forward_scratch_len(), 27_904);
+        assert_eq!(4 * c.forward_scratch_len(), 111_616);
         assert!(c.payload_len(Precision::Int8) < 1_500_000);
         // 8 k voxel points of input sampling scratch included, still under 512 KB.
         assert!(4 * c.scratch_len(8192) < 512 * 1024);
