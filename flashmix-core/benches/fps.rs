@@ -13,7 +13,10 @@ fn cloud(n: usize) -> Vec<[f32; 3]> {
     let mut rng = StdRng::seed_from_u64(1);
     (0..n)
         .map(|_| {
-            let (r, a): (f32, f32) = (rng.random_range(1.0..60.0), rng.random_range(0.0..6.283));
+            let (r, a): (f32, f32) = (
+                rng.random_range(1.0..60.0),
+                rng.random_range(0.0..std::f32::consts::TAU),
+            );
             [r * a.cos(), r * a.sin(), rng.random_range(-3.0..3.0)]
         })
         .collect()
