@@ -1,6 +1,23 @@
 //! # flashmix-host
 //!
-//! Will hold the scan readers (KITTI, PCD, PLY, MCAP, public benchmark layouts), the
-//! preprocessing, the frozen backbone, the descriptor buffer and the `flashmix` command.
+//! The host side of FlashMix: reading the scans robots record, cleaning them the way the
+//! reference does, and (to come) the frozen backbone, the descriptor buffer and the
+//! `flashmix` command.
 //!
-//! Not implemented yet: this crate currently exports nothing.
+//! - [`scan`]: a scan, its pose, and the drops a reader reports;
+//! - [`poses`]: pose files (KITTI 3x4 lines, 4x4 matrices, TUM lines);
+//! - [`read`]: dataset readers, lazy iterators of posed scans (KITTI odometry folders,
+//!   folders of PCD files with pose files);
+//! - [`preprocess`]: range filter, ground cut, 0.5 m voxel grid.
+//!
+//! Every reader error is a [`ReadError`] that names the file and the problem; nothing
+//! panics on input.
+
+pub mod error;
+pub mod poses;
+pub mod preprocess;
+pub mod read;
+pub mod scan;
+
+pub use error::ReadError;
+pub use scan::{PosedScan, Scan};

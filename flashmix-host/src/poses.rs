@@ -1,0 +1,260 @@
+//! Pose files: KITTI 3x4 lines, 4x4 matrices (one per line or over four lines) and TUM
+//! lines (`t x y z qx qy qz qw`), one file per scan or one per sequence.
+//!
+//! Every pose is checked to be a rigid transform (orthonormal rotation with determinant
+//! +1, bottom row `0 0 0 1`); a bad one is a [`ReadError::Pose`] naming the line.
+
+use crate::error::ReadError;
+use nalgebra::{Isometry3, Matrix3, Quaternion, Translation3, UnitQuaternion};
+use std::path::Path;
+
+/// Tolerance on `RᵀR = I` and `det R = 1`.
+const ORTHO_TOL: f64 = 1e-3;
+
+/// A pose as read, with the timestamp where the format carries one.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StampedPose {
+    /// Seconds, for TUM lines.
+    pub timestamp: Option<f64>,
+    /// Sensor-to-world.
+    pub pose: Isometry3<f64>,
+}
+
+/// A rigid transform from 12 (3x4) or 16 (4x4) row-major numbers.
+pub fn from_matrix_numbers(v: &[f64]) -> Result<Isometry3<f64>, String> {
+    if v.len() != 12 && v.len() != 16 {
+        return Err(format!("expected 12 or 16 numbers, found {}", v.len()));
+    }
+    if v.len() == 16 {
+        let bottom = [v[12], v[13], v[14], v[15]];
+        if (bottom[0].abs() + bottom[1].abs() + bottom[2].abs()) > 1e-9
+            || (bottom[3] - 1.0).abs() > 1e-9
+        {
+            return Err(format!("bottom row {bottom:?} is not 0 0 0 1"));
+        }
+    }
+    let r = Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]);
+    let err = (r.transpose() * r - Matrix3::identity()).abs().max();
+    if !err.is_finite() || err > ORTHO_TOL {
+        return Err(format!(
+            "rotation is not orthonormal (|RᵀR - I| = {err:.2e})"
+        ));
+    }
+    let det = r.determinant();
+    if (det - 1.0).abs() > ORTHO_TOL {
+        return Err(format!("rotation has determinant {det:.4}, not +1"));
+    }
+    let t = Translation3::new(v[3], v[7], v[11]);
+    if !(t.x.is_finite() && t.y.is_finite() && t.z.is_finite()) {
+        return Err("translation is not finite".into());
+    }
+    Ok(Isometry3::from_parts(t, UnitQuaternion::from_matrix(&r)))
+}
+
+/// A rigid transform from `x y z qx qy qz qw` (TUM order, quaternion normalised).
+pub fn from_tum(v: &[f64]) -> Result<Isometry3<f64>, String> {
+    if v.len() != 7 {
+        return Err(format!(
+            "expected x y z qx qy qz qw, found {} numbers",
+            v.len()
+        ));
+    }
+    let q = Quaternion::new(v[6], v[3], v[4], v[5]);
+    let n = q.norm();
+    if !n.is_finite() || (n - 1.0).abs() > 0.01 {
+        return Err(format!("quaternion norm {n:.4} is not 1"));
+    }
+    Ok(Isometry3::from_parts(
+        Translation3::new(v[0], v[1], v[2]),
+        UnitQuaternion::from_quaternion(q),
+    ))
+}
+
+fn numbers(line: &str) -> Result<Vec<f64>, String> {
+    line.split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<f64>()
+                .map_err(|_| format!("'{s}' is not a number"))
+        })
+        .collect()
+}
+
+fn read_text(path: &Path) -> Result<String, ReadError> {
+    std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))
+}
+
+/// Content lines with their 1-based numbers (blank lines and `#` comments skipped).
+fn lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+    text.lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
+}
+
+/// One pose from a file holding a single pose: 12 or 16 numbers (over any number of
+/// lines), or one TUM line (with or without its timestamp).
+pub fn read_single(path: &Path) -> Result<StampedPose, ReadError> {
+    let text = read_text(path)?;
+    let mut all = Vec::new();
+    for (line, l) in lines(&text) {
+        all.extend(numbers(l).map_err(|reason| ReadError::Pose {
+            path: path.into(),
+            line,
+            reason,
+        })?);
+    }
+    let bad = |reason| ReadError::Pose {
+        path: path.into(),
+        line: 1,
+        reason,
+    };
+    match all.len() {
+        12 | 16 => Ok(StampedPose {
+            timestamp: None,
+            pose: from_matrix_numbers(&all).map_err(bad)?,
+        }),
+        8 => Ok(StampedPose {
+            timestamp: Some(all[0]),
+            pose: from_tum(&all[1..]).map_err(bad)?,
+        }),
+        7 => Ok(StampedPose {
+            timestamp: None,
+            pose: from_tum(&all).map_err(bad)?,
+        }),
+        n => Err(bad(format!("{n} numbers: not a 3x4, 4x4 or TUM pose"))),
+    }
+}
+
+/// All poses of a sequence file: one KITTI 3x4 line (12 numbers), one 4x4 line (16) or
+/// one TUM line (8) per pose, or 4x4 matrices over four lines of 4. The format is taken
+/// from the first line and must hold for every line.
+pub fn read_sequence(path: &Path) -> Result<Vec<StampedPose>, ReadError> {
+    let text = read_text(path)?;
+    let mut rows: Vec<(usize, Vec<f64>)> = Vec::new();
+    for (line, l) in lines(&text) {
+        let v = numbers(l).map_err(|reason| ReadError::Pose {
+            path: path.into(),
+            line,
+            reason,
+        })?;
+        rows.push((line, v));
+    }
+    let width = rows.first().map_or(0, |r| r.1.len());
+    let mut out = Vec::with_capacity(rows.len());
+    let bad = |line, reason| ReadError::Pose {
+        path: path.into(),
+        line,
+        reason,
+    };
+    if width == 4 {
+        if rows.len() % 4 != 0 {
+            return Err(bad(
+                rows.last().map_or(1, |r| r.0),
+                "4x4 matrices need a multiple of four lines".into(),
+            ));
+        }
+        for chunk in rows.chunks(4) {
+            let line = chunk[0].0;
+            let mut v = Vec::with_capacity(16);
+            for (l, r) in chunk {
+                if r.len() != 4 {
+                    return Err(bad(*l, format!("expected 4 numbers, found {}", r.len())));
+                }
+                v.extend_from_slice(r);
+            }
+            out.push(StampedPose {
+                timestamp: None,
+                pose: from_matrix_numbers(&v).map_err(|e| bad(line, e))?,
+            });
+        }
+        return Ok(out);
+    }
+    for (line, v) in rows {
+        if v.len() != width {
+            return Err(bad(
+                line,
+                format!(
+                    "expected {width} numbers like the first line, found {}",
+                    v.len()
+                ),
+            ));
+        }
+        let p = match width {
+            12 | 16 => StampedPose {
+                timestamp: None,
+                pose: from_matrix_numbers(&v).map_err(|e| bad(line, e))?,
+            },
+            8 => StampedPose {
+                timestamp: Some(v[0]),
+                pose: from_tum(&v[1..]).map_err(|e| bad(line, e))?,
+            },
+            n => {
+                return Err(bad(
+                    line,
+                    format!("{n} numbers: not a KITTI (12), 4x4 (16) or TUM (8) line"),
+                ));
+            }
+        };
+        out.push(p);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    fn file(text: &str) -> tempfile::NamedTempFile {
+        let mut f = tempfile::NamedTempFile::new().unwrap();
+        f.write_all(text.as_bytes()).unwrap();
+        f
+    }
+
+    #[test]
+    fn kitti_tum_and_4x4_agree() {
+        // 90 degrees about z, at (1, 2, 3).
+        let kitti = file("0 -1 0 1 1 0 0 2 0 0 1 3\n");
+        let m4 = file("0 -1 0 1\n1 0 0 2\n0 0 1 3\n0 0 0 1\n");
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let tum = file(&format!("# t x y z qx qy qz qw\n12.5 1 2 3 0 0 {h} {h}\n"));
+        let a = read_sequence(kitti.path()).unwrap();
+        let b = read_sequence(m4.path()).unwrap();
+        let c = read_sequence(tum.path()).unwrap();
+        assert_eq!(c[0].timestamp, Some(12.5));
+        for p in [&b[0], &c[0]] {
+            assert!((p.pose.translation.vector - a[0].pose.translation.vector).norm() < 1e-12);
+            assert!(p.pose.rotation.angle_to(&a[0].pose.rotation) < 1e-9);
+        }
+        assert!(read_single(m4.path()).is_ok() && read_single(kitti.path()).is_ok());
+    }
+
+    #[test]
+    fn bad_poses_name_the_line() {
+        let f = file("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 2 0 0 0 0 1 0\n");
+        let e = read_sequence(f.path()).unwrap_err().to_string();
+        assert!(e.contains(":2:") && e.contains("orthonormal"), "{e}");
+        let f = file("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1\n");
+        assert!(
+            read_sequence(f.path())
+                .unwrap_err()
+                .to_string()
+                .contains(":2:")
+        );
+        let f = file("1 0 0 0 0 1 0 0 0 0 1 x\n");
+        assert!(
+            read_sequence(f.path())
+                .unwrap_err()
+                .to_string()
+                .contains("'x' is not a number")
+        );
+        let f = file("-1 0 0 0 0 1 0 0 0 0 1 0\n");
+        assert!(
+            read_sequence(f.path())
+                .unwrap_err()
+                .to_string()
+                .contains("determinant")
+        );
+    }
+}

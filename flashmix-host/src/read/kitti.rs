@@ -1,0 +1,170 @@
+//! KITTI odometry layout: `velodyne/NNNNNN.bin` (float32 x, y, z, intensity per point),
+//! `poses.txt` (one 3x4 camera pose per scan), `calib.txt` (`Tr:` the velodyne-to-camera
+//! transform) and optionally `times.txt` (seconds per scan).
+//!
+//! LiDAR poses are `Tr⁻¹ · P · Tr`: the camera poses expressed for the LiDAR, in the
+//! frame of the first scan's LiDAR. Without `calib.txt`, `Tr` is the identity (poses
+//! already belong to the LiDAR, as `flashmix simulate` writes them).
+
+use super::{ScanIter, list_files};
+use crate::error::ReadError;
+use crate::poses::{self, from_matrix_numbers};
+use crate::scan::{PosedScan, Scan};
+use nalgebra::Isometry3;
+use std::path::{Path, PathBuf};
+
+/// Bytes per point of a KITTI `.bin`.
+pub const POINT_BYTES: usize = 16;
+
+/// Reads one KITTI `.bin` scan; a length that is not a multiple of 16 bytes is
+/// [`ReadError::Truncated`]. Non-finite points are dropped and counted.
+pub fn read_bin(path: &Path) -> Result<Scan, ReadError> {
+    let bytes = std::fs::read(path).map_err(|e| ReadError::io(path, e))?;
+    if bytes.len() % POINT_BYTES != 0 {
+        return Err(ReadError::Truncated {
+            path: path.into(),
+            len: bytes.len() as u64,
+            point_bytes: POINT_BYTES,
+        });
+    }
+    let f = |c: &[u8], k: usize| {
+        f32::from_le_bytes([c[4 * k], c[4 * k + 1], c[4 * k + 2], c[4 * k + 3]])
+    };
+    let n = bytes.len() / POINT_BYTES;
+    let mut points = Vec::with_capacity(n);
+    let mut intensity = Vec::with_capacity(n);
+    for c in bytes.chunks_exact(POINT_BYTES) {
+        points.push([f(c, 0), f(c, 1), f(c, 2)]);
+        intensity.push(f(c, 3));
+    }
+    let mut scan = Scan {
+        points,
+        intensity: Some(intensity),
+        ..Default::default()
+    };
+    scan.drop_non_finite();
+    Ok(scan)
+}
+
+/// Writes a KITTI `.bin` (x, y, z, intensity; intensity 0 where absent).
+pub fn write_bin(path: &Path, scan: &Scan) -> Result<(), ReadError> {
+    let mut bytes = Vec::with_capacity(scan.points.len() * POINT_BYTES);
+    for (i, p) in scan.points.iter().enumerate() {
+        let it = scan
+            .intensity
+            .as_ref()
+            .and_then(|v| v.get(i))
+            .copied()
+            .unwrap_or(0.0);
+        for v in [p[0], p[1], p[2], it] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    std::fs::write(path, bytes).map_err(|e| ReadError::io(path, e))
+}
+
+/// The `Tr` of a KITTI `calib.txt`.
+pub fn read_calib(path: &Path) -> Result<Isometry3<f64>, ReadError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))?;
+    for (i, line) in text.lines().enumerate() {
+        if let Some(rest) = line.trim().strip_prefix("Tr:") {
+            let nums: Result<Vec<f64>, _> = rest.split_whitespace().map(str::parse).collect();
+            let bad = |reason: String| ReadError::Pose {
+                path: path.into(),
+                line: i + 1,
+                reason,
+            };
+            let nums = nums.map_err(|_| bad("Tr: has a value that is not a number".into()))?;
+            return from_matrix_numbers(&nums).map_err(bad);
+        }
+    }
+    Err(ReadError::Format {
+        path: path.into(),
+        reason: "no 'Tr:' line".into(),
+    })
+}
+
+/// Opens a KITTI sequence folder.
+pub fn open(dir: &Path) -> Result<ScanIter, ReadError> {
+    let scans = list_files(&dir.join("velodyne"), "bin")?;
+    let pose_path = dir.join("poses.txt");
+    if !pose_path.exists() {
+        return Err(ReadError::Pairing {
+            path: pose_path,
+            reason: "no poses.txt: every scan needs a pose".into(),
+        });
+    }
+    let cam = poses::read_sequence(&pose_path)?;
+    if cam.len() != scans.len() {
+        return Err(ReadError::Pairing {
+            path: pose_path,
+            reason: format!("{} poses for {} scans in velodyne/", cam.len(), scans.len()),
+        });
+    }
+    let calib = dir.join("calib.txt");
+    let tr = if calib.exists() {
+        read_calib(&calib)?
+    } else {
+        Isometry3::identity()
+    };
+    let times = read_times(&dir.join("times.txt"), scans.len())?;
+    let tr_inv = tr.inverse();
+    let items: Vec<(PathBuf, Isometry3<f64>, f64)> = scans
+        .into_iter()
+        .zip(cam)
+        .enumerate()
+        .map(|(i, (p, c))| {
+            (
+                p,
+                tr_inv * c.pose * tr,
+                times.as_ref().map_or(i as f64, |t| t[i]),
+            )
+        })
+        .collect();
+    Ok(Box::new(items.into_iter().map(|(path, pose, t)| {
+        let mut scan = read_bin(&path)?;
+        scan.timestamp = t;
+        Ok(PosedScan {
+            scan,
+            pose,
+            source: path.display().to_string(),
+        })
+    })))
+}
+
+/// `times.txt`, if present: one time per scan, increasing.
+fn read_times(path: &Path, n: usize) -> Result<Option<Vec<f64>>, ReadError> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))?;
+    let mut out = Vec::with_capacity(n);
+    for (i, l) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let bad = |reason: String| ReadError::Pose {
+            path: path.into(),
+            line: i + 1,
+            reason,
+        };
+        let t: f64 = l
+            .trim()
+            .parse()
+            .map_err(|_| bad(format!("'{}' is not a time", l.trim())))?;
+        if out.last().is_some_and(|&p| t < p) {
+            return Err(bad(format!(
+                "time {t} is before the previous one: timestamps must not decrease"
+            )));
+        }
+        out.push(t);
+    }
+    if out.len() != n {
+        return Err(ReadError::Pairing {
+            path: path.into(),
+            reason: format!("{} times for {n} scans", out.len()),
+        });
+    }
+    Ok(Some(out))
+}

@@ -1,0 +1,179 @@
+//! Readers on damaged and inconsistent input: typed errors naming the file, or counted
+//! drops; never a panic, never a wrong pairing.
+
+use flashmix_host::ReadError;
+use flashmix_host::read::{kitti, pcd};
+use flashmix_host::scan::Scan;
+use std::fs;
+use std::path::Path;
+
+fn kitti_dir(n: usize) -> tempfile::TempDir {
+    let d = tempfile::tempdir().unwrap();
+    fs::create_dir(d.path().join("velodyne")).unwrap();
+    let mut poses = String::new();
+    for i in 0..n {
+        let scan = Scan {
+            points: vec![[i as f32, 1.0, 2.0], [3.0, 4.0, 5.0]],
+            intensity: Some(vec![0.5, 0.25]),
+            ..Default::default()
+        };
+        kitti::write_bin(&d.path().join(format!("velodyne/{i:06}.bin")), &scan).unwrap();
+        poses.push_str(&format!("1 0 0 {i} 0 1 0 0 0 0 1 0\n"));
+    }
+    fs::write(d.path().join("poses.txt"), poses).unwrap();
+    d
+}
+
+fn err_of(r: Result<flashmix_host::read::ScanIter, ReadError>) -> String {
+    match r {
+        Ok(it) => it
+            .filter_map(Result::err)
+            .map(|e| e.to_string())
+            .next()
+            .expect("an error"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn kitti_round_trip_with_calibration() {
+    let d = kitti_dir(3);
+    // Tr: a 90 degree yaw and an offset; LiDAR poses are Tr^-1 P Tr.
+    fs::write(
+        d.path().join("calib.txt"),
+        "P0: 1 0 0 0 0 1 0 0 0 0 1 0\nTr: 0 -1 0 0.5 1 0 0 0 0 0 1 0\n",
+    )
+    .unwrap();
+    let scans: Vec<_> = kitti::open(d.path())
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(scans.len(), 3);
+    assert_eq!(scans[2].scan.points[0], [2.0, 1.0, 2.0]);
+    assert_eq!(scans[2].scan.intensity.as_deref(), Some(&[0.5, 0.25][..]));
+    // Camera moved +2 in x; in the LiDAR frame (x_cam = -y_lidar... ) that is -2 in y.
+    let t = scans[2].pose.translation.vector;
+    assert!(
+        (t - nalgebra::Vector3::new(0.0, -2.0, 0.0)).norm() < 1e-9,
+        "{t:?}"
+    );
+}
+
+#[test]
+fn kitti_truncated_scan_names_the_file() {
+    let d = kitti_dir(3);
+    let f = d.path().join("velodyne/000001.bin");
+    let bytes = fs::read(&f).unwrap();
+    fs::write(&f, &bytes[..bytes.len() - 3]).unwrap();
+    let e = err_of(kitti::open(d.path()));
+    assert!(
+        e.contains("000001.bin") && e.contains("not a whole number"),
+        "{e}"
+    );
+}
+
+#[test]
+fn kitti_nan_points_are_dropped_and_counted() {
+    let d = kitti_dir(1);
+    let scan = Scan {
+        points: vec![
+            [f32::NAN, 0.0, 0.0],
+            [1.0, 2.0, 3.0],
+            [0.0, f32::INFINITY, 0.0],
+        ],
+        intensity: Some(vec![1.0, 2.0, 3.0]),
+        ..Default::default()
+    };
+    kitti::write_bin(&d.path().join("velodyne/000000.bin"), &scan).unwrap();
+    let s = kitti::open(d.path()).unwrap().next().unwrap().unwrap();
+    assert_eq!(s.scan.points, vec![[1.0, 2.0, 3.0]]);
+    assert_eq!(s.scan.intensity, Some(vec![2.0]));
+    assert_eq!(s.scan.dropped_non_finite, 2);
+}
+
+#[test]
+fn kitti_missing_and_extra_poses() {
+    let d = kitti_dir(3);
+    fs::write(d.path().join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+    let e = err_of(kitti::open(d.path()));
+    assert!(
+        e.contains("poses.txt") && e.contains("1 poses for 3 scans"),
+        "{e}"
+    );
+    fs::remove_file(d.path().join("poses.txt")).unwrap();
+    assert!(err_of(kitti::open(d.path())).contains("every scan needs a pose"));
+}
+
+#[test]
+fn kitti_unsorted_timestamps() {
+    let d = kitti_dir(3);
+    fs::write(d.path().join("times.txt"), "0.0\n0.2\n0.1\n").unwrap();
+    let e = err_of(kitti::open(d.path()));
+    assert!(
+        e.contains("times.txt:3") && e.contains("must not decrease"),
+        "{e}"
+    );
+}
+
+fn pcd_ascii(path: &Path, header_points: usize, rows: &[&str]) {
+    let text = format!(
+        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n\
+         WIDTH {header_points}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {header_points}\nDATA ascii\n{}\n",
+        rows.join("\n")
+    );
+    fs::write(path, text).unwrap();
+}
+
+#[test]
+fn pcd_ascii_with_per_scan_and_sequence_poses() {
+    let d = tempfile::tempdir().unwrap();
+    pcd_ascii(&d.path().join("0.pcd"), 2, &["1 2 3 0.5", "4 5 6 0.25"]);
+    pcd_ascii(&d.path().join("1.pcd"), 1, &["7 8 9 1"]);
+    fs::write(
+        d.path().join("poses.txt"),
+        "0 1 2 3 0 0 0 1\n1 1 2 3 0 0 0 1\n",
+    )
+    .unwrap();
+    let scans: Vec<_> = pcd::open(d.path())
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(scans[0].scan.points, vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+    assert_eq!(scans[0].scan.intensity, Some(vec![0.5, 0.25]));
+    assert_eq!(scans[1].pose.translation.vector.x, 1.0);
+
+    // Per-scan pose files instead; one missing is named.
+    fs::remove_file(d.path().join("poses.txt")).unwrap();
+    fs::create_dir(d.path().join("poses")).unwrap();
+    fs::write(
+        d.path().join("poses/0.txt"),
+        "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n",
+    )
+    .unwrap();
+    let e = err_of(pcd::open(d.path()));
+    assert!(e.contains("1.pcd") && e.contains("no pose"), "{e}");
+}
+
+#[test]
+fn pcd_header_that_lies_about_its_size() {
+    let d = tempfile::tempdir().unwrap();
+    pcd_ascii(&d.path().join("0.pcd"), 5, &["1 2 3 0.5", "4 5 6 0.25"]);
+    fs::write(d.path().join("poses.txt"), "0 0 0 0 0 0 0 1\n").unwrap();
+    let e = err_of(pcd::open(d.path()));
+    assert!(e.contains("0.pcd"), "{e}");
+}
+
+#[test]
+fn pcd_garbage_and_missing_fields() {
+    let d = tempfile::tempdir().unwrap();
+    fs::write(d.path().join("0.pcd"), b"\x00\x01 not a pcd").unwrap();
+    fs::write(d.path().join("poses.txt"), "0 0 0 0 0 0 0 1\n").unwrap();
+    let e = err_of(pcd::open(d.path()));
+    assert!(
+        e.contains("0.pcd") && e.contains("not a readable PCD"),
+        "{e}"
+    );
+    let text = "VERSION 0.7\nFIELDS a b\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 1\nDATA ascii\n1 2\n";
+    fs::write(d.path().join("0.pcd"), text).unwrap();
+    assert!(err_of(pcd::open(d.path())).contains("lack x, y or z"));
+}
