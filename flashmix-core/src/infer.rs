@@ -184,7 +184,7 @@ impl<'a> Regressor<'a> {
         let mut width = l;
         for _ in 0..cfg.predictor_depth {
             let lin = c.linear(cfg.predictor_width as usize, width)?;
-            width = lin.rows;
+            width = lin.rows();
             predictor.push(lin).map_err(|_| BlobError::Config)?;
         }
         let head = c.linear(HEAD_OUT, width)?;
@@ -329,7 +329,7 @@ impl<'a> Regressor<'a> {
         for (k, layer) in self.mixers.iter().enumerate() {
             // Token mixing on the transposed LayerNorm output: d rows of M values.
             layer_norm(x, d, layer.token_norm, a, true);
-            let th = layer.token_in.rows;
+            let th = layer.token_in.rows();
             apply(&layer.token_in, &a[..d * m], &mut h[..d * th], q, obs);
             gelu(&mut h[..d * th]);
             apply(&layer.token_out, &h[..d * th], &mut a[..d * m], q, obs);
@@ -341,7 +341,7 @@ impl<'a> Regressor<'a> {
             obs.stage(Stage::TokenMixed(k as u8), x);
             // Channel mixing: M rows of d values.
             layer_norm(x, d, layer.channel_norm, a, false);
-            let ch = layer.channel_in.rows;
+            let ch = layer.channel_in.rows();
             apply(&layer.channel_in, a, &mut h[..m * ch], q, obs);
             gelu(&mut h[..m * ch]);
             apply(&layer.channel_out, &h[..m * ch], a, q, obs);
@@ -373,10 +373,10 @@ impl<'a> Regressor<'a> {
         let (mut cur, mut next) = (v0, v1);
         let mut width = l;
         for (k, lin) in self.predictor.iter().enumerate() {
-            apply(lin, &cur[..width], &mut next[..lin.rows], q, obs);
-            next[..lin.rows].iter_mut().for_each(|v| *v = v.max(0.0));
-            obs.stage(Stage::Predictor(k as u8), &next[..lin.rows]);
-            width = lin.rows;
+            apply(lin, &cur[..width], &mut next[..lin.rows()], q, obs);
+            next[..lin.rows()].iter_mut().for_each(|v| *v = v.max(0.0));
+            obs.stage(Stage::Predictor(k as u8), &next[..lin.rows()]);
+            width = lin.rows();
             core::mem::swap(&mut cur, &mut next);
         }
         let mut out = [0.0f32; HEAD_OUT];
@@ -404,7 +404,7 @@ fn apply(
     q: &mut QuantBuf<'_>,
     obs: &mut impl Observer,
 ) {
-    obs.linear_input(lin.index, x);
+    obs.linear_input(lin.index(), x);
     lin.forward(x, y, q);
 }
 

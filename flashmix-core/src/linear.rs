@@ -77,19 +77,17 @@ pub struct QuantBuf<'s> {
 /// A linear layer view.
 #[derive(Clone, Copy, Debug)]
 pub struct Linear<'a> {
-    /// Output width.
-    pub rows: usize,
-    /// Input width.
-    pub cols: usize,
-    /// Ordinal of this layer among the model's linears (calibration and tracing).
-    pub index: usize,
+    rows: usize,
+    cols: usize,
+    index: usize,
     weights: Weights<'a>,
     bias: F32s<'a>,
 }
 
 impl<'a> Linear<'a> {
     /// Splits a `rows x cols` layer of precision `p` off the front of `bytes`, in the
-    /// layout of [`crate::model::TensorSpec::stored_len`]. `None` if `bytes` is short.
+    /// layout of [`crate::model::TensorSpec::stored_len`]. `None` if `bytes` is short or
+    /// a dimension is zero.
     pub fn parse(
         bytes: &'a [u8],
         rows: usize,
@@ -97,6 +95,9 @@ impl<'a> Linear<'a> {
         p: Precision,
         index: usize,
     ) -> Option<(Self, &'a [u8])> {
+        if rows == 0 || cols == 0 {
+            return None;
+        }
         let (w, rest) = bytes.split_at_checked(rows * cols * p.weight_bytes())?;
         let (bias, rest) = rest.split_at_checked(4 * rows)?;
         let (weights, rest) = match p {
@@ -126,6 +127,21 @@ impl<'a> Linear<'a> {
             },
             rest,
         ))
+    }
+
+    /// Output width.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Input width.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// Ordinal of this layer among the model's linears (calibration and tracing).
+    pub fn index(&self) -> usize {
+        self.index
     }
 
     /// The weight storage.
@@ -273,6 +289,8 @@ mod tests {
         assert!(Linear::parse(&[0u8; 32], 2, 3, Precision::F32, 0).is_some());
         assert!(Linear::parse(&[0u8; 25], 2, 3, Precision::Int8, 0).is_none());
         assert!(Linear::parse(&[0u8; 26], 2, 3, Precision::Int8, 0).is_some());
+        assert!(Linear::parse(&[0u8; 26], 0, 3, Precision::Int8, 0).is_none());
+        assert!(Linear::parse(&[0u8; 26], 2, 0, Precision::F32, 0).is_none());
     }
 
     #[test]
