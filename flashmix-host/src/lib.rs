@@ -18,6 +18,7 @@ pub mod poses;
 pub mod preprocess;
 pub mod read;
 pub mod scan;
+pub mod sim;
 
 pub use error::ReadError;
 pub use scan::{PosedScan, Scan};

@@ -201,6 +201,28 @@ pub fn read_sequence(path: &Path) -> Result<Vec<StampedPose>, ReadError> {
     Ok(out)
 }
 
+/// A pose as a KITTI line: the top 3x4 of the matrix, row-major, full precision.
+pub fn write_kitti_line(pose: &Isometry3<f64>) -> String {
+    let m = pose.to_homogeneous();
+    let mut v = Vec::with_capacity(12);
+    for r in 0..3 {
+        for c in 0..4 {
+            v.push(format!("{:e}", m[(r, c)]));
+        }
+    }
+    v.join(" ")
+}
+
+/// A pose as a TUM line: `t x y z qx qy qz qw`.
+pub fn write_tum_line(t: f64, pose: &Isometry3<f64>) -> String {
+    let p = pose.translation.vector;
+    let q = pose.rotation;
+    format!(
+        "{t:.6} {} {} {} {} {} {} {}",
+        p.x, p.y, p.z, q.i, q.j, q.k, q.w
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
