@@ -201,6 +201,103 @@ pub fn read_sequence(path: &Path) -> Result<Vec<StampedPose>, ReadError> {
     Ok(out)
 }
 
+/// Timestamped poses (strictly increasing times), interpolated to scan times: linear in
+/// translation, spherical in rotation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    times: Vec<f64>,
+    poses: Vec<Isometry3<f64>>,
+}
+
+/// Why a trajectory cannot be built or queried.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TrajectoryError {
+    /// Entry `index` is not later than the one before it.
+    Unsorted {
+        /// Index of the offending entry.
+        index: usize,
+    },
+    /// The time lies outside the trajectory (no pose can be interpolated).
+    OutOfRange {
+        /// The time asked for.
+        t: f64,
+        /// First and last times of the trajectory.
+        span: (f64, f64),
+    },
+    /// The gap around the time is longer than the allowed maximum.
+    Gap {
+        /// The time asked for.
+        t: f64,
+        /// The gap in seconds.
+        gap: f64,
+    },
+}
+
+impl std::fmt::Display for TrajectoryError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TrajectoryError::Unsorted { index } => write!(
+                f,
+                "pose {index} is not later than the one before: timestamps must increase"
+            ),
+            TrajectoryError::OutOfRange { t, span } => write!(
+                f,
+                "no pose at time {t}: poses cover {} to {}",
+                span.0, span.1
+            ),
+            TrajectoryError::Gap { t, gap } => write!(
+                f,
+                "no pose near time {t}: the poses around it are {gap:.3} s apart"
+            ),
+        }
+    }
+}
+
+impl Trajectory {
+    /// A trajectory from `(time, pose)` pairs in increasing time order.
+    pub fn new(entries: Vec<(f64, Isometry3<f64>)>) -> Result<Self, TrajectoryError> {
+        if let Some(index) = entries
+            .windows(2)
+            .position(|w| w[1].0.partial_cmp(&w[0].0) != Some(std::cmp::Ordering::Greater))
+        {
+            return Err(TrajectoryError::Unsorted { index: index + 1 });
+        }
+        let (times, poses) = entries.into_iter().unzip();
+        Ok(Trajectory { times, poses })
+    }
+
+    /// Number of poses.
+    pub fn len(&self) -> usize {
+        self.times.len()
+    }
+
+    /// Whether there are no poses.
+    pub fn is_empty(&self) -> bool {
+        self.times.is_empty()
+    }
+
+    /// The pose at time `t`, interpolated between its neighbours, which must be at most
+    /// `max_gap` seconds apart.
+    pub fn at(&self, t: f64, max_gap: f64) -> Result<Isometry3<f64>, TrajectoryError> {
+        let span = (
+            self.times.first().copied().unwrap_or(f64::NAN),
+            self.times.last().copied().unwrap_or(f64::NAN),
+        );
+        if self.times.is_empty() || t.is_nan() || t < span.0 || t > span.1 {
+            return Err(TrajectoryError::OutOfRange { t, span });
+        }
+        let i = self.times.partition_point(|&x| x <= t);
+        if i == self.times.len() {
+            return Ok(self.poses[i - 1]);
+        }
+        let (t0, t1) = (self.times[i - 1], self.times[i]);
+        if t1 - t0 > max_gap {
+            return Err(TrajectoryError::Gap { t, gap: t1 - t0 });
+        }
+        Ok(self.poses[i - 1].lerp_slerp(&self.poses[i], (t - t0) / (t1 - t0)))
+    }
+}
+
 /// A pose as a KITTI line: the top 3x4 of the matrix, row-major, full precision.
 pub fn write_kitti_line(pose: &Isometry3<f64>) -> String {
     let m = pose.to_homogeneous();
@@ -250,6 +347,29 @@ mod tests {
             assert!(p.pose.rotation.angle_to(&a[0].pose.rotation) < 1e-9);
         }
         assert!(read_single(m4.path()).is_ok() && read_single(kitti.path()).is_ok());
+    }
+
+    #[test]
+    fn trajectory_interpolates_and_refuses_outside() {
+        let a = Isometry3::translation(0.0, 0.0, 0.0);
+        let b = Isometry3::new(
+            nalgebra::Vector3::new(2.0, 0.0, 0.0),
+            nalgebra::Vector3::new(0.0, 0.0, 1.0),
+        );
+        let tr = Trajectory::new(vec![(10.0, a), (12.0, b)]).unwrap();
+        let mid = tr.at(11.0, 5.0).unwrap();
+        assert!((mid.translation.x - 1.0).abs() < 1e-12);
+        assert!((mid.rotation.angle() - 0.5).abs() < 1e-12);
+        assert_eq!(tr.at(12.0, 5.0).unwrap(), b);
+        assert!(matches!(
+            tr.at(9.0, 5.0),
+            Err(TrajectoryError::OutOfRange { .. })
+        ));
+        assert!(matches!(tr.at(11.0, 1.0), Err(TrajectoryError::Gap { .. })));
+        assert_eq!(
+            Trajectory::new(vec![(1.0, a), (1.0, b)]),
+            Err(TrajectoryError::Unsorted { index: 1 })
+        );
     }
 
     #[test]

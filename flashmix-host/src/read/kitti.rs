@@ -6,6 +6,7 @@
 //! frame of the first scan's LiDAR. Without `calib.txt`, `Tr` is the identity (poses
 //! already belong to the LiDAR, as `flashmix simulate` writes them).
 
+use super::binary::{self, BinLayout};
 use super::{ScanIter, list_files};
 use crate::error::ReadError;
 use crate::poses::{self, from_matrix_numbers};
@@ -13,54 +14,16 @@ use crate::scan::{PosedScan, Scan};
 use nalgebra::Isometry3;
 use std::path::{Path, PathBuf};
 
-/// Bytes per point of a KITTI `.bin`.
-pub const POINT_BYTES: usize = 16;
-
 /// Reads one KITTI `.bin` scan; a length that is not a multiple of 16 bytes is
 /// [`ReadError::Truncated`]. Non-finite points are dropped and counted.
 pub fn read_bin(path: &Path) -> Result<Scan, ReadError> {
-    let bytes = std::fs::read(path).map_err(|e| ReadError::io(path, e))?;
-    if bytes.len() % POINT_BYTES != 0 {
-        return Err(ReadError::Truncated {
-            path: path.into(),
-            len: bytes.len() as u64,
-            point_bytes: POINT_BYTES,
-        });
-    }
-    let f = |c: &[u8], k: usize| {
-        f32::from_le_bytes([c[4 * k], c[4 * k + 1], c[4 * k + 2], c[4 * k + 3]])
-    };
-    let n = bytes.len() / POINT_BYTES;
-    let mut points = Vec::with_capacity(n);
-    let mut intensity = Vec::with_capacity(n);
-    for c in bytes.chunks_exact(POINT_BYTES) {
-        points.push([f(c, 0), f(c, 1), f(c, 2)]);
-        intensity.push(f(c, 3));
-    }
-    let mut scan = Scan {
-        points,
-        intensity: Some(intensity),
-        ..Default::default()
-    };
-    scan.drop_non_finite();
-    Ok(scan)
+    binary::read(path, BinLayout::XyziInterleaved)
 }
 
 /// Writes a KITTI `.bin` (x, y, z, intensity; intensity 0 where absent).
 pub fn write_bin(path: &Path, scan: &Scan) -> Result<(), ReadError> {
-    let mut bytes = Vec::with_capacity(scan.points.len() * POINT_BYTES);
-    for (i, p) in scan.points.iter().enumerate() {
-        let it = scan
-            .intensity
-            .as_ref()
-            .and_then(|v| v.get(i))
-            .copied()
-            .unwrap_or(0.0);
-        for v in [p[0], p[1], p[2], it] {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    std::fs::write(path, bytes).map_err(|e| ReadError::io(path, e))
+    std::fs::write(path, binary::encode(scan, BinLayout::XyziInterleaved))
+        .map_err(|e| ReadError::io(path, e))
 }
 
 /// The `Tr` of a KITTI `calib.txt`.

@@ -3,8 +3,11 @@
 //! never loaded at once. Pose files are read (and checked) up front, since pairing scans
 //! with poses must be settled before the first scan is handed out.
 
+pub mod benchmarks;
+pub mod binary;
 pub mod kitti;
 pub mod pcd;
+pub mod timed;
 
 use crate::error::ReadError;
 use crate::scan::PosedScan;

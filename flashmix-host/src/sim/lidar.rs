@@ -192,9 +192,10 @@ mod tests {
             pts.iter().all(|p| (p[0] - 10.0).abs() < 1e-3),
             "every return on the wall face"
         );
-        // Half the revolution faces the wall (it spans about 157 degrees here).
+        // The wall spans 157 degrees of azimuth; the lower beams pass under its base
+        // (there is no ground here), so 30 % of all rays return.
         let frac = pts.len() as f32 / m.rays() as f32;
-        assert!(frac > 0.35 && frac < 0.5, "{frac}");
+        assert!(frac > 0.29 && frac < 0.31, "{frac}");
     }
 
     #[test]

@@ -1,0 +1,173 @@
+//! The public benchmark layouts FlashMix is evaluated on, read as their publishers
+//! document them. Each function opens one sequence folder as downloaded.
+//!
+//! | dataset | scans | poses |
+//! |---|---|---|
+//! | Oxford Radar RobotCar | `velodyne_left/<µs>.bin`, planar f32 x, y, z, i | `gps/ins.csv`: northing, easting, down, roll, pitch, yaw (by column name), µs |
+//! | Mulran | `sensor_data/Ouster/<ns>.bin`, f32 x, y, z, i | `global_pose.csv`: ns, then the top 3x4 of the pose, row-major |
+//! | NCLT | `velodyne_sync/<µs>.bin`, packed u16 (see [`BinLayout::Nclt`]) | `groundtruth_*.csv`: µs, x, y, z, roll, pitch, yaw (NaN rows skipped) |
+//! | vReLoc | `seq-XX/frame-NNNNNN.bin`, f32 x, y, z, i | `frame-NNNNNN.pose.txt`: 4x4 |
+//!
+//! Poses are those of the dataset's pose source at the scan time (INS or ground truth);
+//! the LiDAR-to-pose-source extrinsic is not applied (a fixed offset, the same in
+//! training and test).
+
+use super::binary::{self, BinLayout};
+use super::timed::{self, parse_csv, read_csv};
+use super::{ScanIter, list_files};
+use crate::error::ReadError;
+use crate::poses::{self, from_matrix_numbers};
+use crate::scan::PosedScan;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use std::path::Path;
+
+fn euler_pose(x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+    )
+}
+
+/// Oxford Radar RobotCar: `velodyne_left` (or `velodyne_right`) with `gps/ins.csv`.
+pub fn oxford(dir: &Path, lidar: &str) -> Result<ScanIter, ReadError> {
+    let ins = dir.join("gps/ins.csv");
+    let text = std::fs::read_to_string(&ins).map_err(|e| ReadError::io(&ins, e))?;
+    let header: Vec<&str> = text
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(str::trim)
+        .collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| ReadError::Pose {
+                path: ins.clone(),
+                line: 1,
+                reason: format!("no '{name}' column in {header:?}"),
+            })
+    };
+    let idx = [
+        col("timestamp")?,
+        col("northing")?,
+        col("easting")?,
+        col("down")?,
+        col("roll")?,
+        col("pitch")?,
+        col("yaw")?,
+    ];
+    // Non-numeric columns (ins_status, utm_zone) are blanked before parsing.
+    let numeric: String = text
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            idx.iter()
+                .map(|&i| f.get(i).copied().unwrap_or(""))
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let traj = parse_csv(&numeric, &ins, 1, |v| {
+        if v.len() != 7 {
+            return Err(format!("expected 7 fields, found {}", v.len()));
+        }
+        Ok(Some((
+            v[0] / 1e6,
+            euler_pose(v[1], v[2], v[3], v[4], v[5], v[6]),
+        )))
+    })?;
+    timed::open(&dir.join(lidar), BinLayout::XyziPlanar, 1e6, traj, &ins)
+}
+
+/// Mulran: `sensor_data/Ouster` with `global_pose.csv`.
+pub fn mulran(dir: &Path) -> Result<ScanIter, ReadError> {
+    let gp = dir.join("global_pose.csv");
+    let traj = read_csv(&gp, 0, |v| {
+        if v.len() != 13 {
+            return Err(format!(
+                "expected a time and 12 numbers, found {} fields",
+                v.len()
+            ));
+        }
+        Ok(Some((v[0] / 1e9, from_matrix_numbers(&v[1..])?)))
+    })?;
+    timed::open(
+        &dir.join("sensor_data/Ouster"),
+        BinLayout::XyziInterleaved,
+        1e9,
+        traj,
+        &gp,
+    )
+}
+
+/// NCLT: `velodyne_sync` with the first `groundtruth*.csv` in the folder.
+pub fn nclt(dir: &Path) -> Result<ScanIter, ReadError> {
+    let gt = list_files(dir, "csv")?
+        .into_iter()
+        .find(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("groundtruth"))
+        })
+        .ok_or_else(|| ReadError::Pairing {
+            path: dir.into(),
+            reason: "no groundtruth*.csv".into(),
+        })?;
+    let traj = read_csv(&gt, 0, |v| {
+        if v.len() != 7 {
+            return Err(format!(
+                "expected utime, x, y, z, roll, pitch, yaw; found {} fields",
+                v.len()
+            ));
+        }
+        if v.iter().any(|x| !x.is_finite()) {
+            return Ok(None);
+        }
+        Ok(Some((
+            v[0] / 1e6,
+            euler_pose(v[1], v[2], v[3], v[4], v[5], v[6]),
+        )))
+    })?;
+    timed::open(&dir.join("velodyne_sync"), BinLayout::Nclt, 1e6, traj, &gt)
+}
+
+/// vReLoc: one `seq-XX` folder of `frame-NNNNNN.bin` scans and `frame-NNNNNN.pose.txt`.
+pub fn vreloc(seq: &Path) -> Result<ScanIter, ReadError> {
+    let scans = list_files(seq, "bin")?;
+    if scans.is_empty() {
+        return Err(ReadError::Pairing {
+            path: seq.into(),
+            reason: "no frame-*.bin scans".into(),
+        });
+    }
+    let mut items = Vec::with_capacity(scans.len());
+    for s in scans {
+        let stem = s
+            .file_stem()
+            .and_then(|x| x.to_str())
+            .unwrap_or_default()
+            .to_string();
+        let pose_file = seq.join(format!("{stem}.pose.txt"));
+        if !pose_file.is_file() {
+            return Err(ReadError::Pairing {
+                path: s,
+                reason: format!("no pose: {} does not exist", pose_file.display()),
+            });
+        }
+        items.push((s, poses::read_single(&pose_file)?.pose));
+    }
+    Ok(Box::new(items.into_iter().enumerate().map(
+        |(i, (path, pose))| {
+            let mut scan = binary::read(&path, BinLayout::XyziInterleaved)?;
+            scan.timestamp = i as f64;
+            Ok(PosedScan {
+                scan,
+                pose,
+                source: path.display().to_string(),
+            })
+        },
+    )))
+}
