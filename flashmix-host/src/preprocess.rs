@@ -1,7 +1,27 @@
 //! The reference's scan cleaning: drop points at the origin and outside the range band,
-//! cut the ground by height, and keep the first point of each 0.5 m voxel.
+//! cut the ground (by height as the reference does, or by a RANSAC plane), and keep the
+//! first point of each 0.5 m voxel.
 
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
 use std::collections::HashSet;
+
+/// How the ground is removed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GroundCut {
+    /// Keep everything (the reference on Oxford and vReLoc).
+    None,
+    /// Drop points with `z <= level` (the reference on Mulran DCC: -0.9 m).
+    Height(f32),
+    /// Fit the dominant near-horizontal plane by RANSAC and drop the points within
+    /// `threshold` metres of it (for tilted or uneven mounts). Seeded, deterministic.
+    Ransac {
+        /// Inlier distance in metres.
+        threshold: f32,
+        /// Planes tried.
+        iterations: u32,
+    },
+}
 
 /// Preprocessing settings; [`Default`] is the reference's outdoor setting.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -10,8 +30,8 @@ pub struct PreprocessConfig {
     pub min_range: f32,
     /// Points farther than this (metres) are dropped.
     pub max_range: f32,
-    /// Points with `z <= ground_z` are dropped (`None`: no ground cut).
-    pub ground_z: Option<f32>,
+    /// Ground removal.
+    pub ground: GroundCut,
     /// Voxel edge (metres): points are keyed by `round(xyz / voxel)`.
     pub voxel: f32,
 }
@@ -21,7 +41,7 @@ impl Default for PreprocessConfig {
         PreprocessConfig {
             min_range: 0.1,
             max_range: 80.0,
-            ground_z: None,
+            ground: GroundCut::None,
             voxel: 0.5,
         }
     }
@@ -32,21 +52,21 @@ impl PreprocessConfig {
     pub const OXFORD: PreprocessConfig = PreprocessConfig {
         min_range: 0.1,
         max_range: 80.0,
-        ground_z: None,
+        ground: GroundCut::None,
         voxel: 0.5,
     };
     /// Mulran DCC: ground cut at z = -0.9 m.
     pub const DCC: PreprocessConfig = PreprocessConfig {
         min_range: 0.1,
         max_range: 80.0,
-        ground_z: Some(-0.9),
+        ground: GroundCut::Height(-0.9),
         voxel: 0.5,
     };
     /// vReLoc (indoor): no ground cut.
     pub const VRELOC: PreprocessConfig = PreprocessConfig {
         min_range: 0.1,
         max_range: 80.0,
-        ground_z: None,
+        ground: GroundCut::None,
         voxel: 0.5,
     };
 
@@ -81,16 +101,29 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
         ..Default::default()
     };
     let (lo, hi) = (cfg.min_range * cfg.min_range, cfg.max_range * cfg.max_range);
-    let mut seen = HashSet::with_capacity(points.len());
-    let mut out = Vec::with_capacity(points.len() / 2);
-    for p in points {
-        let r2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
-        // `!(..)` so that NaN ranges are dropped too.
-        if *p == [0.0; 3] || !(r2 > lo && r2 < hi) {
-            stats.range += 1;
-            continue;
-        }
-        if cfg.ground_z.is_some_and(|g| p[2] <= g) {
+    let in_range: Vec<[f32; 3]> = points
+        .iter()
+        .copied()
+        .filter(|p| {
+            let r2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
+            // Written so that NaN ranges are dropped too.
+            *p != [0.0; 3] && r2 > lo && r2 < hi
+        })
+        .collect();
+    stats.range = points.len() - in_range.len();
+    let plane = match cfg.ground {
+        GroundCut::Ransac { threshold, iterations } => ransac_plane(&in_range, threshold, iterations),
+        _ => None,
+    };
+    let mut seen = HashSet::with_capacity(in_range.len());
+    let mut out = Vec::with_capacity(in_range.len() / 2);
+    for p in &in_range {
+        let ground = match (cfg.ground, plane) {
+            (GroundCut::Height(g), _) => p[2] <= g,
+            (GroundCut::Ransac { threshold, .. }, Some(pl)) => plane_distance(&pl, p).abs() <= threshold,
+            _ => false,
+        };
+        if ground {
             stats.ground += 1;
             continue;
         }
@@ -102,6 +135,41 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
         }
     }
     (out, stats)
+}
+
+/// Plane `n . p + d = 0` with unit normal.
+type Plane = ([f32; 3], f32);
+
+fn plane_distance(pl: &Plane, p: &[f32; 3]) -> f32 {
+    pl.0[0] * p[0] + pl.0[1] * p[1] + pl.0[2] * p[2] + pl.1
+}
+
+/// The near-horizontal plane (normal within 25 degrees of vertical) with the most inliers.
+fn ransac_plane(points: &[[f32; 3]], threshold: f32, iterations: u32) -> Option<Plane> {
+    if points.len() < 3 {
+        return None;
+    }
+    let mut rng = SmallRng::seed_from_u64(0x6A09_E667);
+    let mut best: Option<(usize, Plane)> = None;
+    // Score on a strided subset for speed; the winner is refitted on nothing more.
+    let stride = (points.len() / 4000).max(1);
+    for _ in 0..iterations {
+        let [a, b, c] = [0; 3].map(|_| points[rng.random_range(0..points.len())]);
+        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+        let n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        if len < 1e-6 || (n[2] / len).abs() < 0.9 {
+            continue;
+        }
+        let n = n.map(|x| x / len);
+        let pl = (n, -(n[0] * a[0] + n[1] * a[1] + n[2] * a[2]));
+        let count = points.iter().step_by(stride).filter(|p| plane_distance(&pl, p).abs() <= threshold).count();
+        if best.is_none_or(|(c, _)| count > c) {
+            best = Some((count, pl));
+        }
+    }
+    best.map(|b| b.1)
 }
 
 #[cfg(test)]
@@ -136,12 +204,32 @@ mod tests {
     }
 
     #[test]
+    fn ransac_finds_a_tilted_ground() {
+        // A ground plane tilted 5 degrees about x, 1.7 m below the sensor, and a wall.
+        let tilt = 5f32.to_radians().tan();
+        let mut pts = Vec::new();
+        for i in 0..60 {
+            for j in 0..60 {
+                let (x, y) = (i as f32 * 0.5 - 15.0, j as f32 * 0.5 - 15.0);
+                pts.push([x, y, -1.7 + y * tilt]);
+            }
+        }
+        let wall: Vec<[f32; 3]> = (0..400).map(|k| [8.0, (k % 20) as f32 * 0.5, (k / 20) as f32 * 0.25]).collect();
+        pts.extend(&wall);
+        let mut cfg = PreprocessConfig { voxel: 0.01, ..Default::default() };
+        cfg.ground = GroundCut::Ransac { threshold: 0.1, iterations: 200 };
+        let (kept, s) = preprocess(&pts, &cfg);
+        assert_eq!(s.ground, 3600, "every ground point and no wall point");
+        assert_eq!(kept.len(), wall.len());
+        // A height cut at -1.5 m cannot do this: the tilted ground rises above it.
+        cfg.ground = GroundCut::Height(-1.5);
+        assert!(preprocess(&pts, &cfg).1.ground < 3600);
+    }
+
+    #[test]
     fn presets_follow_the_reference() {
-        assert_eq!(
-            PreprocessConfig::preset("dcc").unwrap().ground_z,
-            Some(-0.9)
-        );
-        assert_eq!(PreprocessConfig::preset("oxford").unwrap().ground_z, None);
+        assert_eq!(PreprocessConfig::preset("dcc").unwrap().ground, GroundCut::Height(-0.9));
+        assert_eq!(PreprocessConfig::preset("oxford").unwrap().ground, GroundCut::None);
         assert!(PreprocessConfig::preset("nope").is_none());
     }
 }

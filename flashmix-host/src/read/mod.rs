@@ -5,8 +5,10 @@
 
 pub mod benchmarks;
 pub mod binary;
+pub mod folder;
 pub mod kitti;
 pub mod pcd;
+pub mod ply;
 pub mod timed;
 
 use crate::error::ReadError;

@@ -1,18 +1,11 @@
-//! Folders of PCD files (any PCD 0.7 encoding: ascii, binary, binary_compressed; any field
-//! set with `x`, `y`, `z`, optionally `intensity`) with poses either one file per scan
-//! (`poses/<stem>.txt`, any format of [`crate::poses::read_single`]) or one file per
-//! sequence (`poses.txt`, any format of [`crate::poses::read_sequence`], one line per
-//! scan in order).
-//!
-//! Scans are looked for in `<dir>/clouds/` and then `<dir>/` itself.
+//! PCD files (any PCD 0.7 encoding: ascii, binary, binary_compressed; any field set with
+//! `x`, `y`, `z`, optionally `intensity`), read with `pcd-rs`.
 
-use super::{ScanIter, list_files};
+use super::ScanIter;
 use crate::error::ReadError;
-use crate::poses;
-use crate::scan::{PosedScan, Scan};
-use nalgebra::Isometry3;
+use crate::scan::Scan;
 use pcd_rs::{DynReader, Field};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 fn first_f32(f: &Field) -> Option<f32> {
     Some(match f {
@@ -80,61 +73,7 @@ pub fn read_pcd(path: &Path) -> Result<Scan, ReadError> {
     Ok(scan)
 }
 
-/// Opens a folder of PCD scans with their poses.
+/// Opens a folder of PCD scans with their poses (see [`super::folder`]).
 pub fn open(dir: &Path) -> Result<ScanIter, ReadError> {
-    let clouds = if dir.join("clouds").is_dir() {
-        dir.join("clouds")
-    } else {
-        dir.to_path_buf()
-    };
-    let scans = list_files(&clouds, "pcd")?;
-    if scans.is_empty() {
-        return Err(ReadError::Pairing {
-            path: clouds,
-            reason: "no .pcd files".into(),
-        });
-    }
-    let seq = dir.join("poses.txt");
-    let per_scan = dir.join("poses");
-    let poses: Vec<Isometry3<f64>> = if seq.is_file() {
-        let p = poses::read_sequence(&seq)?;
-        if p.len() != scans.len() {
-            return Err(ReadError::Pairing {
-                path: seq,
-                reason: format!("{} poses for {} scans", p.len(), scans.len()),
-            });
-        }
-        p.into_iter().map(|s| s.pose).collect()
-    } else if per_scan.is_dir() {
-        let mut v = Vec::with_capacity(scans.len());
-        for s in &scans {
-            let stem = s.file_stem().unwrap_or_default();
-            let pose_file = per_scan.join(stem).with_extension("txt");
-            if !pose_file.is_file() {
-                return Err(ReadError::Pairing {
-                    path: s.clone(),
-                    reason: format!("no pose: {} does not exist", pose_file.display()),
-                });
-            }
-            v.push(poses::read_single(&pose_file)?.pose);
-        }
-        v
-    } else {
-        return Err(ReadError::Pairing {
-            path: dir.into(),
-            reason: "no poses.txt and no poses/ folder: every scan needs a pose".into(),
-        });
-    };
-    let items: Vec<(PathBuf, Isometry3<f64>)> = scans.into_iter().zip(poses).collect();
-    Ok(Box::new(items.into_iter().enumerate().map(
-        |(i, (path, pose))| {
-            let mut scan = read_pcd(&path)?;
-            scan.timestamp = i as f64;
-            Ok(PosedScan {
-                scan,
-                pose,
-                source: path.display().to_string(),
-            })
-        },
-    )))
+    super::folder::open(dir, "pcd", read_pcd)
 }
