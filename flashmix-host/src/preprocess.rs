@@ -112,7 +112,10 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
         .collect();
     stats.range = points.len() - in_range.len();
     let plane = match cfg.ground {
-        GroundCut::Ransac { threshold, iterations } => ransac_plane(&in_range, threshold, iterations),
+        GroundCut::Ransac {
+            threshold,
+            iterations,
+        } => ransac_plane(&in_range, threshold, iterations),
         _ => None,
     };
     let mut seen = HashSet::with_capacity(in_range.len());
@@ -120,7 +123,9 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
     for p in &in_range {
         let ground = match (cfg.ground, plane) {
             (GroundCut::Height(g), _) => p[2] <= g,
-            (GroundCut::Ransac { threshold, .. }, Some(pl)) => plane_distance(&pl, p).abs() <= threshold,
+            (GroundCut::Ransac { threshold, .. }, Some(pl)) => {
+                plane_distance(&pl, p).abs() <= threshold
+            }
             _ => false,
         };
         if ground {
@@ -157,14 +162,22 @@ fn ransac_plane(points: &[[f32; 3]], threshold: f32, iterations: u32) -> Option<
         let [a, b, c] = [0; 3].map(|_| points[rng.random_range(0..points.len())]);
         let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
         let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        let n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+        let n = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
         let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
         if len < 1e-6 || (n[2] / len).abs() < 0.9 {
             continue;
         }
         let n = n.map(|x| x / len);
         let pl = (n, -(n[0] * a[0] + n[1] * a[1] + n[2] * a[2]));
-        let count = points.iter().step_by(stride).filter(|p| plane_distance(&pl, p).abs() <= threshold).count();
+        let count = points
+            .iter()
+            .step_by(stride)
+            .filter(|p| plane_distance(&pl, p).abs() <= threshold)
+            .count();
         if best.is_none_or(|(c, _)| count > c) {
             best = Some((count, pl));
         }
@@ -214,10 +227,18 @@ mod tests {
                 pts.push([x, y, -1.7 + y * tilt]);
             }
         }
-        let wall: Vec<[f32; 3]> = (0..400).map(|k| [8.0, (k % 20) as f32 * 0.5, (k / 20) as f32 * 0.25]).collect();
+        let wall: Vec<[f32; 3]> = (0..400)
+            .map(|k| [8.0, (k % 20) as f32 * 0.5, (k / 20) as f32 * 0.25])
+            .collect();
         pts.extend(&wall);
-        let mut cfg = PreprocessConfig { voxel: 0.01, ..Default::default() };
-        cfg.ground = GroundCut::Ransac { threshold: 0.1, iterations: 200 };
+        let mut cfg = PreprocessConfig {
+            voxel: 0.01,
+            ..Default::default()
+        };
+        cfg.ground = GroundCut::Ransac {
+            threshold: 0.1,
+            iterations: 200,
+        };
         let (kept, s) = preprocess(&pts, &cfg);
         assert_eq!(s.ground, 3600, "every ground point and no wall point");
         assert_eq!(kept.len(), wall.len());
@@ -228,8 +249,14 @@ mod tests {
 
     #[test]
     fn presets_follow_the_reference() {
-        assert_eq!(PreprocessConfig::preset("dcc").unwrap().ground, GroundCut::Height(-0.9));
-        assert_eq!(PreprocessConfig::preset("oxford").unwrap().ground, GroundCut::None);
+        assert_eq!(
+            PreprocessConfig::preset("dcc").unwrap().ground,
+            GroundCut::Height(-0.9)
+        );
+        assert_eq!(
+            PreprocessConfig::preset("oxford").unwrap().ground,
+            GroundCut::None
+        );
         assert!(PreprocessConfig::preset("nope").is_none());
     }
 }

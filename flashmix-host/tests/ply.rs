@@ -5,14 +5,22 @@ use std::fs;
 use std::path::Path;
 
 fn binary_ply(path: &Path, big_endian: bool, pts: &[[f32; 3]], declared: usize) {
-    let fmt = if big_endian { "binary_big_endian" } else { "binary_little_endian" };
+    let fmt = if big_endian {
+        "binary_big_endian"
+    } else {
+        "binary_little_endian"
+    };
     let mut bytes = format!(
         "ply\nformat {fmt} 1.0\ncomment written by a test\nelement vertex {declared}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar intensity\nend_header\n"
     )
     .into_bytes();
     for (i, p) in pts.iter().enumerate() {
         for v in p {
-            bytes.extend_from_slice(&if big_endian { v.to_be_bytes() } else { v.to_le_bytes() });
+            bytes.extend_from_slice(&if big_endian {
+                v.to_be_bytes()
+            } else {
+                v.to_le_bytes()
+            });
         }
         bytes.push(i as u8 * 10);
     }
@@ -26,7 +34,10 @@ fn ascii_and_binary_ply_folders() {
         let d = tempfile::tempdir().unwrap();
         binary_ply(&d.path().join("0.ply"), big, &pts, 2);
         fs::write(d.path().join("poses.txt"), "1 0 0 5 0 1 0 0 0 0 1 0\n").unwrap();
-        let s: Vec<_> = ply::open(d.path()).unwrap().collect::<Result<_, _>>().unwrap();
+        let s: Vec<_> = ply::open(d.path())
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
         assert_eq!(s[0].scan.points, pts.to_vec(), "{name}");
         assert_eq!(s[0].scan.intensity, Some(vec![0.0, 10.0]));
         assert_eq!(s[0].pose.translation.x, 5.0);
@@ -43,7 +54,12 @@ fn ascii_and_binary_ply_folders() {
     assert_eq!(s.scan.intensity, None);
 
     // A NaN vertex is dropped and counted.
-    binary_ply(&d.path().join("0.ply"), false, &[[f32::NAN, 0.0, 0.0], [1.0, 1.0, 1.0]], 2);
+    binary_ply(
+        &d.path().join("0.ply"),
+        false,
+        &[[f32::NAN, 0.0, 0.0], [1.0, 1.0, 1.0]],
+        2,
+    );
     let s = ply::open(d.path()).unwrap().next().unwrap().unwrap();
     assert_eq!((s.scan.points.len(), s.scan.dropped_non_finite), (1, 1));
 }
@@ -53,9 +69,23 @@ fn truncated_and_fieldless_ply_name_the_file() {
     let d = tempfile::tempdir().unwrap();
     binary_ply(&d.path().join("0.ply"), false, &[[1.0, 2.0, 3.0]], 3);
     fs::write(d.path().join("poses.txt"), "0 0 0 0 0 0 0 1\n").unwrap();
-    let e = ply::open(d.path()).unwrap().next().unwrap().unwrap_err().to_string();
+    let e = ply::open(d.path())
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("0.ply"), "{e}");
-    fs::write(d.path().join("0.ply"), "ply\nformat ascii 1.0\nelement vertex 1\nproperty float a\nend_header\n1\n").unwrap();
-    let e = ply::open(d.path()).unwrap().next().unwrap().unwrap_err().to_string();
+    fs::write(
+        d.path().join("0.ply"),
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float a\nend_header\n1\n",
+    )
+    .unwrap();
+    let e = ply::open(d.path())
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("0.ply") && e.contains("'x'"), "{e}");
 }

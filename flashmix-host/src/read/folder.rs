@@ -13,7 +13,11 @@ use nalgebra::Isometry3;
 use std::path::{Path, PathBuf};
 
 /// Opens a folder of `.ext` scans read by `read`, with their poses.
-pub fn open(dir: &Path, ext: &str, read: fn(&Path) -> Result<Scan, ReadError>) -> Result<ScanIter, ReadError> {
+pub fn open(
+    dir: &Path,
+    ext: &str,
+    read: fn(&Path) -> Result<Scan, ReadError>,
+) -> Result<ScanIter, ReadError> {
     let clouds = if dir.join("clouds").is_dir() {
         dir.join("clouds")
     } else {

@@ -7,6 +7,7 @@ pub mod benchmarks;
 pub mod binary;
 pub mod folder;
 pub mod kitti;
+pub mod mcap;
 pub mod pcd;
 pub mod ply;
 pub mod timed;

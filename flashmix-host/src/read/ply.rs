@@ -24,26 +24,45 @@ fn scalar(p: &Property) -> Option<f32> {
 
 /// Reads one PLY file; non-finite points are dropped and counted.
 pub fn read_ply(path: &Path) -> Result<Scan, ReadError> {
-    let bad = |reason: String| ReadError::Format { path: path.into(), reason };
+    let bad = |reason: String| ReadError::Format {
+        path: path.into(),
+        reason,
+    };
     let f = std::fs::File::open(path).map_err(|e| ReadError::io(path, e))?;
     let mut r = std::io::BufReader::new(f);
-    let ply = Parser::<DefaultElement>::new().read_ply(&mut r).map_err(|e| bad(format!("not a readable PLY file: {e}")))?;
-    let verts = ply.payload.get("vertex").ok_or_else(|| bad("no 'vertex' element".into()))?;
+    let ply = Parser::<DefaultElement>::new()
+        .read_ply(&mut r)
+        .map_err(|e| bad(format!("not a readable PLY file: {e}")))?;
+    let verts = ply
+        .payload
+        .get("vertex")
+        .ok_or_else(|| bad("no 'vertex' element".into()))?;
     let declared = ply.header.elements.get("vertex").map_or(0, |e| e.count);
     if verts.len() != declared {
-        return Err(bad(format!("header says {declared} vertices, file holds {}", verts.len())));
+        return Err(bad(format!(
+            "header says {declared} vertices, file holds {}",
+            verts.len()
+        )));
     }
     let has_intensity = verts.first().is_some_and(|v| v.contains_key("intensity"));
     let mut points = Vec::with_capacity(verts.len());
     let mut intensity = has_intensity.then(|| Vec::with_capacity(verts.len()));
     for (k, v) in verts.iter().enumerate() {
-        let get = |name: &str| v.get(name).and_then(scalar).ok_or_else(|| bad(format!("vertex {k} lacks a scalar '{name}'")));
+        let get = |name: &str| {
+            v.get(name)
+                .and_then(scalar)
+                .ok_or_else(|| bad(format!("vertex {k} lacks a scalar '{name}'")))
+        };
         points.push([get("x")?, get("y")?, get("z")?]);
         if let Some(i) = intensity.as_mut() {
             i.push(get("intensity")?);
         }
     }
-    let mut scan = Scan { points, intensity, ..Default::default() };
+    let mut scan = Scan {
+        points,
+        intensity,
+        ..Default::default()
+    };
     scan.drop_non_finite();
     Ok(scan)
 }
