@@ -6,9 +6,11 @@
 //!
 //! - [`scan`]: a scan, its pose, and the drops a reader reports;
 //! - [`poses`]: pose files (KITTI 3x4 lines, 4x4 matrices, TUM lines);
-//! - [`read`]: dataset readers, lazy iterators of posed scans (KITTI odometry folders,
-//!   folders of PCD files with pose files);
-//! - [`preprocess`]: range filter, ground cut, 0.5 m voxel grid.
+//! - [`read`]: dataset readers, lazy iterators of posed scans: KITTI odometry folders,
+//!   folders of PCD or PLY files with pose files, ROS 2 MCAP bags, and the Oxford Radar
+//!   RobotCar, Mulran, NCLT and vReLoc layouts;
+//! - [`preprocess`]: range filter, ground cut (height or RANSAC plane), 0.5 m voxel grid;
+//! - [`sim`]: the built-in LiDAR world behind `flashmix simulate`.
 //!
 //! Every reader error is a [`ReadError`] that names the file and the problem; nothing
 //! panics on input.

@@ -177,3 +177,44 @@ fn pcd_garbage_and_missing_fields() {
     fs::write(d.path().join("0.pcd"), text).unwrap();
     assert!(err_of(pcd::open(d.path())).contains("lack x, y or z"));
 }
+
+#[test]
+fn pcd_binary_compressed_written_by_pcd_rs() {
+    use pcd_rs::{DataKind, DynRecord, Field, Schema, ValueKind, WriterInit};
+    let d = tempfile::tempdir().unwrap();
+    let schema: Schema = [
+        ("x", ValueKind::F32, 1),
+        ("y", ValueKind::F32, 1),
+        ("z", ValueKind::F32, 1),
+        ("intensity", ValueKind::U8, 1),
+    ]
+    .into_iter()
+    .collect();
+    let pts: Vec<[f32; 3]> = (0..500)
+        .map(|i| [i as f32 * 0.1, -(i as f32), 2.0])
+        .collect();
+    let mut w = WriterInit {
+        width: pts.len() as u64,
+        height: 1,
+        viewpoint: Default::default(),
+        data_kind: DataKind::BinaryCompressed,
+        schema: Some(schema),
+        version: None,
+    }
+    .create::<DynRecord, _>(d.path().join("0.pcd"))
+    .unwrap();
+    for (i, p) in pts.iter().enumerate() {
+        let rec = DynRecord(vec![
+            Field::F32(vec![p[0]]),
+            Field::F32(vec![p[1]]),
+            Field::F32(vec![p[2]]),
+            Field::U8(vec![(i % 256) as u8]),
+        ]);
+        w.push(&rec).unwrap();
+    }
+    w.finish().unwrap();
+    fs::write(d.path().join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+    let s = pcd::open(d.path()).unwrap().next().unwrap().unwrap();
+    assert_eq!(s.scan.points, pts);
+    assert_eq!(s.scan.intensity.as_ref().unwrap()[300], 44.0);
+}
