@@ -56,6 +56,26 @@ pub trait SamplePoint: Copy {
     const PICKED: Self::Dist;
     /// Squared Euclidean distance.
     fn dist2(&self, other: &Self) -> Self::Dist;
+
+    /// One sampling step: lowers each `md[i]` to the distance from `points[i]` to `last`,
+    /// and returns the first index of the largest `md`. The default is one scalar pass;
+    /// a type may give a faster loop with the same result.
+    #[inline]
+    fn step(points: &[Self], md: &mut [Self::Dist], last: &Self) -> usize {
+        let mut best = 0usize;
+        let mut best_d = Self::PICKED;
+        for (i, (p, d)) in points.iter().zip(md.iter_mut()).enumerate() {
+            let nd = p.dist2(last);
+            if nd < *d {
+                *d = nd;
+            }
+            if *d > best_d {
+                best_d = *d;
+                best = i;
+            }
+        }
+        best
+    }
 }
 
 impl SamplePoint for [f32; 3] {
@@ -89,6 +109,17 @@ impl SamplePoint for Fixed3 {
             x * x
         };
         d(self.0[0], o.0[0]) + d(self.0[1], o.0[1]) + d(self.0[2], o.0[2])
+    }
+
+    /// Integer distances allow two vectorisable passes (update, then maximum) and a
+    /// search for its first position; the result equals the scalar pass.
+    #[inline]
+    fn step(points: &[Self], md: &mut [i32], last: &Self) -> usize {
+        for (p, d) in points.iter().zip(md.iter_mut()) {
+            *d = (*d).min(p.dist2(last));
+        }
+        let best_d = md.iter().copied().max().unwrap_or(Self::PICKED);
+        md.iter().position(|&d| d == best_d).unwrap_or(0)
     }
 }
 
@@ -158,19 +189,7 @@ pub fn farthest_point_sample<P: SamplePoint>(
     let picked = rest.len().min(n - 1) + 1;
     let mut last = points[start];
     for slot in rest.iter_mut().take(picked - 1) {
-        // One pass: update each distance and track the first largest.
-        let mut best = 0usize;
-        let mut best_d = P::PICKED;
-        for (i, (p, d)) in points.iter().zip(md.iter_mut()).enumerate() {
-            let nd = p.dist2(&last);
-            if nd < *d {
-                *d = nd;
-            }
-            if *d > best_d {
-                best_d = *d;
-                best = i;
-            }
-        }
+        let best = P::step(points, md, &last);
         md[best] = P::PICKED;
         last = points[best];
         *slot = best as u32;

@@ -1,8 +1,8 @@
 //! # flashmix-host
 //!
 //! The host side of FlashMix: reading the scans robots record, cleaning them the way the
-//! reference does, and (to come) the frozen backbone, the descriptor buffer and the
-//! `flashmix` command.
+//! reference does, the frozen backbone, the descriptor buffer, and the `flashmix`
+//! command that wires them together.
 //!
 //! - [`scan`]: a scan, its pose, and the drops a reader reports;
 //! - [`poses`]: pose files (KITTI 3x4 lines, 4x4 matrices, TUM lines);
@@ -10,11 +10,18 @@
 //!   folders of PCD or PLY files with pose files, ROS 2 MCAP bags, and the Oxford Radar
 //!   RobotCar, Mulran, NCLT and vReLoc layouts;
 //! - [`preprocess`]: range filter, ground cut (height or RANSAC plane), 0.5 m voxel grid;
-//! - [`sim`]: the built-in LiDAR world behind `flashmix simulate`.
+//! - [`sim`]: the built-in LiDAR world behind `flashmix simulate`;
+//! - [`backbone`]: the frozen per-point descriptor (`geometric` by default);
+//! - [`buffer`]: the descriptor buffer file, its resumable parallel build and its reader;
+//! - [`dataset`]: what `--input` points at, opened as named sequences.
 //!
 //! Every reader error is a [`ReadError`] that names the file and the problem; nothing
 //! panics on input.
 
+pub mod atomic;
+pub mod backbone;
+pub mod buffer;
+pub mod dataset;
 pub mod error;
 pub mod poses;
 pub mod preprocess;

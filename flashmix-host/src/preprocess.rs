@@ -4,7 +4,7 @@
 
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
-use std::collections::HashSet;
+use rustc_hash::FxHashSet;
 
 /// How the ground is removed.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -118,7 +118,7 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
         } => ransac_plane(&in_range, threshold, iterations),
         _ => None,
     };
-    let mut seen = HashSet::with_capacity(in_range.len());
+    let mut seen = FxHashSet::with_capacity_and_hasher(in_range.len(), Default::default());
     let mut out = Vec::with_capacity(in_range.len() / 2);
     for p in &in_range {
         let ground = match (cfg.ground, plane) {

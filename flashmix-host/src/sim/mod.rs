@@ -228,9 +228,7 @@ pub fn simulate(
     Ok(summary)
 }
 
-/// Writes `text` to `path` through a temporary file and a rename.
+/// Writes `text` to `path` atomically (see [`crate::atomic`]).
 pub fn write_atomic(path: &Path, text: &str) -> Result<(), ReadError> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text).map_err(|e| ReadError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| ReadError::io(path, e))
+    crate::atomic::write(path, text.as_bytes()).map_err(|e| ReadError::io(path, e))
 }

@@ -1,0 +1,58 @@
+//! Buffer-build stages on simulated HDL-32 scans (~47 k points): preprocessing, FPS to
+//! 1024, the geometric backbone on the sampled points, and the whole per-scan pipeline.
+//! `cargo bench -p flashmix-host --bench buffer`. End-to-end scans/s (with reading and
+//! writing, both cores): `flashmix buffer`, see BENCHMARKS.md.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use flashmix_core::fps::farthest_point_sample;
+use flashmix_host::backbone::{Backbone, Geometric};
+use flashmix_host::preprocess::{PreprocessConfig, preprocess};
+use flashmix_host::sim::{self, SimConfig, world::World};
+use std::hint::black_box;
+
+fn bench(c: &mut Criterion) {
+    let cfg = SimConfig::outdoor();
+    let world = World::new(cfg.kind, cfg.seed);
+    let trav = sim::Traversal::nth(&cfg, &world, 0);
+    let raw = sim::cast(&cfg, &world, &trav, 40);
+    let (pts, _) = preprocess(&raw, &PreprocessConfig::default());
+    let bb = Geometric::default();
+    let mut g = c.benchmark_group("buffer_stage");
+    g.sample_size(20);
+    println!(
+        "scan: {} points, {} after preprocessing",
+        raw.len(),
+        pts.len()
+    );
+    g.bench_function("preprocess", |b| {
+        b.iter(|| preprocess(black_box(&raw), &PreprocessConfig::default()))
+    });
+    let mut idx = vec![0u32; 1024];
+    let mut md = vec![0f32; pts.len()];
+    g.bench_function("fps_1024", |b| {
+        b.iter(|| farthest_point_sample(black_box(&pts), 0, &mut idx, &mut md).unwrap())
+    });
+    let mut out = vec![0f32; 1024 * 32];
+    // One thread, as in a build (scans run in parallel, not the points of one scan).
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    g.bench_function("backbone_1024", |b| {
+        b.iter(|| pool.install(|| bb.describe(black_box(&pts), &idx, &mut out)))
+    });
+    g.bench_function("scan_total", |b| {
+        b.iter(|| {
+            pool.install(|| {
+                let (p, _) = preprocess(black_box(&raw), &PreprocessConfig::default());
+                let mut md = vec![0f32; p.len()];
+                farthest_point_sample(&p, 0, &mut idx, &mut md).unwrap();
+                bb.describe(&p, &idx, &mut out);
+            })
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

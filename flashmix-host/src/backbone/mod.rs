@@ -1,0 +1,30 @@
+//! The frozen, scene-agnostic backbone: preprocessed points in the sensor frame in, one
+//! d-dimensional descriptor per point out. It runs once per scan, when the buffer is
+//! built, and never during training.
+
+pub mod geometric;
+
+pub use geometric::{Geometric, GeometricConfig};
+
+/// A per-point descriptor network.
+///
+/// Descriptors of a point may depend on its neighbourhood in `points`, never on the
+/// other queries: so a caller may describe only the M points that sampling keeps.
+pub trait Backbone: Send + Sync {
+    /// Stable name, recorded in the buffer (`geometric`, ...).
+    fn id(&self) -> &str;
+    /// Hash of everything that changes the descriptors (recorded in the buffer: a
+    /// buffer is only read with the backbone that wrote it).
+    fn config_hash(&self) -> u64;
+    /// d, descriptor channels.
+    fn channels(&self) -> usize;
+    /// Writes the descriptors of `points[q]` for each `q` in `queries` into `out`
+    /// (`queries.len() x channels()`, row-major). Neighbourhoods come from all of
+    /// `points` (the scan after preprocessing, in the sensor frame).
+    fn describe(&self, points: &[[f32; 3]], queries: &[u32], out: &mut [f32]);
+}
+
+/// CRC-64 (ECMA-182) of bytes: the config hash of backbones and buffers.
+pub fn hash64(bytes: &[u8]) -> u64 {
+    crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182).checksum(bytes)
+}

@@ -1,0 +1,341 @@
+//! Building a buffer: for each scan, preprocess, farthest point sampling to M, the
+//! backbone on the M sampled points (neighbourhoods from all voxel points), f16
+//! descriptors; per-channel statistics over the whole buffer at the end.
+//!
+//! Scans are processed in parallel in batches and their records streamed, in order, to
+//! `<out>.partial`, so memory stays bounded by one batch. An interrupted build (killed,
+//! or stopped with [`BuildConfig::stop_after`]) resumes from the records already on disk
+//! when run again with the same inputs and settings: the finished buffer is
+//! bit-identical to one built in a single run.
+
+use super::BufferError;
+use super::format::{self, Footer, Record, VERSION, crc_ok, record_size};
+use crate::backbone::{Backbone, hash64};
+use crate::preprocess::{PreprocessConfig, preprocess};
+use crate::read::ScanIter;
+use crate::scan::PosedScan;
+use flashmix_core::fps::farthest_point_sample;
+use half::f16;
+use indicatif::ProgressBar;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::fs::{File, OpenOptions};
+use std::io::{BufReader, Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+/// Encoded records of one batch, or the first error.
+type BatchResult = Vec<Result<Vec<u8>, BufferError>>;
+
+/// Settings of a build.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BuildConfig {
+    /// Scan cleaning.
+    pub preprocess: PreprocessConfig,
+    /// M, points kept per scan (1024 outdoor, 512 indoor in the reference).
+    pub points: usize,
+    /// Seed of each scan's sampling start point.
+    pub seed: u64,
+    /// Scans processed in parallel between writes (bounds memory).
+    pub batch: usize,
+    /// Stop (as if interrupted) once this many records are on disk: for tests and for
+    /// building in steps.
+    pub stop_after: Option<usize>,
+}
+
+impl Default for BuildConfig {
+    fn default() -> Self {
+        BuildConfig {
+            preprocess: PreprocessConfig::default(),
+            points: 1024,
+            seed: 0,
+            batch: 64,
+            stop_after: None,
+        }
+    }
+}
+
+impl BuildConfig {
+    /// Hash of everything in the pipeline that changes a record (not `batch` or
+    /// `stop_after`).
+    pub fn pipeline_hash(&self) -> u64 {
+        let p = &self.preprocess;
+        let key = format!(
+            "v1 {} {} {:?} {} {} {}",
+            p.min_range, p.max_range, p.ground, p.voxel, self.points, self.seed
+        );
+        hash64(key.as_bytes())
+    }
+}
+
+/// What a build did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BuildSummary {
+    /// Scans in the finished buffer.
+    pub scans: usize,
+    /// Scans found already done in a partial build.
+    pub resumed_from: usize,
+    /// The finished buffer.
+    pub path: PathBuf,
+}
+
+/// What a partial build was started with; resuming requires an exact match.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct BuildMeta {
+    version: u16,
+    points: u32,
+    channels: u32,
+    backbone_id: String,
+    backbone_hash: u64,
+    pipeline_hash: u64,
+    sequences: Vec<String>,
+}
+
+fn partial_paths(out: &Path) -> (PathBuf, PathBuf) {
+    let mut p = out.as_os_str().to_owned();
+    p.push(".partial");
+    let mut m = p.clone();
+    m.push(".meta");
+    (PathBuf::from(p), PathBuf::from(m))
+}
+
+/// SplitMix64, for per-scan sampling starts.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// One scan to its record bytes.
+fn process(
+    scan: &PosedScan,
+    sequence: u32,
+    index: u64,
+    backbone: &dyn Backbone,
+    cfg: &BuildConfig,
+) -> Result<Vec<u8>, BufferError> {
+    let (pts, _) = preprocess(&scan.scan.points, &cfg.preprocess);
+    if pts.is_empty() {
+        return Err(BufferError::EmptyScan {
+            source_name: scan.source.clone(),
+            input: scan.scan.points.len(),
+        });
+    }
+    let m = cfg.points;
+    let d = backbone.channels();
+    let start = (mix(cfg.seed ^ index) % pts.len() as u64) as usize;
+    let mut idx = vec![0u32; m];
+    let mut md = vec![0f32; pts.len()];
+    farthest_point_sample(&pts, start, &mut idx, &mut md).map_err(|e| BufferError::EmptyScan {
+        source_name: format!("{}: sampling failed: {e:?}", scan.source),
+        input: pts.len(),
+    })?;
+    let mut desc = vec![0f32; m * d];
+    backbone.describe(&pts, &idx, &mut desc);
+    let rec = Record {
+        sequence,
+        voxel_points: pts.len() as u32,
+        timestamp: scan.scan.timestamp,
+        pose: scan.pose,
+        xyz: idx.iter().map(|&i| pts[i as usize]).collect(),
+        descriptors: desc.iter().map(|&v| f16::from_f32(v)).collect(),
+    };
+    let mut out = Vec::with_capacity(record_size(m, d));
+    rec.encode(&mut out);
+    Ok(out)
+}
+
+/// Records already complete in a partial file; the file is cut back to them.
+fn resume_point(partial: &Path, rs: usize) -> Result<usize, BufferError> {
+    let mut f = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(partial)
+        .map_err(|e| BufferError::io(partial, e))?;
+    let len = f.metadata().map_err(|e| BufferError::io(partial, e))?.len() as usize;
+    let mut done = 0;
+    let mut buf = vec![0u8; rs];
+    let mut r = BufReader::new(&mut f);
+    while (done + 1) * rs <= len {
+        r.read_exact(&mut buf)
+            .map_err(|e| BufferError::io(partial, e))?;
+        if !crc_ok(&buf) {
+            break;
+        }
+        done += 1;
+    }
+    drop(r);
+    f.set_len((done * rs) as u64)
+        .map_err(|e| BufferError::io(partial, e))?;
+    Ok(done)
+}
+
+/// Builds the buffer of `inputs` (named sequences, in order) at `out`.
+pub fn build(
+    inputs: Vec<(String, ScanIter)>,
+    backbone: &dyn Backbone,
+    cfg: &BuildConfig,
+    out: &Path,
+    progress: &ProgressBar,
+) -> Result<BuildSummary, BufferError> {
+    let (m, d) = (cfg.points, backbone.channels());
+    let rs = record_size(m, d);
+    let meta = BuildMeta {
+        version: VERSION,
+        points: m as u32,
+        channels: d as u32,
+        backbone_id: backbone.id().to_string(),
+        backbone_hash: backbone.config_hash(),
+        pipeline_hash: cfg.pipeline_hash(),
+        sequences: inputs.iter().map(|(n, _)| n.clone()).collect(),
+    };
+    let (partial, meta_path) = partial_paths(out);
+    let same = std::fs::read(&meta_path)
+        .ok()
+        .and_then(|b| postcard::from_bytes::<BuildMeta>(&b).ok())
+        .is_some_and(|old| old == meta);
+    let resumed_from = if same && partial.is_file() {
+        resume_point(&partial, rs)?
+    } else {
+        File::create(&partial).map_err(|e| BufferError::io(&partial, e))?;
+        let bytes = postcard::to_stdvec(&meta).map_err(|e| BufferError::Damaged {
+            path: meta_path.clone(),
+            what: e.to_string(),
+        })?;
+        crate::atomic::write(&meta_path, &bytes).map_err(|e| BufferError::io(&meta_path, e))?;
+        0
+    };
+    let mut file = OpenOptions::new()
+        .append(true)
+        .open(&partial)
+        .map_err(|e| BufferError::io(&partial, e))?;
+    progress.set_position(resumed_from as u64);
+
+    // Reading (on this thread) overlaps with processing the previous batch (rayon).
+    let written = std::thread::scope(|scope| -> Result<usize, BufferError> {
+        let mut written = resumed_from;
+        let mut pending: Option<std::thread::ScopedJoinHandle<'_, BatchResult>> = None;
+        let mut write = |handle: std::thread::ScopedJoinHandle<'_, BatchResult>,
+                         written: &mut usize| {
+            let recs = handle.join().map_err(|_| BufferError::Damaged {
+                path: partial.clone(),
+                what: "a worker thread panicked".into(),
+            })?;
+            for r in recs {
+                file.write_all(&r?)
+                    .map_err(|e| BufferError::io(&partial, e))?;
+                *written += 1;
+                progress.inc(1);
+            }
+            Ok::<(), BufferError>(())
+        };
+        let mut scans = inputs
+            .into_iter()
+            .enumerate()
+            .flat_map(|(q, (_, it))| it.map(move |s| (q as u32, s)))
+            .enumerate();
+        let target = cfg.stop_after.unwrap_or(usize::MAX);
+        let mut queued = resumed_from;
+        loop {
+            let mut batch: Vec<(PosedScan, u32, u64)> = Vec::with_capacity(cfg.batch.max(1));
+            while batch.len() < cfg.batch.max(1) && queued < target {
+                let Some((g, (q, scan))) = scans.next() else {
+                    break;
+                };
+                if g < resumed_from {
+                    continue;
+                }
+                batch.push((scan?, q, g as u64));
+                queued += 1;
+            }
+            if let Some(h) = pending.take() {
+                write(h, &mut written)?;
+            }
+            if batch.is_empty() {
+                break;
+            }
+            pending = Some(scope.spawn(move || {
+                batch
+                    .par_iter()
+                    .map(|(s, q, g)| process(s, *q, *g, backbone, cfg))
+                    .collect()
+            }));
+        }
+        Ok(written)
+    })?;
+    file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
+    drop(file);
+    if cfg.stop_after.is_some_and(|s| written >= s) {
+        return Err(BufferError::Interrupted {
+            path: partial,
+            done: written,
+        });
+    }
+
+    let (mean, std) = statistics(&partial, written, m, d)?;
+    let footer = Footer {
+        version: VERSION,
+        points: m as u32,
+        channels: d as u32,
+        count: written as u64,
+        backbone_id: meta.backbone_id,
+        backbone_hash: meta.backbone_hash,
+        pipeline_hash: meta.pipeline_hash,
+        sequences: meta.sequences,
+        mean,
+        std,
+    };
+    let tail = format::encode_footer(&footer).map_err(|e| BufferError::Damaged {
+        path: partial.clone(),
+        what: e.to_string(),
+    })?;
+    let mut file = OpenOptions::new()
+        .append(true)
+        .open(&partial)
+        .map_err(|e| BufferError::io(&partial, e))?;
+    file.write_all(&tail)
+        .map_err(|e| BufferError::io(&partial, e))?;
+    file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
+    std::fs::rename(&partial, out).map_err(|e| BufferError::io(out, e))?;
+    let _ = std::fs::remove_file(&meta_path);
+    progress.finish_and_clear();
+    Ok(BuildSummary {
+        scans: written,
+        resumed_from,
+        path: out.to_path_buf(),
+    })
+}
+
+/// Per-channel mean and (population) standard deviation over all records, streamed.
+fn statistics(
+    partial: &Path,
+    count: usize,
+    m: usize,
+    d: usize,
+) -> Result<(Vec<f32>, Vec<f32>), BufferError> {
+    let rs = record_size(m, d);
+    let mut f = File::open(partial).map_err(|e| BufferError::io(partial, e))?;
+    f.seek(SeekFrom::Start(0))
+        .map_err(|e| BufferError::io(partial, e))?;
+    let mut r = BufReader::with_capacity(1 << 20, f);
+    let (mut sum, mut sq) = (vec![0f64; d], vec![0f64; d]);
+    let mut buf = vec![0u8; rs];
+    let off = rs - 4 - 2 * m * d;
+    for _ in 0..count {
+        r.read_exact(&mut buf)
+            .map_err(|e| BufferError::io(partial, e))?;
+        for (k, c) in buf[off..off + 2 * m * d].chunks_exact(2).enumerate() {
+            let v = f16::from_bits(u16::from_le_bytes([c[0], c[1]])).to_f64();
+            sum[k % d] += v;
+            sq[k % d] += v * v;
+        }
+    }
+    let n = (count * m).max(1) as f64;
+    let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
+    let std = sum
+        .iter()
+        .zip(&sq)
+        .map(|(s, q)| ((q / n - (s / n).powi(2)).max(0.0)).sqrt() as f32)
+        .collect();
+    Ok((mean, std))
+}

@@ -1,0 +1,328 @@
+//! The descriptor buffer file (`.fmb`): one fixed-size record per scan, then a footer.
+//!
+//! ```text
+//! record 0 | record 1 | ... | footer (postcard) | footer length u32 | footer CRC-32 u32 | "FMBF"
+//! ```
+//!
+//! A record (little-endian) is `sequence u32, voxel points u32, timestamp f64, pose
+//! (t x y z, q w x y z) 7 x f64, M x 3 f32 sampled xyz, M x d f16 descriptors, CRC-32 of the
+//! record's preceding bytes`. Fixed-size records make the file memory-mappable with O(1)
+//! access to scan `i`; records come first so a build can stream them to disk and append
+//! the footer (count, statistics) once it knows them.
+//!
+//! [`Buffer::open`] checks the trailer, the footer's CRC and version, the sizes, and every
+//! record's CRC; damage is a [`BufferError`] naming the file and the record.
+
+use super::BufferError;
+use half::f16;
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Last four bytes of every buffer.
+pub const MAGIC: [u8; 4] = *b"FMBF";
+/// The format version written and read.
+pub const VERSION: u16 = 1;
+/// Bytes of the trailer (footer length, footer CRC, magic).
+pub const TRAILER: usize = 12;
+const FIXED: usize = 4 + 4 + 8 + 7 * 8;
+const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// CRC-32 (ISO-HDLC).
+pub fn crc32(b: &[u8]) -> u32 {
+    CRC32.checksum(b)
+}
+
+/// Bytes of one record for M points of d channels.
+pub const fn record_size(m: usize, d: usize) -> usize {
+    FIXED + 12 * m + 2 * m * d + 4
+}
+
+/// Everything about a buffer but its records.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Footer {
+    /// Format version.
+    pub version: u16,
+    /// M, sampled points per scan.
+    pub points: u32,
+    /// d, descriptor channels.
+    pub channels: u32,
+    /// Records.
+    pub count: u64,
+    /// Backbone name.
+    pub backbone_id: String,
+    /// Backbone config hash.
+    pub backbone_hash: u64,
+    /// Hash of the preprocessing and sampling settings.
+    pub pipeline_hash: u64,
+    /// Names of the sequences, indexed by a record's `sequence`.
+    pub sequences: Vec<String>,
+    /// Per-channel mean of the descriptors over the whole buffer.
+    pub mean: Vec<f32>,
+    /// Per-channel standard deviation over the whole buffer.
+    pub std: Vec<f32>,
+}
+
+/// One scan's entry, decoded.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Record {
+    /// Index into [`Footer::sequences`].
+    pub sequence: u32,
+    /// Voxel points before sampling.
+    pub voxel_points: u32,
+    /// Scan time (seconds).
+    pub timestamp: f64,
+    /// Sensor-to-world pose.
+    pub pose: Isometry3<f64>,
+    /// M sampled points, sensor frame.
+    pub xyz: Vec<[f32; 3]>,
+    /// M x d descriptors.
+    pub descriptors: Vec<f16>,
+}
+
+impl Record {
+    /// Serialises into exactly [`record_size`] bytes (CRC included).
+    pub fn encode(&self, out: &mut Vec<u8>) {
+        let start = out.len();
+        out.extend_from_slice(&self.sequence.to_le_bytes());
+        out.extend_from_slice(&self.voxel_points.to_le_bytes());
+        out.extend_from_slice(&self.timestamp.to_le_bytes());
+        let t = self.pose.translation.vector;
+        let q = self.pose.rotation;
+        for v in [t.x, t.y, t.z, q.w, q.i, q.j, q.k] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for p in &self.xyz {
+            for v in p {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        for v in &self.descriptors {
+            out.extend_from_slice(&v.to_bits().to_le_bytes());
+        }
+        let crc = crc32(&out[start..]);
+        out.extend_from_slice(&crc.to_le_bytes());
+    }
+
+    /// Decodes a record of M points and d channels; `None` if its CRC does not match.
+    pub fn decode(b: &[u8], m: usize, d: usize) -> Option<Record> {
+        if b.len() != record_size(m, d) || !crc_ok(b) {
+            return None;
+        }
+        let u32_at = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+        let f64_at = |o: usize| f64::from_le_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]));
+        let f32_at = |o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+        let p: Vec<f64> = (0..7).map(|k| f64_at(16 + 8 * k)).collect();
+        let pose = Isometry3::from_parts(
+            Translation3::new(p[0], p[1], p[2]),
+            UnitQuaternion::new_unchecked(Quaternion::new(p[3], p[4], p[5], p[6])),
+        );
+        let xo = FIXED;
+        let xyz = (0..m)
+            .map(|i| {
+                [
+                    f32_at(xo + 12 * i),
+                    f32_at(xo + 12 * i + 4),
+                    f32_at(xo + 12 * i + 8),
+                ]
+            })
+            .collect();
+        let dof = xo + 12 * m;
+        let descriptors = (0..m * d)
+            .map(|i| f16::from_bits(u16::from_le_bytes([b[dof + 2 * i], b[dof + 2 * i + 1]])))
+            .collect();
+        Some(Record {
+            sequence: u32_at(0),
+            voxel_points: u32_at(4),
+            timestamp: f64_at(8),
+            pose,
+            xyz,
+            descriptors,
+        })
+    }
+}
+
+/// Whether a record's trailing CRC matches its bytes.
+pub fn crc_ok(b: &[u8]) -> bool {
+    if b.len() < 4 {
+        return false;
+    }
+    let (body, c) = b.split_at(b.len() - 4);
+    crc32(body) == u32::from_le_bytes([c[0], c[1], c[2], c[3]])
+}
+
+/// The footer and trailer bytes that close a buffer.
+pub fn encode_footer(f: &Footer) -> Result<Vec<u8>, postcard::Error> {
+    let mut out = postcard::to_stdvec(f)?;
+    let len = out.len() as u32;
+    let crc = crc32(&out);
+    out.extend_from_slice(&len.to_le_bytes());
+    out.extend_from_slice(&crc.to_le_bytes());
+    out.extend_from_slice(&MAGIC);
+    Ok(out)
+}
+
+/// A buffer opened for reading, memory-mapped.
+pub struct Buffer {
+    path: PathBuf,
+    map: memmap2::Mmap,
+    footer: Footer,
+    record_size: usize,
+}
+
+impl std::fmt::Debug for Buffer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Buffer")
+            .field("path", &self.path)
+            .field("footer", &self.footer)
+            .finish()
+    }
+}
+
+impl Buffer {
+    /// Opens and fully verifies the buffer at `path`.
+    pub fn open(path: &Path) -> Result<Buffer, BufferError> {
+        let file = std::fs::File::open(path).map_err(|e| BufferError::io(path, e))?;
+        // SAFETY: the map is only read; a buffer is not modified once written (builds
+        // write to a separate `.partial` file and rename it into place).
+        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| BufferError::io(path, e))?;
+        let damaged = |what: String| BufferError::Damaged {
+            path: path.into(),
+            what,
+        };
+        let n = map.len();
+        if n < TRAILER || map[n - 4..] != MAGIC {
+            return Err(BufferError::NotABuffer { path: path.into() });
+        }
+        let flen = u32::from_le_bytes(map[n - 12..n - 8].try_into().unwrap_or([0; 4])) as usize;
+        let fcrc = u32::from_le_bytes(map[n - 8..n - 4].try_into().unwrap_or([0; 4]));
+        if flen + TRAILER > n {
+            return Err(damaged(format!("footer length {flen} exceeds the file")));
+        }
+        let fbytes = &map[n - TRAILER - flen..n - TRAILER];
+        if crc32(fbytes) != fcrc {
+            return Err(damaged("footer checksum mismatch".into()));
+        }
+        let footer: Footer = postcard::from_bytes(fbytes)
+            .map_err(|e| damaged(format!("footer does not decode: {e}")))?;
+        if footer.version != VERSION {
+            return Err(BufferError::Version {
+                path: path.into(),
+                found: footer.version,
+                supported: VERSION,
+            });
+        }
+        let rs = record_size(footer.points as usize, footer.channels as usize);
+        let body = n - TRAILER - flen;
+        if footer.count.checked_mul(rs as u64) != Some(body as u64) {
+            return Err(damaged(format!(
+                "{} records of {rs} bytes do not fill the {body} bytes before the footer",
+                footer.count
+            )));
+        }
+        if footer.mean.len() != footer.channels as usize
+            || footer.std.len() != footer.channels as usize
+        {
+            return Err(damaged("statistics do not match the channel count".into()));
+        }
+        let buf = Buffer {
+            path: path.into(),
+            map,
+            footer,
+            record_size: rs,
+        };
+        if let Some(index) = (0..buf.len()).find(|&i| !crc_ok(buf.raw(i))) {
+            return Err(BufferError::RecordChecksum {
+                path: path.into(),
+                index,
+            });
+        }
+        if let Some(index) =
+            (0..buf.len()).find(|&i| buf.sequence_of(i) as usize >= buf.footer.sequences.len())
+        {
+            return Err(damaged(format!(
+                "record {index} names sequence {} of {}",
+                buf.sequence_of(index),
+                buf.footer.sequences.len()
+            )));
+        }
+        Ok(buf)
+    }
+
+    /// Opens the buffer and checks that `backbone` wrote it.
+    pub fn open_for(
+        path: &Path,
+        backbone_id: &str,
+        backbone_hash: u64,
+    ) -> Result<Buffer, BufferError> {
+        let b = Buffer::open(path)?;
+        if b.footer.backbone_id != backbone_id || b.footer.backbone_hash != backbone_hash {
+            return Err(BufferError::BackboneMismatch {
+                path: path.into(),
+                found: format!("{} {:016x}", b.footer.backbone_id, b.footer.backbone_hash),
+                expected: format!("{backbone_id} {backbone_hash:016x}"),
+            });
+        }
+        Ok(b)
+    }
+
+    /// The footer.
+    pub fn footer(&self) -> &Footer {
+        &self.footer
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Number of scans.
+    pub fn len(&self) -> usize {
+        self.footer.count as usize
+    }
+
+    /// Whether the buffer holds no scans.
+    pub fn is_empty(&self) -> bool {
+        self.footer.count == 0
+    }
+
+    /// Bytes of record `i` (CRC included); empty past the end.
+    pub fn raw(&self, i: usize) -> &[u8] {
+        self.map
+            .get(i * self.record_size..(i + 1) * self.record_size)
+            .unwrap_or(&[])
+    }
+
+    fn sequence_of(&self, i: usize) -> u32 {
+        match self.raw(i) {
+            [a, b, c, d, ..] => u32::from_le_bytes([*a, *b, *c, *d]),
+            _ => u32::MAX,
+        }
+    }
+
+    /// Record `i`, decoded.
+    pub fn record(&self, i: usize) -> Result<Record, BufferError> {
+        let (m, d) = (self.footer.points as usize, self.footer.channels as usize);
+        Record::decode(self.raw(i), m, d).ok_or(BufferError::RecordChecksum {
+            path: self.path.clone(),
+            index: i,
+        })
+    }
+
+    /// Descriptors of record `i` as f32, standardised with the buffer's statistics
+    /// (`(x - mean) / (std + 1e-6)`, as the reference does), into `out` (M x d).
+    pub fn standardized(&self, i: usize, out: &mut [f32]) {
+        let (m, d) = (self.footer.points as usize, self.footer.channels as usize);
+        let r = self.raw(i);
+        if r.is_empty() {
+            return;
+        }
+        let off = FIXED + 12 * m;
+        for (k, o) in out.iter_mut().enumerate().take(m * d) {
+            let v =
+                f16::from_bits(u16::from_le_bytes([r[off + 2 * k], r[off + 2 * k + 1]])).to_f32();
+            let c = k % d;
+            *o = (v - self.footer.mean[c]) / (self.footer.std[c] + 1e-6);
+        }
+    }
+}

@@ -1,0 +1,117 @@
+//! Opening what a user points `--input` at: a dataset folder in any supported layout,
+//! or a folder of such folders (one sequence each, as `flashmix simulate` writes).
+
+use crate::error::ReadError;
+use crate::read::{self, ScanIter};
+use std::path::Path;
+
+/// Layouts that cannot be told from the files alone, or that the user names.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// Detect: KITTI (`velodyne/`), PCD or PLY folders, or a folder of those.
+    Auto,
+    /// Oxford Radar RobotCar (`velodyne_left`).
+    Oxford,
+    /// Mulran.
+    Mulran,
+    /// NCLT.
+    Nclt,
+    /// vReLoc (one `seq-XX` folder, or a folder of them).
+    Vreloc,
+    /// A ROS 2 bag: cloud topic and pose topic.
+    Mcap {
+        /// PointCloud2 topic.
+        clouds: String,
+        /// Odometry or PoseStamped topic.
+        poses: String,
+    },
+}
+
+fn has_ext(dir: &Path, ext: &str) -> bool {
+    std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten().any(|e| {
+                e.path()
+                    .extension()
+                    .is_some_and(|x| x.eq_ignore_ascii_case(ext))
+            })
+        })
+        .unwrap_or(false)
+}
+
+/// A reader's opener.
+type Opener = fn(&Path) -> Result<ScanIter, ReadError>;
+
+fn detect(dir: &Path) -> Option<Opener> {
+    if dir.join("velodyne").is_dir() {
+        Some(read::kitti::open)
+    } else if has_ext(&dir.join("clouds"), "pcd") || has_ext(dir, "pcd") {
+        Some(read::pcd::open)
+    } else if has_ext(&dir.join("clouds"), "ply") || has_ext(dir, "ply") {
+        Some(read::ply::open)
+    } else {
+        None
+    }
+}
+
+fn name_of(p: &Path) -> String {
+    p.file_name().map_or_else(
+        || p.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
+}
+
+/// The named sequences at `path`, each a lazy scan iterator.
+pub fn open(path: &Path, format: &Format) -> Result<Vec<(String, ScanIter)>, ReadError> {
+    if !path.exists() {
+        return Err(ReadError::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
+        ));
+    }
+    let single = |it: ScanIter| Ok(vec![(name_of(path), it)]);
+    match format {
+        Format::Oxford => single(read::benchmarks::oxford(path, "velodyne_left")?),
+        Format::Mulran => single(read::benchmarks::mulran(path)?),
+        Format::Nclt => single(read::benchmarks::nclt(path)?),
+        Format::Mcap { clouds, poses } => single(read::mcap::open(
+            path,
+            clouds,
+            &read::mcap::PoseSource::Topic(poses.clone()),
+        )?),
+        Format::Vreloc if has_ext(path, "bin") => single(read::benchmarks::vreloc(path)?),
+        Format::Vreloc => subfolders(path)?
+            .into_iter()
+            .map(|d| Ok((name_of(&d), read::benchmarks::vreloc(&d)?)))
+            .collect(),
+        Format::Auto => {
+            if let Some(open) = detect(path) {
+                return single(open(path)?);
+            }
+            let subs: Vec<_> = subfolders(path)?
+                .into_iter()
+                .filter_map(|d| detect(&d).map(|o| (d, o)))
+                .collect();
+            if subs.is_empty() {
+                return Err(ReadError::Format {
+                    path: path.into(),
+                    reason: "no dataset found: expected velodyne/ (KITTI), .pcd or .ply scans, or folders of those; name Oxford, Mulran, NCLT, vReLoc or MCAP inputs with --format".into(),
+                });
+            }
+            subs.into_iter()
+                .map(|(d, open)| Ok((name_of(&d), open(&d)?)))
+                .collect()
+        }
+    }
+}
+
+fn subfolders(path: &Path) -> Result<Vec<std::path::PathBuf>, ReadError> {
+    let mut v: Vec<_> = std::fs::read_dir(path)
+        .map_err(|e| ReadError::io(path, e))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect();
+    v.sort();
+    Ok(v)
+}

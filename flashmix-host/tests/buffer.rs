@@ -1,0 +1,283 @@
+//! The descriptor buffer: builds of a simulated world and of the real nuScenes sample,
+//! resuming after an interruption, bit-identical reloads, and damage detection.
+
+use flashmix_host::backbone::{Backbone, Geometric, GeometricConfig};
+use flashmix_host::buffer::{self, Buffer, BufferError, BuildConfig};
+use flashmix_host::dataset::{self, Format};
+use flashmix_host::sim::{self, SimConfig};
+use indicatif::ProgressBar;
+use std::path::{Path, PathBuf};
+
+fn sim_world(dir: &Path, scans: usize) -> PathBuf {
+    let mut cfg = SimConfig::outdoor();
+    cfg.traversals = 2;
+    cfg.max_scans = Some(scans);
+    cfg.lidar = sim::lidar::LidarModel::vlp16();
+    sim::simulate(&cfg, &dir.join("world"), &ProgressBar::hidden()).unwrap();
+    dir.join("world")
+}
+
+fn cfg(points: usize, batch: usize) -> BuildConfig {
+    BuildConfig {
+        points,
+        batch,
+        ..BuildConfig::default()
+    }
+}
+
+fn build(world: &Path, out: &Path, c: &BuildConfig) -> Result<buffer::BuildSummary, BufferError> {
+    let inputs = dataset::open(world, &Format::Auto).unwrap();
+    buffer::build(
+        inputs,
+        &Geometric::default(),
+        c,
+        out,
+        &ProgressBar::hidden(),
+    )
+}
+
+#[test]
+fn simulated_world_builds_resumes_and_reloads_bit_identically() {
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 9);
+    let full = d.path().join("full.fmb");
+    let s = build(&world, &full, &cfg(256, 4)).unwrap();
+    assert_eq!((s.scans, s.resumed_from), (18, 0));
+
+    // Interrupted after 7 scans, then resumed: the same bytes as one uninterrupted run.
+    let step = d.path().join("step.fmb");
+    let e = build(
+        &world,
+        &step,
+        &BuildConfig {
+            stop_after: Some(7),
+            ..cfg(256, 4)
+        },
+    )
+    .unwrap_err();
+    assert!(matches!(e, BufferError::Interrupted { done: 7, .. }), "{e}");
+    assert!(
+        !step.exists(),
+        "no finished file before the build completes"
+    );
+    let s = build(&world, &step, &cfg(256, 3)).unwrap();
+    assert_eq!((s.scans, s.resumed_from), (18, 7));
+    assert_eq!(std::fs::read(&full).unwrap(), std::fs::read(&step).unwrap());
+
+    // Reloaded records hold what the pipeline produced, poses as the reader gave them.
+    let b = Buffer::open(&full).unwrap();
+    assert_eq!(b.len(), 18);
+    assert_eq!(
+        b.footer().sequences,
+        vec!["outdoor-0".to_string(), "outdoor-1".into()]
+    );
+    let scans: Vec<_> = flashmix_host::read::kitti::open(&world.join("outdoor-1"))
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    let r = b.record(9 + 4).unwrap();
+    assert_eq!(r.sequence, 1);
+    assert_eq!(r.pose, scans[4].pose);
+    assert_eq!(r.xyz.len(), 256);
+    assert_eq!(r.descriptors.len(), 256 * 32);
+    assert!(r.voxel_points > 256);
+    // Every sampled point is one of the scan's points.
+    assert!(r.xyz.iter().all(|p| scans[4].scan.points.contains(p)));
+    // Statistics are per channel over the whole buffer, so standardised values centre on 0.
+    let mut z = vec![0f32; 256 * 32];
+    let mut sum = [0f64; 32];
+    for i in 0..b.len() {
+        b.standardized(i, &mut z);
+        for (k, v) in z.iter().enumerate() {
+            sum[k % 32] += *v as f64;
+        }
+    }
+    assert!(
+        sum.iter().all(|s| (s / (18.0 * 256.0)).abs() < 1e-2),
+        "{sum:?}"
+    );
+}
+
+#[test]
+fn a_torn_partial_file_resumes_from_its_complete_records() {
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 4);
+    let out = d.path().join("b.fmb");
+    build(
+        &world,
+        &out,
+        &BuildConfig {
+            stop_after: Some(5),
+            ..cfg(128, 2)
+        },
+    )
+    .unwrap_err();
+    let partial = d.path().join("b.fmb.partial");
+    let len = std::fs::metadata(&partial).unwrap().len();
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .open(&partial)
+        .unwrap();
+    f.set_len(len - 100).unwrap(); // the fifth record cut short, as by a crash
+    let s = build(&world, &out, &cfg(128, 2)).unwrap();
+    assert_eq!((s.scans, s.resumed_from), (8, 4));
+    let fresh = d.path().join("c.fmb");
+    build(&world, &fresh, &cfg(128, 2)).unwrap();
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&fresh).unwrap());
+
+    // Other settings do not resume a partial build: it starts over.
+    build(
+        &world,
+        &out.with_extension("x.fmb"),
+        &BuildConfig {
+            stop_after: Some(3),
+            ..cfg(128, 2)
+        },
+    )
+    .unwrap_err();
+    let s = build(&world, &out.with_extension("x.fmb"), &cfg(64, 2)).unwrap();
+    assert_eq!(s.resumed_from, 0);
+}
+
+#[test]
+fn nuscenes_sample_builds() {
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/nuscenes-39");
+    assert!(
+        data.is_dir(),
+        "real LiDAR samples missing: {}",
+        data.display()
+    );
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("nuscenes.fmb");
+    let inputs = dataset::open(&data, &Format::Auto).unwrap();
+    let s = buffer::build(
+        inputs,
+        &Geometric::default(),
+        &cfg(1024, 16),
+        &out,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    assert_eq!(s.scans, 39);
+    let b = Buffer::open(&out).unwrap();
+    assert_eq!(b.footer().sequences, vec!["nuscenes-39".to_string()]);
+    for i in 0..b.len() {
+        let r = b.record(i).unwrap();
+        assert!(
+            r.voxel_points > 1024,
+            "scan {i}: {} voxel points",
+            r.voxel_points
+        );
+        assert!(r.descriptors.iter().all(|v| v.is_finite()));
+    }
+    assert!(
+        b.footer().std.iter().all(|s| *s > 0.0),
+        "every channel varies"
+    );
+}
+
+#[test]
+fn damage_and_foreign_buffers_are_named_errors() {
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 3);
+    let out = d.path().join("b.fmb");
+    build(&world, &out, &cfg(64, 2)).unwrap();
+    let good = std::fs::read(&out).unwrap();
+    let rs = buffer::format::record_size(64, 32);
+
+    let mut bad = good.clone();
+    bad[3 * rs + 500] ^= 0x40;
+    std::fs::write(&out, &bad).unwrap();
+    let e = Buffer::open(&out).unwrap_err();
+    assert!(
+        matches!(e, BufferError::RecordChecksum { index: 3, .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("b.fmb") && e.to_string().contains("record 3"));
+
+    std::fs::write(&out, &good[..good.len() - 1]).unwrap();
+    assert!(matches!(
+        Buffer::open(&out).unwrap_err(),
+        BufferError::NotABuffer { .. }
+    ));
+    std::fs::write(&out, &good[rs..]).unwrap();
+    assert!(matches!(
+        Buffer::open(&out).unwrap_err(),
+        BufferError::Damaged { .. }
+    ));
+    let mut bad = good.clone();
+    let n = bad.len();
+    bad[n - 20] ^= 1; // inside the footer
+    std::fs::write(&out, &bad).unwrap();
+    assert!(
+        Buffer::open(&out)
+            .unwrap_err()
+            .to_string()
+            .contains("footer checksum")
+    );
+
+    std::fs::write(&out, &good).unwrap();
+    let other = Geometric::new(GeometricConfig {
+        scales: vec![4, 8, 16],
+    });
+    let e = Buffer::open_for(&out, other.id(), other.config_hash()).unwrap_err();
+    assert!(matches!(e, BufferError::BackboneMismatch { .. }), "{e}");
+    let g = Geometric::default();
+    assert!(Buffer::open_for(&out, g.id(), g.config_hash()).is_ok());
+}
+
+#[test]
+fn an_empty_scan_is_named() {
+    let d = tempfile::tempdir().unwrap();
+    let k = d.path().join("seq");
+    std::fs::create_dir_all(k.join("velodyne")).unwrap();
+    let scan = flashmix_host::scan::Scan {
+        points: vec![[0.0; 3], [200.0, 0.0, 0.0]],
+        ..Default::default()
+    };
+    flashmix_host::read::kitti::write_bin(&k.join("velodyne/000000.bin"), &scan).unwrap();
+    std::fs::write(k.join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+    let e = build(&k, &d.path().join("e.fmb"), &cfg(16, 2)).unwrap_err();
+    assert!(
+        e.to_string().contains("000000.bin") && e.to_string().contains("no points left"),
+        "{e}"
+    );
+}
+
+#[test]
+fn cli_buffer_and_inspect() {
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 3);
+    let out = d.path().join("cli.fmb");
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_flashmix"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let o = run(&[
+        "buffer",
+        "--input",
+        world.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--points",
+        "128",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("buffer scans=6"));
+    let o = run(&["inspect", out.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success()
+            && text.contains("6 scans, M=128 d=32")
+            && text.contains("sequence outdoor-1: 3 scans"),
+        "{text}"
+    );
+    let o = run(&[
+        "inspect",
+        world.join("outdoor-0/poses.txt").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not a FlashMix buffer"));
+}
