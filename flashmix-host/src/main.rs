@@ -109,6 +109,10 @@ enum Command {
         /// Seed of the sampling start points.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Use the learned point-network backbone with these safetensors weights
+        /// (needs the `learned` feature); the default is the geometric backbone.
+        #[arg(long)]
+        weights: Option<PathBuf>,
     },
     /// Describe a buffer (.fmb) or a model blob: shape, sizes, checksums.
     Inspect {
@@ -139,6 +143,7 @@ fn run(cli: Cli) -> Result<()> {
             points,
             preset,
             seed,
+            weights,
         } => {
             let format = match format {
                 FormatArg::Auto => Format::Auto,
@@ -166,7 +171,7 @@ fn run(cli: Cli) -> Result<()> {
                         .with_context(|| format!("opening {}", i.display()))?,
                 );
             }
-            let backbone = Geometric::default();
+            let backbone = backbone(weights.as_deref())?;
             let cfg = BuildConfig {
                 preprocess,
                 points,
@@ -174,7 +179,7 @@ fn run(cli: Cli) -> Result<()> {
                 ..BuildConfig::default()
             };
             let t = std::time::Instant::now();
-            let s = buffer::build(inputs, &backbone, &cfg, &out, &progress("buffer"))
+            let s = buffer::build(inputs, backbone.as_ref(), &cfg, &out, &progress("buffer"))
                 .with_context(|| format!("building {}", out.display()))?;
             let secs = t.elapsed().as_secs_f64();
             let done = s.scans - s.resumed_from;
@@ -237,6 +242,22 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+    }
+}
+
+/// The geometric backbone, or the learned one from `weights`.
+fn backbone(
+    weights: Option<&std::path::Path>,
+) -> Result<Box<dyn flashmix_host::backbone::Backbone>> {
+    match weights {
+        None => Ok(Box::new(Geometric::default())),
+        #[cfg(feature = "learned")]
+        Some(w) => Ok(Box::new(flashmix_host::backbone::Learned::load(w)?)),
+        #[cfg(not(feature = "learned"))]
+        Some(w) => bail!(
+            "--weights {}: this flashmix was built without the `learned` feature (cargo build --features learned)",
+            w.display()
+        ),
     }
 }
 

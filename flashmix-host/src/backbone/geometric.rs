@@ -17,11 +17,10 @@
 //! position: pose regression needs these, since purely rotation-invariant features (FPFH
 //! alone) cannot give yaw. d = 3 x 8 + 8 = 32.
 
+use super::knn::Knn;
 use super::{Backbone, hash64};
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
-use std::num::NonZero;
 
 /// Features per neighbourhood scale.
 pub const PER_SCALE: usize = 8;
@@ -128,34 +127,21 @@ impl Backbone for Geometric {
             out.iter_mut().for_each(|v| *v = 0.0);
             return;
         }
-        let tree: ImmutableKdTree<f32, 3> = match ImmutableKdTree::new_from_slice(points) {
-            Ok(t) => t,
-            Err(_) => {
-                out.iter_mut().for_each(|v| *v = 0.0);
-                return;
-            }
-        };
-        let kmax = (*self.cfg.scales.last().unwrap_or(&8))
-            .min(points.len())
-            .max(1);
+        let knn = Knn::new(points);
+        let kmax = *self.cfg.scales.last().unwrap_or(&8);
         let mut zs: Vec<f32> = points.iter().map(|p| p[2]).collect();
         let i5 = zs.len() / 20;
         let ground = *zs.select_nth_unstable_by(i5, f32::total_cmp).1;
-        out.par_chunks_mut(d)
-            .zip(queries.par_iter())
-            .for_each_init(Vec::new, |nb, (row, &q)| {
+        out.par_chunks_mut(d).zip(queries.par_iter()).for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(found, nb), (row, &q)| {
                 let p = points[q as usize];
-                let found = tree
-                    .query(&p)
-                    .nearest_n::<SquaredEuclidean<f32>>(
-                        NonZero::new(kmax).unwrap_or(NonZero::<usize>::MIN),
-                    )
-                    .execute();
+                knn.nearest(&p, kmax, found);
                 nb.clear();
-                nb.extend(found.iter().map(|r| points[r.item as usize]));
+                nb.extend(found.iter().map(|&(i, _)| points[i as usize]));
                 for (s, &k) in self.cfg.scales.iter().enumerate() {
                     let k = k.min(nb.len());
-                    let kth = found.get(k.saturating_sub(1)).map_or(0.0, |r| r.distance);
+                    let kth = found.get(k.saturating_sub(1)).map_or(0.0, |r| r.1);
                     scale_features(
                         &nb[..k],
                         p,
@@ -176,7 +162,8 @@ impl Backbone for Geometric {
                     (p[2] / range.max(1e-6)).asin(),
                     p[2] - ground,
                 ]);
-            });
+            },
+        );
     }
 }
 

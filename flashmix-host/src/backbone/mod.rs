@@ -3,8 +3,13 @@
 //! built, and never during training.
 
 pub mod geometric;
+pub mod knn;
+#[cfg(feature = "learned")]
+pub mod learned;
 
 pub use geometric::{Geometric, GeometricConfig};
+#[cfg(feature = "learned")]
+pub use learned::{Learned, LearnedError};
 
 /// A per-point descriptor network.
 ///
