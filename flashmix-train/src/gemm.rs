@@ -1,0 +1,77 @@
+//! Matrix products for the trainer, over `matrixmultiply` (runtime-dispatched SIMD
+//! kernels). Matrices are row-major slices; transposes are expressed as strides, so no
+//! copy is ever made.
+
+/// `C = alpha * op(A) * op(B) + beta * C`, where `op(A)` is `m x k` and `op(B)` is
+/// `k x n`, all row-major: `A` is stored `m x k` (or `k x m` if `ta`), `B` is stored
+/// `k x n` (or `n x k` if `tb`), `C` is `m x n`.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    ta: bool,
+    b: &[f32],
+    tb: bool,
+    beta: f32,
+    c: &mut [f32],
+) {
+    assert!(
+        a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
+        "gemm operand too short"
+    );
+    let (rsa, csa) = if ta { (1, m as isize) } else { (k as isize, 1) };
+    let (rsb, csb) = if tb { (1, k as isize) } else { (n as isize, 1) };
+    // SAFETY: the slices hold at least the m x k, k x n and m x n elements the strides
+    // address (asserted above), and `c` does not alias `a` or `b` (Rust borrows).
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            rsa,
+            csa,
+            b.as_ptr(),
+            rsb,
+            csb,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(m: usize, k: usize, n: usize, a: &[f32], ta: bool, b: &[f32], tb: bool) -> Vec<f32> {
+        let at = |i: usize, p: usize| if ta { a[p * m + i] } else { a[i * k + p] };
+        let bt = |p: usize, j: usize| if tb { b[j * k + p] } else { b[p * n + j] };
+        (0..m * n)
+            .map(|ij| (0..k).map(|p| at(ij / n, p) * bt(p, ij % n)).sum())
+            .collect()
+    }
+
+    #[test]
+    fn all_transpose_combinations_match_the_definition() {
+        let (m, k, n) = (5, 7, 3);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.91).cos()).collect();
+        for ta in [false, true] {
+            for tb in [false, true] {
+                let mut c = vec![1.0; m * n];
+                gemm(m, k, n, 2.0, &a, ta, &b, tb, 0.5, &mut c);
+                let want = naive(m, k, n, &a, ta, &b, tb);
+                for (x, w) in c.iter().zip(&want) {
+                    assert!((x - (2.0 * w + 0.5)).abs() < 1e-4);
+                }
+            }
+        }
+    }
+}

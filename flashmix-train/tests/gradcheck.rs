@@ -1,0 +1,185 @@
+//! The backward pass against central finite differences, and the exported (folded)
+//! network against the core's inference.
+
+#![allow(clippy::needless_range_loop)] // perturbs parameter i of several vectors
+
+use flashmix_core::blob;
+use flashmix_core::model::{ModelConfig, Precision};
+use flashmix_core::{Blob, Regressor};
+use flashmix_train::network::Network;
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+
+const TINY: ModelConfig = ModelConfig {
+    points: 6,
+    channels: 4,
+    mixer_layers: 2,
+    token_hidden: 5,
+    channel_hidden: 3,
+    descriptor: 8,
+    predictor_depth: 2,
+    predictor_width: 7,
+};
+
+/// A smooth scalar of the outputs: `sum(out * r)`, so `d_out = r`.
+fn loss(net: &mut Network, x: &[f32], batch: usize, r: &[f32]) -> f64 {
+    let c = net.forward(x, batch, true, 7);
+    c.out
+        .iter()
+        .zip(r)
+        .map(|(a, b)| (*a as f64) * (*b as f64))
+        .sum()
+}
+
+fn setup(seed: u64, dropout: f32) -> (Network, Vec<f32>, Vec<f32>, usize) {
+    let mut net = Network::new(TINY, seed);
+    net.dropout = dropout;
+    let mut rng = SmallRng::seed_from_u64(seed + 1);
+    // Larger-than-init weights so every path carries gradient.
+    for v in &mut net.params {
+        *v += rng.random_range(-0.4..0.4);
+    }
+    let batch = 5;
+    let x: Vec<f32> = (0..batch * 6 * 4)
+        .map(|_| rng.random_range(-2.0..2.0))
+        .collect();
+    let r: Vec<f32> = (0..batch * 6)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    (net, x, r, batch)
+}
+
+#[test]
+fn every_tensor_gradient_matches_finite_differences() {
+    // For each tensor, the directional derivative along a random direction inside it:
+    // (L(p + h v) - L(p - h v)) / 2h against <grad, v>. One check per tensor localises a
+    // wrong backward to its layer, and summing over the tensor averages away the f32
+    // noise and the ReLU kinks that make single-parameter differences unreliable.
+    for (seed, dropout) in [(1u64, 0.0f32), (2, 0.0), (2, 0.3), (5, 0.08)] {
+        let (mut net, x, r, batch) = setup(seed, dropout);
+        let running = net.running.clone();
+        let cache = net.forward(&x, batch, true, 7);
+        let mut grad = vec![0.0; net.param_count()];
+        net.backward(&cache, &r, &mut grad);
+        let mut rng = SmallRng::seed_from_u64(seed + 100);
+        let tensors = net.tensors();
+        assert_eq!(
+            tensors.iter().map(|t| t.1.len()).sum::<usize>(),
+            net.param_count()
+        );
+        for (name, range) in tensors {
+            let dir: Vec<f32> = range
+                .clone()
+                .map(|_| rng.random_range(-1.0f32..1.0))
+                .collect();
+            let norm = dir.iter().map(|v| v * v).sum::<f32>().sqrt();
+            let dir: Vec<f32> = dir.iter().map(|v| v / norm).collect();
+            let analytic: f64 = range
+                .clone()
+                .zip(&dir)
+                .map(|(i, v)| grad[i] as f64 * *v as f64)
+                .sum();
+            let orig = net.params[range.clone()].to_vec();
+            let h = 3e-3f32;
+            let at = |s: f32, net: &mut Network| {
+                for ((p, o), v) in net.params[range.clone()].iter_mut().zip(&orig).zip(&dir) {
+                    *p = o + s * v;
+                }
+                let l = loss(net, &x, batch, &r);
+                net.running = running.clone();
+                l
+            };
+            let fd = (at(h, &mut net) - at(-h, &mut net)) / (2.0 * h as f64);
+            net.params[range.clone()].copy_from_slice(&orig);
+            // Relative, with an absolute floor at the f32 noise of the difference (~1e-3).
+            let err = (fd - analytic).abs() / (fd.abs().max(analytic.abs()) + 5e-2);
+            assert!(
+                err < 3e-2,
+                "{name} (dropout {dropout}): backward {analytic:.6} vs finite difference {fd:.6}"
+            );
+        }
+    }
+}
+
+#[test]
+fn single_parameter_gradients_without_dropout() {
+    // Per parameter, where no dropout noise enlarges the loss: all within 4 %, nearly all
+    // within 2 % (a difference straddling a ReLU kink explains the rest).
+    let (mut net, x, r, batch) = setup(1, 0.0);
+    let running = net.running.clone();
+    let cache = net.forward(&x, batch, true, 7);
+    let mut grad = vec![0.0; net.param_count()];
+    net.backward(&cache, &r, &mut grad);
+    let h = 2e-3f32;
+    let mut loose = 0;
+    for i in 0..net.param_count() {
+        let orig = net.params[i];
+        net.params[i] = orig + h;
+        let lp = loss(&mut net, &x, batch, &r);
+        net.params[i] = orig - h;
+        let lm = loss(&mut net, &x, batch, &r);
+        net.params[i] = orig;
+        net.running = running.clone();
+        let fd = (lp - lm) / (2.0 * h as f64);
+        let g = grad[i] as f64;
+        let err = (fd - g).abs() / (fd.abs().max(g.abs()) + 5e-2);
+        assert!(
+            err < 4e-2,
+            "param {i}: backward {g:.6} vs finite difference {fd:.6}"
+        );
+        loose += (err > 2e-2) as usize;
+    }
+    assert!(
+        loose * 100 <= net.param_count(),
+        "{loose} parameters off by more than 2 %"
+    );
+}
+
+#[test]
+fn input_gradient_flows_through_every_layer() {
+    // A zero head would hide everything upstream; the check above would then pass
+    // trivially. Make sure gradients reach the first Mixer layer.
+    let (mut net, x, r, batch) = setup(3, 0.0);
+    let cache = net.forward(&x, batch, true, 7);
+    let mut grad = vec![0.0; net.param_count()];
+    net.backward(&cache, &r, &mut grad);
+    let first_token_weights = &grad[8..8 + 5 * 6];
+    assert!(
+        first_token_weights.iter().any(|g| g.abs() > 1e-4),
+        "{first_token_weights:?}"
+    );
+}
+
+#[test]
+fn exported_network_equals_core_inference() {
+    let (mut net, x, _, batch) = setup(4, 0.2);
+    // Train-mode passes move the running statistics away from their initial values.
+    for s in 0..5 {
+        net.forward(&x, batch, true, s);
+    }
+    let eval = net.forward(&x, batch, false, 0);
+    let mean = [0.0f32; 4];
+    let std = [1.0f32 - 1e-6; 4]; // (x - 0) / (std + 1e-6) = x: tokens are already standardised
+    let t_mean = [10.0, -5.0, 2.0];
+    let params = net.export_params(&mean, &std, t_mean, 1.0);
+    assert_eq!(params.len(), TINY.param_count());
+    let mut bytes = vec![0u8; blob::encoded_len(&TINY, Precision::F32).unwrap()];
+    blob::encode(&TINY, Precision::F32, &params, &[], &mut bytes).unwrap();
+    let b = Blob::new_checked(&bytes).unwrap();
+    let core = Regressor::new(&b).unwrap();
+    let mut scratch = vec![0.0; TINY.forward_scratch_len()];
+    for s in 0..batch {
+        let est = core
+            .forward(&x[s * 24..(s + 1) * 24], &mut scratch, &mut ())
+            .unwrap();
+        let o = &eval.out[s * 6..(s + 1) * 6];
+        for k in 0..3 {
+            assert!(
+                (est.pose.translation[k] - (o[k] + t_mean[k])).abs() < 1e-4,
+                "{:?} vs {o:?}",
+                est.pose.translation
+            );
+            assert!((est.log_q[k] - o[3 + k]).abs() < 1e-4);
+        }
+    }
+}
