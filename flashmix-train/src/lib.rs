@@ -6,12 +6,20 @@
 //! - [`gemm`]: matrix products (matrixmultiply);
 //! - [`layers`]: LayerNorm, GELU, BatchNorm forward and backward;
 //! - [`network`]: the regressor in f32 with its backward pass, and BatchNorm folding for
-//!   export.
+//!   export;
+//! - [`loss`]: the pose L1 loss;
+//! - [`optim`]: Adam, the one-cycle schedule, gradient clipping;
+//! - [`trainer`]: the training loop over any [`trainer::Samples`];
+//! - [`eval`]: the reference's error measures.
 //!
-//! Not yet here (issue 5 is open): the regularisers and their cluster mining, the
-//! optimiser and schedule, checkpoints, the training loop, evaluation and int8
-//! calibration.
+//! Not yet here: the contrastive regularisers (Barlow Twins, triplet, NT-Xent, SigLIP) and
+//! their KMeans mining, the projector, checkpoints and resume, int8 calibration on the
+//! training buffer.
 
+pub mod eval;
 pub mod gemm;
 pub mod layers;
+pub mod loss;
 pub mod network;
+pub mod optim;
+pub mod trainer;

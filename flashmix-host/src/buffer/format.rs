@@ -326,3 +326,25 @@ impl Buffer {
         }
     }
 }
+
+impl flashmix_train::trainer::Samples for Buffer {
+    fn len(&self) -> usize {
+        self.footer.count as usize
+    }
+
+    fn tokens(&self, i: usize, out: &mut [f32]) {
+        self.standardized(i, out);
+    }
+
+    fn pose(&self, i: usize) -> ([f64; 3], [f64; 4]) {
+        let r = self.raw(i);
+        let f = |k: usize| {
+            f64::from_le_bytes(
+                r.get(16 + 8 * k..24 + 8 * k)
+                    .and_then(|b| b.try_into().ok())
+                    .unwrap_or([0; 8]),
+            )
+        };
+        ([f(0), f(1), f(2)], [f(3), f(4), f(5), f(6)])
+    }
+}

@@ -1,0 +1,103 @@
+//! Evaluation measures of the reference: translation error (3-D distance), rotation error
+//! `2 acos |<q, q*>|`, their means and medians, and the relocalisation rate.
+
+use flashmix_core::pose::{Pose, Quat};
+
+/// Errors over a test set.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Metrics {
+    /// Mean translation error (m).
+    pub t_mean_m: f64,
+    /// Median translation error (m).
+    pub t_median_m: f64,
+    /// Mean rotation error (degrees).
+    pub r_mean_deg: f64,
+    /// Median rotation error (degrees).
+    pub r_median_deg: f64,
+    /// Share of scans within both thresholds.
+    pub reloc_rate: f64,
+    /// Scans evaluated.
+    pub count: usize,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// Metrics of `predicted` against `truth` with relocalisation thresholds `t_max_m` and
+/// `r_max_deg` (5 m, 5 degrees outdoors; 0.25 m, 5 degrees indoors). Translations are
+/// compared in f64 (world coordinates can be large).
+pub fn evaluate(
+    predicted: &[([f64; 3], Quat)],
+    truth: &[([f64; 3], Quat)],
+    t_max_m: f64,
+    r_max_deg: f64,
+) -> Metrics {
+    let mut te: Vec<f64> = predicted
+        .iter()
+        .zip(truth)
+        .map(|(p, t)| {
+            (0..3)
+                .map(|k| (p.0[k] - t.0[k]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    let mut re: Vec<f64> = predicted
+        .iter()
+        .zip(truth)
+        .map(|(p, t)| Pose::new([0.0; 3], p.1).rotation_error_deg(&Pose::new([0.0; 3], t.1)) as f64)
+        .collect();
+    let n = te.len().max(1) as f64;
+    let reloc = te
+        .iter()
+        .zip(&re)
+        .filter(|(t, r)| **t < t_max_m && **r < r_max_deg)
+        .count() as f64
+        / n;
+    let (tm, rm) = (te.iter().sum::<f64>() / n, re.iter().sum::<f64>() / n);
+    Metrics {
+        t_mean_m: tm,
+        t_median_m: median(&mut te),
+        r_mean_deg: rm,
+        r_median_deg: median(&mut re),
+        reloc_rate: reloc,
+        count: predicted.len(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metrics_of_known_errors() {
+        let q = Quat::IDENTITY;
+        let half = 10f32.to_radians() / 2.0;
+        let q10 = Quat::new(half.cos(), 0.0, 0.0, half.sin());
+        let truth = vec![([0.0; 3], q); 4];
+        let pred = vec![
+            ([1.0, 0.0, 0.0], q),
+            ([0.0, 3.0, 4.0], q),
+            ([0.0; 3], q10),
+            ([10.0, 0.0, 0.0], q),
+        ];
+        let m = evaluate(&pred, &truth, 5.0, 5.0);
+        assert!((m.t_mean_m - 4.0).abs() < 1e-9);
+        assert!((m.t_median_m - 3.0).abs() < 1e-9);
+        assert!((m.r_median_deg - 0.0).abs() < 1e-3 && (m.r_mean_deg - 2.5).abs() < 1e-2);
+        assert_eq!(
+            m.reloc_rate, 0.25,
+            "only the 1 m, 0 degree scan is within 5 m and 5 degrees"
+        );
+    }
+}
