@@ -23,6 +23,7 @@ pub mod backbone;
 pub mod buffer;
 pub mod dataset;
 pub mod error;
+pub mod pipeline;
 pub mod poses;
 pub mod preprocess;
 pub mod read;

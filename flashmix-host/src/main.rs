@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use flashmix_host::backbone::Geometric;
 use flashmix_host::buffer::{self, Buffer, BuildConfig};
 use flashmix_host::dataset::{self, Format};
+use flashmix_host::pipeline;
 use flashmix_host::preprocess::PreprocessConfig;
 use flashmix_host::sim::{self, SimConfig, lidar::LidarModel, world::WorldKind};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -114,6 +115,63 @@ enum Command {
         #[arg(long)]
         weights: Option<PathBuf>,
     },
+    /// Train the scene regressor on a buffer and export it as f32 and int8 model blobs
+    /// (model.f32.fmx, model.int8.fmx) into the output folder.
+    Train {
+        /// Training buffer (.fmb).
+        #[arg(long)]
+        buffer: PathBuf,
+        /// Output model folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Passes over the buffer.
+        #[arg(long, default_value_t = 60)]
+        epochs: usize,
+        /// Scans per batch.
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        /// Peak learning rate of the one-cycle schedule.
+        #[arg(long, default_value_t = 0.01)]
+        lr: f32,
+        /// Weight of the rotation loss.
+        #[arg(long, default_value_t = 20.0)]
+        rot_weight: f32,
+        /// Mixer layers (0: the MLP+GAP aggregator of the demo; the paper uses 1).
+        #[arg(long, default_value_t = 0)]
+        mixers: u8,
+        /// Seed of initialisation, batching and dropout.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Evaluate a trained model folder on a test buffer: mean and median translation and
+    /// rotation errors and the relocalisation rate, f32 and int8, as a JSON report.
+    Eval {
+        /// Model folder written by `flashmix train`.
+        #[arg(long)]
+        model: PathBuf,
+        /// Test buffer (.fmb).
+        #[arg(long)]
+        buffer: PathBuf,
+        /// Where to write the JSON report (default: <model>/report.json).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Relocalisation threshold in metres (indoor: 0.25).
+        #[arg(long, default_value_t = 5.0)]
+        reloc_m: f64,
+        /// Relocalisation threshold in degrees.
+        #[arg(long, default_value_t = 5.0)]
+        reloc_deg: f64,
+    },
+    /// The whole pipeline on the built-in world: simulate three traversals, build the
+    /// buffers, train on two, evaluate f32 and int8 on the third, write report.json.
+    Demo {
+        /// Output folder.
+        #[arg(long, default_value = "flashmix-demo")]
+        out: PathBuf,
+        /// A smaller world and fewer epochs.
+        #[arg(long)]
+        quick: bool,
+    },
     /// Describe a buffer (.fmb) or a model blob: shape, sizes, checksums.
     Inspect {
         /// The file.
@@ -193,6 +251,82 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Inspect { file } => inspect(&file),
+        Command::Train {
+            buffer,
+            out,
+            epochs,
+            batch,
+            lr,
+            rot_weight,
+            mixers,
+            seed,
+        } => {
+            let model = flashmix_core::model::ModelConfig {
+                mixer_layers: mixers,
+                ..pipeline::DEMO_MODEL
+            };
+            let buf = Buffer::open(&buffer)?;
+            let f = buf.footer();
+            let model = flashmix_core::model::ModelConfig {
+                points: f.points as u16,
+                channels: f.channels as u16,
+                token_hidden: f.points as u16,
+                ..model
+            };
+            drop(buf);
+            let tc = flashmix_train::trainer::TrainConfig {
+                epochs,
+                batch,
+                max_lr: lr,
+                rot_weight,
+                seed,
+                ..Default::default()
+            };
+            let bar = progress("train");
+            let t = pipeline::train_and_export(&buffer, model, &tc, &out, &bar)?;
+            println!(
+                "train seconds={:.1} final_loss={:.4} model={}",
+                t.train_seconds,
+                t.epoch_loss.last().copied().unwrap_or(f32::NAN),
+                t.dir.display()
+            );
+            Ok(())
+        }
+        Command::Eval {
+            model,
+            buffer,
+            out,
+            reloc_m,
+            reloc_deg,
+        } => {
+            let (report, mf, mq) = pipeline::evaluate_dir(&model, &buffer, (reloc_m, reloc_deg))?;
+            print_table(&mf, &mq);
+            let path = out.unwrap_or_else(|| model.join("report.json"));
+            flashmix_host::atomic::write(&path, serde_json::to_string_pretty(&report)?.as_bytes())
+                .with_context(|| format!("writing {}", path.display()))?;
+            println!("report {}", path.display());
+            Ok(())
+        }
+        Command::Demo { out, quick } => {
+            let cfg = if quick {
+                pipeline::DemoConfig::quick()
+            } else {
+                pipeline::DemoConfig::full()
+            };
+            let t = std::time::Instant::now();
+            let (report, mf, mq) = pipeline::demo(&out, &cfg, progress)?;
+            print_table(&mf, &mq);
+            println!(
+                "train_scans={} train_seconds={:.1} total_seconds={:.1} parameters={} int8_blob_bytes={}",
+                report["train_scans"],
+                report["train_seconds"].as_f64().unwrap_or(0.0),
+                t.elapsed().as_secs_f64(),
+                report["parameters"],
+                report["blob_bytes"]["int8"]
+            );
+            println!("report {}", out.join("report.json").display());
+            Ok(())
+        }
         Command::Simulate {
             out,
             world,
@@ -258,6 +392,21 @@ fn backbone(
             "--weights {}: this flashmix was built without the `learned` feature (cargo build --features learned)",
             w.display()
         ),
+    }
+}
+
+fn print_table(f: &flashmix_train::eval::Metrics, q: &flashmix_train::eval::Metrics) {
+    println!("| model | t mean (m) | t median (m) | r mean (deg) | r median (deg) | reloc |");
+    println!("|---|---|---|---|---|---|");
+    for (name, m) in [("f32", f), ("int8", q)] {
+        println!(
+            "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} % |",
+            m.t_mean_m,
+            m.t_median_m,
+            m.r_mean_deg,
+            m.r_median_deg,
+            100.0 * m.reloc_rate
+        );
     }
 }
 

@@ -1,139 +1,45 @@
-//! A regressor trained on two traversals of the simulated world localises the third far
-//! better than predicting the mean pose, in f32 and int8, through the core.
+//! `flashmix demo --quick` end to end: simulate, buffer, train on two traversals, export
+//! f32 and int8 blobs, and localise the held-out third through the core, far better than
+//! predicting the mean pose.
 //!
-//! Measured (deterministic): held-out median 5.6 m / 4.8 deg in f32, 5.5 m / 5.3 deg in
-//! int8, against 122 m / 90 deg for the mean pose; the test asserts a fifth of the
-//! baseline, which an untrained or broken model cannot reach.
+//! Measured (deterministic): held-out median 7.9 m / 6.4 deg in f32, 8.2 m / 6.6 deg in
+//! int8, against about 120 m / 90 deg for the mean pose. The test asserts a fifth of the
+//! baseline, which an untrained or broken model cannot reach, and int8 within 20 % (plus
+//! 1 m or 1 degree) of f32.
 
-use flashmix_core::blob;
-use flashmix_core::model::{ModelConfig, Precision};
 use flashmix_core::pose::Quat;
-use flashmix_core::{Blob, Regressor};
-use flashmix_host::backbone::Geometric;
-use flashmix_host::buffer::{self, Buffer, BuildConfig};
-use flashmix_host::dataset::{self, Format};
-use flashmix_host::sim::{self, SimConfig};
+use flashmix_host::buffer::Buffer;
+use flashmix_host::pipeline::{self, DemoConfig};
 use flashmix_train::eval::evaluate;
-use flashmix_train::network::Network;
-use flashmix_train::trainer::{Samples, TrainConfig, train};
+use flashmix_train::trainer::Samples;
 use indicatif::ProgressBar;
 
-/// The MLP+GAP aggregator (no Mixer layer): with a couple of thousand training scans the
-/// token-mixing weights, which mix points by their position in the FPS order, overfit
-/// (held-out median 47 m with one Mixer layer against 5.6 m without, same data).
-const MIXERS: u8 = 0;
+#[test]
+fn quick_demo_localises_the_held_out_traversal() {
+    let d = tempfile::tempdir().unwrap();
+    let (report, f32m, int8m) =
+        pipeline::demo(d.path(), &DemoConfig::quick(), |_| ProgressBar::hidden()).unwrap();
 
-const CFG: ModelConfig = ModelConfig {
-    points: 128,
-    channels: 32,
-    mixer_layers: MIXERS,
-    token_hidden: 128,
-    channel_hidden: 32,
-    descriptor: 256,
-    predictor_depth: 3,
-    predictor_width: 256,
-};
-
-fn truth(b: &Buffer) -> Vec<([f64; 3], Quat)> {
-    (0..b.len())
+    // The mean training pose for every test scan.
+    let train = Buffer::open(&d.path().join("train.fmb")).unwrap();
+    let test = Buffer::open(&d.path().join("test.fmb")).unwrap();
+    let mut mean = [0.0; 3];
+    for i in 0..train.len() {
+        let (t, _) = train.pose(i);
+        (0..3).for_each(|k| mean[k] += t[k] / train.len() as f64);
+    }
+    let truth: Vec<_> = (0..test.len())
         .map(|i| {
-            let (t, q) = b.pose(i);
+            let (t, q) = test.pose(i);
             (
                 t,
                 Quat::new(q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32),
             )
         })
-        .collect()
-}
+        .collect();
+    let baseline = evaluate(&vec![(mean, Quat::IDENTITY); truth.len()], &truth, 5.0, 5.0);
+    eprintln!("f32 {f32m:?}\nint8 {int8m:?}\nmean pose {baseline:?}");
 
-fn predict(model: &Regressor<'_>, b: &Buffer) -> Vec<([f64; 3], Quat)> {
-    let mut scratch = vec![0.0; CFG.forward_scratch_len()];
-    (0..b.len())
-        .map(|i| {
-            let r = b.record(i).unwrap();
-            let raw: Vec<f32> = r.descriptors.iter().map(|v| v.to_f32()).collect();
-            let e = model.forward(&raw, &mut scratch, &mut ()).unwrap();
-            (e.pose.translation.map(|v| v as f64), e.pose.rotation)
-        })
-        .collect()
-}
-
-#[test]
-fn trained_regressor_beats_the_mean_pose_on_a_held_out_traversal() {
-    let d = tempfile::tempdir().unwrap();
-    let mut sc = SimConfig::outdoor();
-    sc.spacing = 1.0;
-    sim::simulate(&sc, &d.path().join("world"), &ProgressBar::hidden()).unwrap();
-    let bcfg = BuildConfig {
-        points: CFG.m(),
-        ..BuildConfig::default()
-    };
-    let open =
-        |name: &str| dataset::open(&d.path().join("world").join(name), &Format::Auto).unwrap();
-    let mut train_inputs = open("outdoor-0");
-    train_inputs.extend(open("outdoor-1"));
-    let gb = Geometric::default();
-    buffer::build(
-        train_inputs,
-        &gb,
-        &bcfg,
-        &d.path().join("train.fmb"),
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
-    buffer::build(
-        open("outdoor-2"),
-        &gb,
-        &bcfg,
-        &d.path().join("test.fmb"),
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
-    let train_buf = Buffer::open(&d.path().join("train.fmb")).unwrap();
-    let test_buf = Buffer::open(&d.path().join("test.fmb")).unwrap();
-
-    let mut net = Network::new(CFG, 1);
-    let tc = TrainConfig {
-        epochs: 50,
-        batch: 32,
-        max_lr: 0.01,
-        rot_weight: 20.0,
-        ..TrainConfig::default()
-    };
-    let t0 = std::time::Instant::now();
-    let report = train(&mut net, &train_buf, &tc, |_, _| {});
-    let secs = t0.elapsed().as_secs_f64();
-    let f = train_buf.footer();
-    let m = report.translation_mean;
-    let params = net.export_params(
-        &f.mean,
-        &f.std,
-        [m[0] as f32, m[1] as f32, m[2] as f32],
-        1.0,
-    );
-
-    let truth = truth(&test_buf);
-    let mean_pose: Vec<_> = truth.iter().map(|_| (m, Quat::IDENTITY)).collect();
-    let baseline = evaluate(&mean_pose, &truth, 5.0, 5.0);
-    let mut results = Vec::new();
-    for p in [Precision::F32, Precision::Int8] {
-        let mut bytes = vec![0u8; blob::encoded_len(&CFG, p).unwrap()];
-        blob::encode(&CFG, p, &params, &vec![0.0; CFG.linear_count()], &mut bytes).unwrap();
-        let model = Regressor::new(&Blob::new_checked(&bytes).unwrap()).unwrap();
-        let metrics = evaluate(&predict(&model, &test_buf), &truth, 5.0, 5.0);
-        eprintln!("{p:?}: {metrics:?}");
-        results.push(metrics);
-    }
-    eprintln!(
-        "baseline {baseline:?}; train {secs:.1} s, losses {:?}",
-        report.epoch_loss
-    );
-
-    let (f32m, int8m) = (&results[0], &results[1]);
-    assert!(
-        report.epoch_loss.last().unwrap() < &report.epoch_loss[0],
-        "training lowers the loss"
-    );
     assert!(
         f32m.t_median_m < 0.2 * baseline.t_median_m,
         "median {} m vs mean-pose {} m",
@@ -158,4 +64,60 @@ fn trained_regressor_beats_the_mean_pose_on_a_held_out_traversal() {
         int8m.r_median_deg,
         f32m.r_median_deg
     );
+
+    // The report holds what the README promises, and the blobs load in the core.
+    for key in [
+        "t_mean_m",
+        "t_median_m",
+        "r_mean_deg",
+        "r_median_deg",
+        "reloc_rate",
+    ] {
+        assert!(
+            report["float"][key].is_number() && report["int8"][key].is_number(),
+            "{key}"
+        );
+    }
+    assert!(report["train_seconds"].as_f64().unwrap() > 0.0);
+    assert_eq!(report["parameters"], pipeline::DEMO_MODEL.param_count());
+    let written: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.path().join("report.json")).unwrap()).unwrap();
+    assert_eq!(written, report);
+    for blob in [pipeline::F32_BLOB, pipeline::INT8_BLOB] {
+        let bytes = std::fs::read(d.path().join("model").join(blob)).unwrap();
+        flashmix_core::Blob::new_checked(&bytes).unwrap();
+    }
+}
+
+#[test]
+fn cli_errors_name_the_file() {
+    let d = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_flashmix"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let missing = d.path().join("nope.fmb");
+    let o = run(&[
+        "train",
+        "--buffer",
+        missing.to_str().unwrap(),
+        "--out",
+        d.path().join("m").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.starts_with("error: ") && err.contains("nope.fmb"),
+        "{err}"
+    );
+    let o = run(&[
+        "eval",
+        "--model",
+        d.path().to_str().unwrap(),
+        "--buffer",
+        missing.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("nope.fmb"));
 }

@@ -1,0 +1,287 @@
+//! The stages composed: train a regressor on a buffer, export it as core blobs, evaluate
+//! blobs on a buffer, and the demo that runs everything on the built-in world. This
+//! module holds no maths of its own; the CLI only parses arguments and calls it.
+
+use crate::backbone::Geometric;
+use crate::buffer::{self, Buffer, BuildConfig};
+use crate::dataset::{self, Format};
+use crate::sim::{self, SimConfig};
+use anyhow::{Context, Result, bail};
+use flashmix_core::model::{ModelConfig, Precision};
+use flashmix_core::pose::Quat;
+use flashmix_core::{Blob, Regressor, blob};
+use flashmix_train::eval::{Metrics, evaluate};
+use flashmix_train::network::Network;
+use flashmix_train::trainer::{Samples, TrainConfig, train};
+use indicatif::ProgressBar;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+/// Positions (f64, metres) and rotations of a set of scans.
+pub type Poses = Vec<([f64; 3], Quat)>;
+
+/// The demo's regressor: the MLP+GAP aggregator (no Mixer layer), M = 128, l = 256,
+/// 3 x 256 predictor. On a few thousand scans it generalises where one Mixer layer
+/// overfits the FPS order (see `tests/end_to_end.rs`).
+pub const DEMO_MODEL: ModelConfig = ModelConfig {
+    points: 128,
+    channels: 32,
+    mixer_layers: 0,
+    token_hidden: 128,
+    channel_hidden: 32,
+    descriptor: 256,
+    predictor_depth: 3,
+    predictor_width: 256,
+};
+
+/// File names inside a model folder.
+pub const F32_BLOB: &str = "model.f32.fmx";
+/// The int8 blob.
+pub const INT8_BLOB: &str = "model.int8.fmx";
+
+/// What `train_and_export` wrote.
+#[derive(Debug, Clone)]
+pub struct Trained {
+    /// Wall-clock training time.
+    pub train_seconds: f64,
+    /// Mean loss per epoch.
+    pub epoch_loss: Vec<f32>,
+    /// Model folder.
+    pub dir: PathBuf,
+}
+
+/// Trains `model` on the buffer at `buffer_path` and writes the f32 and int8 blobs into
+/// `dir` (atomically). Int8 uses per-row dynamic input scales.
+pub fn train_and_export(
+    buffer_path: &Path,
+    model: ModelConfig,
+    tc: &TrainConfig,
+    dir: &Path,
+    progress: &ProgressBar,
+) -> Result<Trained> {
+    let buf = Buffer::open(buffer_path)?;
+    let f = buf.footer();
+    if f.points as usize != model.m() || f.channels as usize != model.d() {
+        bail!(
+            "{}: buffer has M={} d={}, the model wants M={} d={}",
+            buffer_path.display(),
+            f.points,
+            f.channels,
+            model.m(),
+            model.d()
+        );
+    }
+    if buf.len() < 2 {
+        bail!(
+            "{}: {} scans is too few to train on",
+            buffer_path.display(),
+            buf.len()
+        );
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut net = Network::new(model, tc.seed);
+    progress.set_length(tc.epochs as u64);
+    let t0 = std::time::Instant::now();
+    let report = train(&mut net, &buf, tc, |e, loss| {
+        progress.set_position(e as u64 + 1);
+        progress.set_message(format!("loss {loss:.3}"));
+    });
+    let train_seconds = t0.elapsed().as_secs_f64();
+    progress.finish_and_clear();
+    let m = report.translation_mean;
+    let params = net.export_params(
+        &f.mean,
+        &f.std,
+        [m[0] as f32, m[1] as f32, m[2] as f32],
+        1.0,
+    );
+    for (p, name) in [(Precision::F32, F32_BLOB), (Precision::Int8, INT8_BLOB)] {
+        let mut bytes =
+            vec![0u8; blob::encoded_len(&model, p).map_err(|e| anyhow::anyhow!("{e:?}"))?];
+        blob::encode(
+            &model,
+            p,
+            &params,
+            &vec![0.0; model.linear_count()],
+            &mut bytes,
+        )
+        .map_err(|e| anyhow::anyhow!("encoding the model: {e:?}"))?;
+        let path = dir.join(name);
+        crate::atomic::write(&path, &bytes)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(Trained {
+        train_seconds,
+        epoch_loss: report.epoch_loss,
+        dir: dir.to_path_buf(),
+    })
+}
+
+/// Predicted and true poses of every scan of `buf` by the blob at `model_path`.
+pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
+    let bytes =
+        std::fs::read(model_path).with_context(|| format!("reading {}", model_path.display()))?;
+    let b = Blob::new_checked(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a valid model blob: {e:?}", model_path.display()))?;
+    let model =
+        Regressor::new(&b).map_err(|e| anyhow::anyhow!("{}: {e:?}", model_path.display()))?;
+    let f = buf.footer();
+    if f.points != b.config.points as u32 || f.channels != b.config.channels as u32 {
+        bail!(
+            "{}: model wants M={} d={}, buffer {} has M={} d={}",
+            model_path.display(),
+            b.config.points,
+            b.config.channels,
+            buf.path().display(),
+            f.points,
+            f.channels
+        );
+    }
+    let mut scratch = vec![0.0; b.config.forward_scratch_len()];
+    let (mut pred, mut truth) = (Vec::new(), Vec::new());
+    for i in 0..buf.len() {
+        let r = buf.record(i)?;
+        let raw: Vec<f32> = r.descriptors.iter().map(|v| v.to_f32()).collect();
+        let e = model
+            .forward(&raw, &mut scratch, &mut ())
+            .map_err(|e| anyhow::anyhow!("scan {i}: {e:?}"))?;
+        pred.push((e.pose.translation.map(|v| v as f64), e.pose.rotation));
+        let (t, q) = buf.pose(i);
+        truth.push((
+            t,
+            Quat::new(q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32),
+        ));
+    }
+    Ok((pred, truth))
+}
+
+fn metrics_json(m: &Metrics) -> serde_json::Value {
+    json!({
+        "t_mean_m": m.t_mean_m, "t_median_m": m.t_median_m, "r_mean_deg": m.r_mean_deg,
+        "r_median_deg": m.r_median_deg, "reloc_rate": m.reloc_rate, "scans": m.count,
+    })
+}
+
+/// Evaluates the f32 and int8 blobs in `model_dir` on the buffer at `test`; returns the
+/// JSON report (`{"float": {...}, "int8": {...}, ...}`) and both metrics.
+pub fn evaluate_dir(
+    model_dir: &Path,
+    test: &Path,
+    thresholds: (f64, f64),
+) -> Result<(serde_json::Value, Metrics, Metrics)> {
+    let buf = Buffer::open(test)?;
+    let (pf, truth) = predict(&model_dir.join(F32_BLOB), &buf)?;
+    let (pq, _) = predict(&model_dir.join(INT8_BLOB), &buf)?;
+    let (mf, mq) = (
+        evaluate(&pf, &truth, thresholds.0, thresholds.1),
+        evaluate(&pq, &truth, thresholds.0, thresholds.1),
+    );
+    let diff: Vec<f64> = pf
+        .iter()
+        .zip(&pq)
+        .map(|(a, b)| {
+            (0..3)
+                .map(|k| (a.0[k] - b.0[k]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    let blob_len = |n: &str| {
+        std::fs::metadata(model_dir.join(n))
+            .map(|m| m.len())
+            .unwrap_or(0)
+    };
+    let bytes = std::fs::read(model_dir.join(F32_BLOB))?;
+    let cfg = Blob::new_checked(&bytes)
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?
+        .config;
+    let report = json!({
+        "float": metrics_json(&mf),
+        "int8": metrics_json(&mq),
+        "int8_vs_float_translation_m": { "mean": diff.iter().sum::<f64>() / diff.len().max(1) as f64, "max": diff.iter().copied().fold(0.0, f64::max) },
+        "reloc_thresholds": { "t_m": thresholds.0, "r_deg": thresholds.1 },
+        "parameters": cfg.param_count(),
+        "blob_bytes": { "f32": blob_len(F32_BLOB), "int8": blob_len(INT8_BLOB) },
+        "test_buffer": test.display().to_string(),
+    });
+    Ok((report, mf, mq))
+}
+
+/// Settings of `flashmix demo`.
+#[derive(Clone, Debug)]
+pub struct DemoConfig {
+    /// Scan spacing of the simulated traversals (m).
+    pub spacing: f32,
+    /// Training epochs.
+    pub epochs: usize,
+}
+
+impl DemoConfig {
+    /// The full demo.
+    pub fn full() -> Self {
+        DemoConfig {
+            spacing: 0.5,
+            epochs: 60,
+        }
+    }
+    /// `--quick`.
+    pub fn quick() -> Self {
+        DemoConfig {
+            spacing: 1.5,
+            epochs: 40,
+        }
+    }
+}
+
+/// Simulates the outdoor world (three traversals), builds the train (0, 1) and test (2)
+/// buffers, trains, exports, evaluates f32 and int8, and writes `report.json` into `out`.
+pub fn demo(
+    out: &Path,
+    cfg: &DemoConfig,
+    bar: impl Fn(&str) -> ProgressBar,
+) -> Result<(serde_json::Value, Metrics, Metrics)> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let world = out.join("world");
+    let mut sc = SimConfig::outdoor();
+    sc.spacing = cfg.spacing;
+    sim::simulate(&sc, &world, &bar("simulate"))?;
+    let bcfg = BuildConfig {
+        points: DEMO_MODEL.m(),
+        ..BuildConfig::default()
+    };
+    let open = |name: &str| dataset::open(&world.join(name), &Format::Auto);
+    let mut train_in = open("outdoor-0")?;
+    train_in.extend(open("outdoor-1")?);
+    let (train_path, test_path) = (out.join("train.fmb"), out.join("test.fmb"));
+    let gb = Geometric::default();
+    buffer::build(train_in, &gb, &bcfg, &train_path, &bar("buffer (train)"))?;
+    buffer::build(
+        open("outdoor-2")?,
+        &gb,
+        &bcfg,
+        &test_path,
+        &bar("buffer (test)"),
+    )?;
+    let tc = TrainConfig {
+        epochs: cfg.epochs,
+        batch: 32,
+        max_lr: 0.01,
+        rot_weight: 20.0,
+        ..TrainConfig::default()
+    };
+    let trained = train_and_export(
+        &train_path,
+        DEMO_MODEL,
+        &tc,
+        &out.join("model"),
+        &bar("train"),
+    )?;
+    let (mut report, mf, mq) = evaluate_dir(&trained.dir, &test_path, (5.0, 5.0))?;
+    report["train_seconds"] = json!(trained.train_seconds);
+    report["train_scans"] = json!(Buffer::open(&train_path)?.len());
+    report["final_loss"] = json!(trained.epoch_loss.last());
+    let path = out.join("report.json");
+    crate::atomic::write(&path, serde_json::to_string_pretty(&report)?.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok((report, mf, mq))
+}
