@@ -24,6 +24,7 @@ pub mod buffer;
 pub mod dataset;
 pub mod error;
 pub mod pipeline;
+pub mod plot;
 pub mod poses;
 pub mod preprocess;
 pub mod read;

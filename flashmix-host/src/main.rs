@@ -172,6 +172,27 @@ enum Command {
         #[arg(long)]
         quick: bool,
     },
+    /// Localise scans with a model blob: one pose per scan, as TUM or KITTI lines.
+    Localize {
+        /// Model blob (.fmx), f32 or int8.
+        #[arg(long)]
+        model: PathBuf,
+        /// Dataset folder (as for `buffer`; poses in it are not used).
+        #[arg(long)]
+        input: PathBuf,
+        /// Input layout.
+        #[arg(long, value_enum, default_value = "auto")]
+        format: FormatArg,
+        /// Output pose file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Write KITTI 3x4 lines instead of TUM lines.
+        #[arg(long)]
+        kitti: bool,
+        /// Preprocessing preset (as for `buffer`).
+        #[arg(long)]
+        preset: Option<String>,
+    },
     /// Describe a buffer (.fmb) or a model blob: shape, sizes, checksums.
     Inspect {
         /// The file.
@@ -203,22 +224,8 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             weights,
         } => {
-            let format = match format {
-                FormatArg::Auto => Format::Auto,
-                FormatArg::Oxford => Format::Oxford,
-                FormatArg::Mulran => Format::Mulran,
-                FormatArg::Nclt => Format::Nclt,
-                FormatArg::Vreloc => Format::Vreloc,
-                FormatArg::Mcap => match (cloud_topic, pose_topic) {
-                    (Some(clouds), Some(poses)) => Format::Mcap { clouds, poses },
-                    _ => bail!("--format mcap needs --cloud-topic and --pose-topic"),
-                },
-            };
-            let preprocess = match preset.as_deref() {
-                None => PreprocessConfig::default(),
-                Some(p) => PreprocessConfig::preset(p)
-                    .with_context(|| format!("unknown preset '{p}' (oxford, dcc, vreloc)"))?,
-            };
+            let format = input_format(format, cloud_topic, pose_topic)?;
+            let preprocess = preprocess_preset(preset.as_deref())?;
             if points == 0 {
                 bail!("--points must be at least 1");
             }
@@ -251,6 +258,27 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Inspect { file } => inspect(&file),
+        Command::Localize {
+            model,
+            input,
+            format,
+            out,
+            kitti,
+            preset,
+        } => {
+            let format = input_format(format, None, None)?;
+            let inputs = dataset::open(&input, &format)
+                .with_context(|| format!("opening {}", input.display()))?;
+            let pre = preprocess_preset(preset.as_deref())?;
+            let pf = if kitti {
+                pipeline::PoseFormat::Kitti
+            } else {
+                pipeline::PoseFormat::Tum
+            };
+            let n = pipeline::localize(&model, inputs, &pre, &out, pf, &progress("localize"))?;
+            println!("localize scans={n} poses={}", out.display());
+            Ok(())
+        }
         Command::Train {
             buffer,
             out,
@@ -392,6 +420,32 @@ fn backbone(
             "--weights {}: this flashmix was built without the `learned` feature (cargo build --features learned)",
             w.display()
         ),
+    }
+}
+
+fn input_format(
+    f: FormatArg,
+    cloud_topic: Option<String>,
+    pose_topic: Option<String>,
+) -> Result<Format> {
+    Ok(match f {
+        FormatArg::Auto => Format::Auto,
+        FormatArg::Oxford => Format::Oxford,
+        FormatArg::Mulran => Format::Mulran,
+        FormatArg::Nclt => Format::Nclt,
+        FormatArg::Vreloc => Format::Vreloc,
+        FormatArg::Mcap => match (cloud_topic, pose_topic) {
+            (Some(clouds), Some(poses)) => Format::Mcap { clouds, poses },
+            _ => bail!("--format mcap needs --cloud-topic and --pose-topic"),
+        },
+    })
+}
+
+fn preprocess_preset(preset: Option<&str>) -> Result<PreprocessConfig> {
+    match preset {
+        None => Ok(PreprocessConfig::default()),
+        Some(p) => PreprocessConfig::preset(p)
+            .with_context(|| format!("unknown preset '{p}' (oxford, dcc, vreloc)")),
     }
 }
 

@@ -176,6 +176,29 @@ pub fn evaluate_dir(
         evaluate(&pf, &truth, thresholds.0, thresholds.1),
         evaluate(&pq, &truth, thresholds.0, thresholds.1),
     );
+    // One trajectory picture per test sequence and precision, beside the model.
+    let f = buf.footer();
+    let mut pngs = Vec::new();
+    for (s, name) in f.sequences.iter().enumerate() {
+        let rows: Vec<usize> = (0..buf.len())
+            .filter(|&i| {
+                buf.record(i)
+                    .map(|r| r.sequence as usize == s)
+                    .unwrap_or(false)
+            })
+            .collect();
+        let xy = |v: &Poses| {
+            rows.iter()
+                .map(|&i| [v[i].0[0], v[i].0[1]])
+                .collect::<Vec<_>>()
+        };
+        for (tag, pred) in [("f32", &pf), ("int8", &pq)] {
+            let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
+            crate::plot::trajectory_png(&path, &xy(&truth), &xy(pred), 800)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            pngs.push(path.display().to_string());
+        }
+    }
     let diff: Vec<f64> = pf
         .iter()
         .zip(&pq)
@@ -203,6 +226,7 @@ pub fn evaluate_dir(
         "parameters": cfg.param_count(),
         "blob_bytes": { "f32": blob_len(F32_BLOB), "int8": blob_len(INT8_BLOB) },
         "test_buffer": test.display().to_string(),
+        "trajectory_png": pngs,
     });
     Ok((report, mf, mq))
 }
@@ -284,4 +308,84 @@ pub fn demo(
     crate::atomic::write(&path, serde_json::to_string_pretty(&report)?.as_bytes())
         .with_context(|| format!("writing {}", path.display()))?;
     Ok((report, mf, mq))
+}
+
+/// How `localize` writes poses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PoseFormat {
+    /// `t x y z qx qy qz qw` (TUM; evo and Foxglove read it).
+    Tum,
+    /// The top 3x4 of each pose matrix, row-major (KITTI).
+    Kitti,
+}
+
+/// Localises every scan of `inputs` with the blob at `model_path`: preprocess, FPS to M
+/// (from the first point, as `Regressor::localize` does on a board), the geometric
+/// backbone on the sampled points, the regressor. Writes one pose line per scan to
+/// `out` (atomically) and returns the number of scans.
+pub fn localize(
+    model_path: &Path,
+    inputs: Vec<(String, crate::read::ScanIter)>,
+    preprocess: &crate::preprocess::PreprocessConfig,
+    out: &Path,
+    format: PoseFormat,
+    progress: &ProgressBar,
+) -> Result<usize> {
+    use crate::backbone::Backbone;
+    let bytes =
+        std::fs::read(model_path).with_context(|| format!("reading {}", model_path.display()))?;
+    let b = Blob::new_checked(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: not a valid model blob: {e:?}", model_path.display()))?;
+    let model =
+        Regressor::new(&b).map_err(|e| anyhow::anyhow!("{}: {e:?}", model_path.display()))?;
+    let bb = Geometric::default();
+    if bb.channels() != b.config.d() {
+        bail!(
+            "{}: model wants d={} descriptors, the geometric backbone gives {}",
+            model_path.display(),
+            b.config.d(),
+            bb.channels()
+        );
+    }
+    let (m, d) = (b.config.m(), b.config.d());
+    let mut scratch = vec![0.0; b.config.forward_scratch_len()];
+    let mut text = String::new();
+    let mut n = 0;
+    for (_, scans) in inputs {
+        for scan in scans {
+            let scan = scan?;
+            let (pts, _) = crate::preprocess::preprocess(&scan.scan.points, preprocess);
+            if pts.is_empty() {
+                bail!("{}: no points left after preprocessing", scan.source);
+            }
+            let mut idx = vec![0u32; m];
+            let mut md = vec![0f32; pts.len()];
+            flashmix_core::fps::farthest_point_sample(&pts, 0, &mut idx, &mut md)
+                .map_err(|e| anyhow::anyhow!("{}: {e:?}", scan.source))?;
+            let mut desc = vec![0f32; m * d];
+            bb.describe(&pts, &idx, &mut desc);
+            let e = model
+                .forward(&desc, &mut scratch, &mut ())
+                .map_err(|e| anyhow::anyhow!("{}: {e:?}", scan.source))?;
+            let t = e.pose.translation;
+            let q = e.pose.rotation;
+            let iso = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(t[0] as f64, t[1] as f64, t[2] as f64),
+                nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
+                    q.w as f64, q.x as f64, q.y as f64, q.z as f64,
+                )),
+            );
+            text.push_str(&match format {
+                PoseFormat::Tum => crate::poses::write_tum_line(scan.scan.timestamp, &iso),
+                PoseFormat::Kitti => crate::poses::write_kitti_line(&iso),
+            });
+            text.push('\n');
+            n += 1;
+            progress.inc(1);
+        }
+    }
+    progress.finish_and_clear();
+    crate::atomic::write(out, text.as_bytes())
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(n)
 }

@@ -87,6 +87,45 @@ fn quick_demo_localises_the_held_out_traversal() {
         let bytes = std::fs::read(d.path().join("model").join(blob)).unwrap();
         flashmix_core::Blob::new_checked(&bytes).unwrap();
     }
+
+    // `flashmix localize` on the raw test scans (its own FPS start, the int8 blob): TUM
+    // lines, one per scan, as accurate as the buffer-based evaluation.
+    let poses = d.path().join("poses.tum");
+    let inputs = flashmix_host::dataset::open(
+        &d.path().join("world/outdoor-2"),
+        &flashmix_host::dataset::Format::Auto,
+    )
+    .unwrap();
+    let model = d.path().join("model").join(pipeline::INT8_BLOB);
+    let n = pipeline::localize(
+        &model,
+        inputs,
+        &Default::default(),
+        &poses,
+        pipeline::PoseFormat::Tum,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    assert_eq!(n, test.len());
+    let read = flashmix_host::poses::read_sequence(&poses).unwrap();
+    assert_eq!(read.len(), n);
+    let mut err: Vec<f64> = read
+        .iter()
+        .zip(&truth)
+        .map(|(p, t)| {
+            (0..3)
+                .map(|k| (p.pose.translation.vector[k] - t.0[k]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    err.sort_by(f64::total_cmp);
+    let median = err[err.len() / 2];
+    assert!(
+        median < 0.2 * baseline.t_median_m,
+        "localize median {median} m"
+    );
+    assert!(read.windows(2).all(|w| w[1].timestamp > w[0].timestamp));
 }
 
 #[test]
