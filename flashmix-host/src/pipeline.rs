@@ -117,27 +117,58 @@ pub fn train_and_export(
     })
 }
 
+/// A model blob read from its file and checked once.
+pub struct ModelFile {
+    path: PathBuf,
+    bytes: Vec<u8>,
+    config: ModelConfig,
+}
+
+impl ModelFile {
+    /// Reads and checks the blob at `path` (magic, version, checksum, dimensions).
+    pub fn open(path: &Path) -> Result<ModelFile> {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let b = Blob::new_checked(&bytes)
+            .map_err(|e| anyhow::anyhow!("{}: not a valid model blob: {e:?}", path.display()))?;
+        Regressor::new(&b).map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
+        let config = b.config;
+        Ok(ModelFile {
+            path: path.to_path_buf(),
+            bytes,
+            config,
+        })
+    }
+
+    /// The model's shape.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// The regressor, borrowing the blob's bytes.
+    pub fn regressor(&self) -> Result<Regressor<'_>> {
+        let b = Blob::new_checked(&self.bytes)
+            .map_err(|e| anyhow::anyhow!("{}: {e:?}", self.path.display()))?;
+        Regressor::new(&b).map_err(|e| anyhow::anyhow!("{}: {e:?}", self.path.display()))
+    }
+}
+
 /// Predicted and true poses of every scan of `buf` by the blob at `model_path`.
 pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
-    let bytes =
-        std::fs::read(model_path).with_context(|| format!("reading {}", model_path.display()))?;
-    let b = Blob::new_checked(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: not a valid model blob: {e:?}", model_path.display()))?;
-    let model =
-        Regressor::new(&b).map_err(|e| anyhow::anyhow!("{}: {e:?}", model_path.display()))?;
+    let file = ModelFile::open(model_path)?;
+    let model = file.regressor()?;
     let f = buf.footer();
-    if f.points != b.config.points as u32 || f.channels != b.config.channels as u32 {
+    if f.points != file.config().points as u32 || f.channels != file.config().channels as u32 {
         bail!(
             "{}: model wants M={} d={}, buffer {} has M={} d={}",
             model_path.display(),
-            b.config.points,
-            b.config.channels,
+            file.config().points,
+            file.config().channels,
             buf.path().display(),
             f.points,
             f.channels
         );
     }
-    let mut scratch = vec![0.0; b.config.forward_scratch_len()];
+    let mut scratch = vec![0.0; file.config().forward_scratch_len()];
     let (mut pred, mut truth) = (Vec::new(), Vec::new());
     for i in 0..buf.len() {
         let r = buf.record(i)?;
@@ -214,10 +245,7 @@ pub fn evaluate_dir(
             .map(|m| m.len())
             .unwrap_or(0)
     };
-    let bytes = std::fs::read(model_dir.join(F32_BLOB))?;
-    let cfg = Blob::new_checked(&bytes)
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?
-        .config;
+    let cfg = *ModelFile::open(&model_dir.join(F32_BLOB))?.config();
     let report = json!({
         "float": metrics_json(&mf),
         "int8": metrics_json(&mq),
@@ -332,23 +360,19 @@ pub fn localize(
     progress: &ProgressBar,
 ) -> Result<usize> {
     use crate::backbone::Backbone;
-    let bytes =
-        std::fs::read(model_path).with_context(|| format!("reading {}", model_path.display()))?;
-    let b = Blob::new_checked(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: not a valid model blob: {e:?}", model_path.display()))?;
-    let model =
-        Regressor::new(&b).map_err(|e| anyhow::anyhow!("{}: {e:?}", model_path.display()))?;
+    let file = ModelFile::open(model_path)?;
+    let model = file.regressor()?;
     let bb = Geometric::default();
-    if bb.channels() != b.config.d() {
+    if bb.channels() != file.config().d() {
         bail!(
             "{}: model wants d={} descriptors, the geometric backbone gives {}",
             model_path.display(),
-            b.config.d(),
+            file.config().d(),
             bb.channels()
         );
     }
-    let (m, d) = (b.config.m(), b.config.d());
-    let mut scratch = vec![0.0; b.config.forward_scratch_len()];
+    let (m, d) = (file.config().m(), file.config().d());
+    let mut scratch = vec![0.0; file.config().forward_scratch_len()];
     let mut text = String::new();
     let mut n = 0;
     for (_, scans) in inputs {

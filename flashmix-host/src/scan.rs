@@ -16,6 +16,17 @@ pub struct Scan {
 }
 
 impl Scan {
+    /// A scan of `points` (and `intensity`), non-finite points dropped and counted.
+    pub fn from_points(points: Vec<[f32; 3]>, intensity: Option<Vec<f32>>) -> Scan {
+        let mut scan = Scan {
+            points,
+            intensity,
+            ..Default::default()
+        };
+        scan.drop_non_finite();
+        scan
+    }
+
     /// Keeps the points (and intensities) whose coordinates are all finite, counting the
     /// rest in `dropped_non_finite`.
     pub fn drop_non_finite(&mut self) {

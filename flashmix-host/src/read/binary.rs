@@ -77,12 +77,7 @@ pub fn decode(path: &Path, bytes: &[u8], layout: BinLayout) -> Result<Scan, Read
             })
             .unzip(),
     };
-    let mut scan = Scan {
-        points,
-        intensity: Some(intensity),
-        ..Default::default()
-    };
-    scan.drop_non_finite();
+    let scan = Scan::from_points(points, Some(intensity));
     Ok(scan)
 }
 

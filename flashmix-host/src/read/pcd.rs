@@ -64,12 +64,7 @@ pub fn read_pcd(path: &Path) -> Result<Scan, ReadError> {
             points.len()
         )));
     }
-    let mut scan = Scan {
-        points,
-        intensity,
-        ..Default::default()
-    };
-    scan.drop_non_finite();
+    let scan = Scan::from_points(points, intensity);
     Ok(scan)
 }
 

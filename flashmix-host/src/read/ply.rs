@@ -58,12 +58,7 @@ pub fn read_ply(path: &Path) -> Result<Scan, ReadError> {
             i.push(get("intensity")?);
         }
     }
-    let mut scan = Scan {
-        points,
-        intensity,
-        ..Default::default()
-    };
-    scan.drop_non_finite();
+    let scan = Scan::from_points(points, intensity);
     Ok(scan)
 }
 
