@@ -36,8 +36,51 @@ pub const DEMO_MODEL: ModelConfig = ModelConfig {
 
 /// File names inside a model folder.
 pub const F32_BLOB: &str = "model.f32.fmx";
-/// The int8 blob.
+/// The int8 blob (input scales per row, computed at run time).
 pub const INT8_BLOB: &str = "model.int8.fmx";
+/// The int8 blob with input scales calibrated on the training buffer (fully static
+/// arithmetic, for targets that want no per-row maximum).
+pub const INT8_CALIBRATED_BLOB: &str = "model.int8-calibrated.fmx";
+/// Training scans used for calibration (evenly spaced through the buffer).
+pub const CALIBRATION_SCANS: usize = 256;
+
+/// Records the largest absolute input of every linear layer.
+struct Ranges(Vec<f32>);
+
+impl flashmix_core::infer::Observer for Ranges {
+    fn linear_input(&mut self, index: usize, values: &[f32]) {
+        let m = flashmix_core::quant::max_abs(values);
+        if let Some(r) = self.0.get_mut(index) {
+            *r = r.max(m);
+        }
+    }
+}
+
+/// Int8 input scales from the f32 model's activation ranges on up to
+/// [`CALIBRATION_SCANS`] scans of `buf`.
+fn calibrate(f32_blob: &[u8], buf: &Buffer) -> Result<Vec<f32>> {
+    let b = Blob::new_checked(f32_blob).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let model = Regressor::new(&b).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut scratch = vec![0.0; b.config.forward_scratch_len()];
+    let mut ranges = Ranges(vec![0.0; b.config.linear_count()]);
+    let step = (buf.len() / CALIBRATION_SCANS).max(1);
+    for i in (0..buf.len()).step_by(step) {
+        let raw: Vec<f32> = buf
+            .record(i)?
+            .descriptors
+            .iter()
+            .map(|v| v.to_f32())
+            .collect();
+        model
+            .forward(&raw, &mut scratch, &mut ranges)
+            .map_err(|e| anyhow::anyhow!("calibration scan {i}: {e:?}"))?;
+    }
+    Ok(ranges
+        .0
+        .iter()
+        .map(|&m| flashmix_core::quant::scale_for(m))
+        .collect())
+}
 
 /// What `train_and_export` wrote.
 #[derive(Debug, Clone)]
@@ -95,17 +138,21 @@ pub fn train_and_export(
         [m[0] as f32, m[1] as f32, m[2] as f32],
         1.0,
     );
-    for (p, name) in [(Precision::F32, F32_BLOB), (Precision::Int8, INT8_BLOB)] {
+    let encode = |p: Precision, scales: &[f32]| -> Result<Vec<u8>> {
         let mut bytes =
             vec![0u8; blob::encoded_len(&model, p).map_err(|e| anyhow::anyhow!("{e:?}"))?];
-        blob::encode(
-            &model,
-            p,
-            &params,
-            &vec![0.0; model.linear_count()],
-            &mut bytes,
-        )
-        .map_err(|e| anyhow::anyhow!("encoding the model: {e:?}"))?;
+        blob::encode(&model, p, &params, scales, &mut bytes)
+            .map_err(|e| anyhow::anyhow!("encoding the model: {e:?}"))?;
+        Ok(bytes)
+    };
+    let dynamic = vec![0.0; model.linear_count()];
+    let f32_bytes = encode(Precision::F32, &[])?;
+    let calibrated = calibrate(&f32_bytes, &buf)?;
+    for (name, bytes) in [
+        (F32_BLOB, f32_bytes.clone()),
+        (INT8_BLOB, encode(Precision::Int8, &dynamic)?),
+        (INT8_CALIBRATED_BLOB, encode(Precision::Int8, &calibrated)?),
+    ] {
         let path = dir.join(name);
         crate::atomic::write(&path, &bytes)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -246,9 +293,14 @@ pub fn evaluate_dir(
             .unwrap_or(0)
     };
     let cfg = *ModelFile::open(&model_dir.join(F32_BLOB))?.config();
+    let calibrated = match predict(&model_dir.join(INT8_CALIBRATED_BLOB), &buf) {
+        Ok((pc, _)) => metrics_json(&evaluate(&pc, &truth, thresholds.0, thresholds.1)),
+        Err(_) => serde_json::Value::Null,
+    };
     let report = json!({
         "float": metrics_json(&mf),
         "int8": metrics_json(&mq),
+        "int8_calibrated": calibrated,
         "int8_vs_float_translation_m": { "mean": diff.iter().sum::<f64>() / diff.len().max(1) as f64, "max": diff.iter().copied().fold(0.0, f64::max) },
         "reloc_thresholds": { "t_m": thresholds.0, "r_deg": thresholds.1 },
         "parameters": cfg.param_count(),
