@@ -55,6 +55,25 @@ enum FormatArg {
 }
 
 #[derive(Subcommand)]
+enum BenchCommand {
+    /// Full training steps (forward, backward, Adam) of the paper architecture (one Mixer
+    /// layer, l = 1024, 6 x 1024 predictor) on random data; prints
+    /// `train_step samples_per_s=<float>`. The pose loss only: the contrastive
+    /// regulariser is not implemented yet.
+    Train {
+        /// M, tokens per scan.
+        #[arg(long, default_value_t = 1024)]
+        points: u16,
+        /// Scans per batch.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Timed steps (after one warm-up step).
+        #[arg(long, default_value_t = 3)]
+        steps: usize,
+    },
+}
+
+#[derive(Subcommand)]
 enum Command {
     /// Simulate a LiDAR world: several traversals of one route, each written as a
     /// KITTI-layout sequence (velodyne/*.bin, poses.txt, times.txt, calib.txt).
@@ -193,6 +212,11 @@ enum Command {
         #[arg(long)]
         preset: Option<String>,
     },
+    /// Benchmarks that print one line of figures.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
     /// Describe a buffer (.fmb) or a model blob: shape, sizes, checksums.
     Inspect {
         /// The file.
@@ -258,6 +282,29 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Inspect { file } => inspect(&file),
+        Command::Bench {
+            what:
+                BenchCommand::Train {
+                    points,
+                    batch,
+                    steps,
+                },
+        } => {
+            if points == 0 || batch == 0 {
+                bail!("--points and --batch must be positive");
+            }
+            let cfg = flashmix_core::model::ModelConfig {
+                points,
+                token_hidden: points,
+                ..flashmix_core::model::ModelConfig::PAPER
+            };
+            let sps = flashmix_train::bench::train_step_samples_per_s(cfg, batch, steps);
+            println!(
+                "train_step samples_per_s={sps:.2} points={points} batch={batch} steps={steps} parameters={}",
+                cfg.param_count()
+            );
+            Ok(())
+        }
         Command::Localize {
             model,
             input,

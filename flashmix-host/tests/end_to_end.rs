@@ -67,8 +67,14 @@ fn quick_demo_localises_the_held_out_traversal() {
 
     // Int8 with input scales calibrated on the training buffer holds the same bound.
     let cal = &report["int8_calibrated"];
-    let (ct, cr) = (cal["t_median_m"].as_f64().unwrap(), cal["r_median_deg"].as_f64().unwrap());
-    assert!(ct < f32m.t_median_m * 1.2 + 1.0 && cr < f32m.r_median_deg * 1.2 + 1.0, "calibrated int8 {ct} m {cr} deg");
+    let (ct, cr) = (
+        cal["t_median_m"].as_f64().unwrap(),
+        cal["r_median_deg"].as_f64().unwrap(),
+    );
+    assert!(
+        ct < f32m.t_median_m * 1.2 + 1.0 && cr < f32m.r_median_deg * 1.2 + 1.0,
+        "calibrated int8 {ct} m {cr} deg"
+    );
 
     // The report holds what the README promises, and the blobs load in the core.
     for key in [
@@ -88,7 +94,11 @@ fn quick_demo_localises_the_held_out_traversal() {
     let written: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.path().join("report.json")).unwrap()).unwrap();
     assert_eq!(written, report);
-    for blob in [pipeline::F32_BLOB, pipeline::INT8_BLOB, pipeline::INT8_CALIBRATED_BLOB] {
+    for blob in [
+        pipeline::F32_BLOB,
+        pipeline::INT8_BLOB,
+        pipeline::INT8_CALIBRATED_BLOB,
+    ] {
         let bytes = std::fs::read(d.path().join("model").join(blob)).unwrap();
         flashmix_core::Blob::new_checked(&bytes).unwrap();
     }

@@ -16,6 +16,7 @@
 //! their KMeans mining, the projector, checkpoints and resume, int8 calibration on the
 //! training buffer.
 
+pub mod bench;
 pub mod eval;
 pub mod gemm;
 pub mod layers;
