@@ -161,6 +161,10 @@ enum Command {
         /// Seed of initialisation, batching and dropout.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Continue from <out>/checkpoint.fmc (written after every epoch) instead of
+        /// starting over; the result equals an uninterrupted run's.
+        #[arg(long)]
+        resume: bool,
     },
     /// Evaluate a trained model folder on a test buffer: mean and median translation and
     /// rotation errors and the relocalisation rate, f32 and int8, as a JSON report.
@@ -335,6 +339,7 @@ fn run(cli: Cli) -> Result<()> {
             rot_weight,
             mixers,
             seed,
+            resume,
         } => {
             let model = flashmix_core::model::ModelConfig {
                 mixer_layers: mixers,
@@ -358,7 +363,7 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             let bar = progress("train");
-            let t = pipeline::train_and_export(&buffer, model, &tc, &out, &bar)?;
+            let t = pipeline::train_and_export(&buffer, model, &tc, &out, resume, &bar)?;
             println!(
                 "train seconds={:.1} final_loss={:.4} model={}",
                 t.train_seconds,

@@ -12,7 +12,7 @@ use flashmix_core::pose::Quat;
 use flashmix_core::{Blob, Regressor, blob};
 use flashmix_train::eval::{Metrics, evaluate};
 use flashmix_train::network::Network;
-use flashmix_train::trainer::{Samples, TrainConfig, train};
+use flashmix_train::trainer::{Samples, TrainConfig, train_resumable};
 use indicatif::ProgressBar;
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -93,13 +93,19 @@ pub struct Trained {
     pub dir: PathBuf,
 }
 
-/// Trains `model` on the buffer at `buffer_path` and writes the f32 and int8 blobs into
-/// `dir` (atomically). Int8 uses per-row dynamic input scales.
+/// Checkpoint file inside a model folder.
+pub const CHECKPOINT: &str = "checkpoint.fmc";
+
+/// Trains `model` on the buffer at `buffer_path` and writes the f32, int8 and calibrated
+/// int8 blobs into `dir` (atomically). A checkpoint is written to `dir/checkpoint.fmc`
+/// after every epoch; with `resume` an existing one is continued (to the same result as
+/// an uninterrupted run), otherwise training starts over.
 pub fn train_and_export(
     buffer_path: &Path,
     model: ModelConfig,
     tc: &TrainConfig,
     dir: &Path,
+    resume: bool,
     progress: &ProgressBar,
 ) -> Result<Trained> {
     let buf = Buffer::open(buffer_path)?;
@@ -125,10 +131,14 @@ pub fn train_and_export(
     let mut net = Network::new(model, tc.seed);
     progress.set_length(tc.epochs as u64);
     let t0 = std::time::Instant::now();
-    let report = train(&mut net, &buf, tc, |e, loss| {
+    let ck = dir.join(CHECKPOINT);
+    if !resume && ck.exists() {
+        std::fs::remove_file(&ck).with_context(|| format!("removing {}", ck.display()))?;
+    }
+    let report = train_resumable(&mut net, &buf, tc, Some(&ck), None, |e, loss| {
         progress.set_position(e as u64 + 1);
         progress.set_message(format!("loss {loss:.3}"));
-    });
+    })?;
     let train_seconds = t0.elapsed().as_secs_f64();
     progress.finish_and_clear();
     let m = report.translation_mean;
@@ -378,6 +388,7 @@ pub fn demo(
         DEMO_MODEL,
         &tc,
         &out.join("model"),
+        false,
         &bar("train"),
     )?;
     let (mut report, mf, mq) = evaluate_dir(&trained.dir, &test_path, (5.0, 5.0))?;

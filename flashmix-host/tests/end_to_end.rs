@@ -2,7 +2,7 @@
 //! f32 and int8 blobs, and localise the held-out third through the core, far better than
 //! predicting the mean pose.
 //!
-//! Measured (deterministic): held-out median 7.9 m / 6.4 deg in f32, 8.2 m / 6.6 deg in
+//! Measured (deterministic): held-out median 9.1 m / 6.6 deg in f32, 9.3 m / 6.4 deg in
 //! int8, against about 120 m / 90 deg for the mean pose. The test asserts a fifth of the
 //! baseline, which an untrained or broken model cannot reach, and int8 within 20 % (plus
 //! 1 m or 1 degree) of f32.

@@ -10,13 +10,14 @@
 //! - [`loss`]: the pose L1 loss;
 //! - [`optim`]: Adam, the one-cycle schedule, gradient clipping;
 //! - [`trainer`]: the training loop over any [`trainer::Samples`];
-//! - [`eval`]: the reference's error measures.
+//! - [`eval`]: the reference's error measures;
+//! - [`checkpoint`]: per-epoch checkpoints for resuming to the same result.
 //!
 //! Not yet here: the contrastive regularisers (Barlow Twins, triplet, NT-Xent, SigLIP) and
-//! their KMeans mining, the projector, checkpoints and resume, int8 calibration on the
-//! training buffer.
+//! their KMeans mining, the projector, descriptor augmentation, multi-threaded steps.
 
 pub mod bench;
+pub mod checkpoint;
 pub mod eval;
 pub mod gemm;
 pub mod layers;

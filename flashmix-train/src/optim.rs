@@ -49,6 +49,20 @@ impl Adam {
     pub fn steps(&self) -> u64 {
         self.t
     }
+
+    /// First and second moments and steps, for checkpoints.
+    pub fn state(&self) -> (&[f32], &[f32], u64) {
+        (&self.m, &self.v, self.t)
+    }
+
+    /// Restores a saved state; `None` if its length does not match.
+    pub fn restore(&mut self, m: Vec<f32>, v: Vec<f32>, t: u64) -> Option<()> {
+        if m.len() != self.m.len() || v.len() != self.v.len() {
+            return None;
+        }
+        (self.m, self.v, self.t) = (m, v, t);
+        Some(())
+    }
 }
 
 /// One-cycle schedule with cosine phases (PyTorch's `OneCycleLR`, `anneal_strategy='cos'`,

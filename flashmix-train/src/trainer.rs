@@ -2,6 +2,7 @@
 //! partial one dropped), pose L1 loss, Adam on a one-cycle schedule with optional
 //! gradient clipping. Seeded: the same inputs and config give the same model.
 
+use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::loss::pose_l1;
 use crate::network::Network;
 use crate::optim::{Adam, OneCycle, clip_grad_norm};
@@ -9,6 +10,7 @@ use flashmix_core::pose::Quat;
 use rand::SeedableRng;
 use rand::rngs::SmallRng;
 use rand::seq::SliceRandom;
+use std::path::Path;
 
 /// Training samples: standardised `M x d` descriptors and a pose per scan.
 pub trait Samples: Sync {
@@ -86,8 +88,43 @@ pub fn train(
     net: &mut Network,
     data: &dyn Samples,
     cfg: &TrainConfig,
-    mut on_epoch: impl FnMut(usize, f32),
+    on_epoch: impl FnMut(usize, f32),
 ) -> TrainReport {
+    match train_resumable(net, data, cfg, None, None, on_epoch) {
+        Ok(r) => r,
+        Err(e) => unreachable!("no checkpoint file is touched: {e}"),
+    }
+}
+
+/// Hash of what makes two runs the same: the settings and the data size.
+fn run_hash(cfg: &TrainConfig, n: usize) -> u64 {
+    let key = format!(
+        "{} {} {} {} {} {} {:?} {} {} {n}",
+        cfg.epochs,
+        cfg.batch,
+        cfg.max_lr,
+        cfg.warmup,
+        cfg.final_lr,
+        cfg.rot_weight,
+        cfg.clip,
+        cfg.dropout,
+        cfg.seed
+    );
+    crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182).checksum(key.as_bytes())
+}
+
+/// [`train`] with a checkpoint written (atomically) after every epoch to `checkpoint`,
+/// resuming from it when it exists, and stopping after `stop_after` epochs in this call
+/// if given. A resumed run ends with the same weights, bit for bit, as an uninterrupted
+/// one: batches are drawn from a per-epoch seed, dropout from a per-step seed.
+pub fn train_resumable(
+    net: &mut Network,
+    data: &dyn Samples,
+    cfg: &TrainConfig,
+    checkpoint: Option<&Path>,
+    stop_after: Option<usize>,
+    mut on_epoch: impl FnMut(usize, f32),
+) -> Result<TrainReport, CheckpointError> {
     let n = data.len();
     let mut mean = [0.0f64; 3];
     for i in 0..n {
@@ -106,17 +143,43 @@ pub fn train(
         final_lr: cfg.final_lr,
     };
     let mut adam = Adam::new(net.param_count());
-    let mut rng = SmallRng::seed_from_u64(cfg.seed);
-    let mut order: Vec<usize> = (0..n).collect();
-    let mut x = vec![0f32; batch * m * d];
-    let mut tgt = vec![0f32; batch * 6];
-    let mut grad = vec![0f32; net.param_count()];
     let mut report = TrainReport {
         translation_mean: mean,
         epoch_loss: Vec::new(),
     };
-    for epoch in 0..cfg.epochs {
-        order.shuffle(&mut rng);
+    let hash = run_hash(cfg, n);
+    let mut first = 0;
+    if let Some(path) = checkpoint.filter(|p| p.exists()) {
+        let ck = Checkpoint::load(path)?;
+        let other = |what: &str| CheckpointError::OtherRun {
+            path: path.into(),
+            what: what.into(),
+        };
+        if ck.config != net.config {
+            return Err(other("model shape"));
+        }
+        if ck.run_hash != hash {
+            return Err(other("training settings or data size"));
+        }
+        if ck.params.len() != net.params.len() || ck.running.len() != net.running.len() {
+            return Err(other("parameter count"));
+        }
+        net.params = ck.params;
+        net.running = ck.running;
+        adam.restore(ck.adam_m, ck.adam_v, ck.adam_t)
+            .ok_or_else(|| other("optimiser state"))?;
+        report.epoch_loss = ck.epoch_loss;
+        first = ck.epochs_done as usize;
+    }
+    let mut x = vec![0f32; batch * m * d];
+    let mut tgt = vec![0f32; batch * 6];
+    let mut grad = vec![0f32; net.param_count()];
+    let last = stop_after.map_or(cfg.epochs, |s| (first + s).min(cfg.epochs));
+    for epoch in first..last {
+        let mut order: Vec<usize> = (0..n).collect();
+        order.shuffle(&mut SmallRng::seed_from_u64(
+            cfg.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        ));
         let mut total = 0.0;
         for b in 0..per_epoch {
             for (j, &i) in order[b * batch..(b + 1) * batch].iter().enumerate() {
@@ -137,7 +200,24 @@ pub fn train(
         }
         let mean_loss = total / per_epoch.max(1) as f32;
         report.epoch_loss.push(mean_loss);
+        if let Some(path) = checkpoint {
+            let (am, av, at) = adam.state();
+            Checkpoint {
+                version: crate::checkpoint::VERSION,
+                config: net.config,
+                run_hash: hash,
+                epochs_done: epoch as u32 + 1,
+                params: net.params.clone(),
+                running: net.running.clone(),
+                adam_m: am.to_vec(),
+                adam_v: av.to_vec(),
+                adam_t: at,
+                epoch_loss: report.epoch_loss.clone(),
+                translation_mean: mean,
+            }
+            .save(path)?;
+        }
         on_epoch(epoch, mean_loss);
     }
-    report
+    Ok(report)
 }

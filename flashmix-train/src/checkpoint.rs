@@ -1,0 +1,125 @@
+//! Training checkpoints: everything needed to continue a run to the same result as an
+//! uninterrupted one (weights, BatchNorm statistics, Adam's moments, epochs done),
+//! written atomically after every epoch with a CRC-32.
+//!
+//! File: `postcard(Checkpoint) ++ CRC-32 (LE)`.
+
+use flashmix_core::model::ModelConfig;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Format version of checkpoints.
+pub const VERSION: u16 = 1;
+const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// A training run's state after some epochs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// Format version.
+    pub version: u16,
+    /// The network's shape.
+    pub config: ModelConfig,
+    /// Hash of the training settings and the data size: resuming needs the same.
+    pub run_hash: u64,
+    /// Epochs completed.
+    pub epochs_done: u32,
+    /// Trainable parameters.
+    pub params: Vec<f32>,
+    /// BatchNorm running statistics.
+    pub running: Vec<Vec<f32>>,
+    /// Adam first moments.
+    pub adam_m: Vec<f32>,
+    /// Adam second moments.
+    pub adam_v: Vec<f32>,
+    /// Adam steps taken.
+    pub adam_t: u64,
+    /// Mean loss of each completed epoch.
+    pub epoch_loss: Vec<f32>,
+    /// Mean training translation.
+    pub translation_mean: [f64; 3],
+}
+
+/// Why a checkpoint cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// It could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// It is damaged (checksum or structure).
+    #[error("{path}: damaged checkpoint: {what}")]
+    Damaged {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        what: String,
+    },
+    /// It belongs to another run (settings, data or model shape differ).
+    #[error("{path}: checkpoint of another run ({what}); remove it to start over")]
+    OtherRun {
+        /// The file.
+        path: PathBuf,
+        /// What differs.
+        what: String,
+    },
+}
+
+/// Writes `bytes` to `path` through `<path>.tmp`, synced, and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let mut f = std::fs::File::create(&tmp)?;
+    f.write_all(bytes)?;
+    f.sync_all()?;
+    std::fs::rename(&tmp, path)
+}
+
+impl Checkpoint {
+    /// Saves atomically.
+    pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
+        let mut bytes = postcard::to_stdvec(self).map_err(|e| CheckpointError::Damaged {
+            path: path.into(),
+            what: e.to_string(),
+        })?;
+        let crc = CRC.checksum(&bytes);
+        bytes.extend_from_slice(&crc.to_le_bytes());
+        write_atomic(path, &bytes).map_err(|source| CheckpointError::Io {
+            path: path.into(),
+            source,
+        })
+    }
+
+    /// Loads and checks a checkpoint.
+    pub fn load(path: &Path) -> Result<Checkpoint, CheckpointError> {
+        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+            path: path.into(),
+            source,
+        })?;
+        let damaged = |what: String| CheckpointError::Damaged {
+            path: path.into(),
+            what,
+        };
+        if bytes.len() < 4 {
+            return Err(damaged("too short".into()));
+        }
+        let (body, c) = bytes.split_at(bytes.len() - 4);
+        if CRC.checksum(body) != u32::from_le_bytes([c[0], c[1], c[2], c[3]]) {
+            return Err(damaged("checksum mismatch".into()));
+        }
+        let ck: Checkpoint = postcard::from_bytes(body).map_err(|e| damaged(e.to_string()))?;
+        if ck.version != VERSION {
+            return Err(damaged(format!(
+                "version {} (this build reads {VERSION})",
+                ck.version
+            )));
+        }
+        Ok(ck)
+    }
+}

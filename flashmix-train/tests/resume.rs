@@ -1,0 +1,127 @@
+//! Checkpoints: an interrupted and resumed run ends bit-identical to an uninterrupted one;
+//! checkpoints of other runs and damaged ones are refused with a named error.
+
+use flashmix_core::model::ModelConfig;
+use flashmix_train::checkpoint::CheckpointError;
+use flashmix_train::network::Network;
+use flashmix_train::trainer::{Samples, TrainConfig, train, train_resumable};
+
+const CFG: ModelConfig = ModelConfig {
+    points: 8,
+    channels: 4,
+    mixer_layers: 1,
+    token_hidden: 8,
+    channel_hidden: 4,
+    descriptor: 16,
+    predictor_depth: 2,
+    predictor_width: 16,
+};
+
+/// Scans whose descriptors encode their position along a line.
+struct Line(usize);
+
+impl Samples for Line {
+    fn len(&self) -> usize {
+        self.0
+    }
+    fn tokens(&self, i: usize, out: &mut [f32]) {
+        for (k, v) in out.iter_mut().enumerate() {
+            *v = ((i as f32 * 0.1 + k as f32 * 0.37).sin()) * 1.5;
+        }
+    }
+    fn pose(&self, i: usize) -> ([f64; 3], [f64; 4]) {
+        let a = i as f64 * 0.05;
+        (
+            [i as f64, 2.0 * (i as f64 * 0.1).sin(), 0.0],
+            [(a / 2.0).cos(), 0.0, 0.0, (a / 2.0).sin()],
+        )
+    }
+}
+
+fn cfg() -> TrainConfig {
+    TrainConfig {
+        epochs: 6,
+        batch: 8,
+        max_lr: 3e-3,
+        ..TrainConfig::default()
+    }
+}
+
+#[test]
+fn resumed_run_equals_uninterrupted_run() {
+    let data = Line(40);
+    let mut whole = Network::new(CFG, 3);
+    let full = train(&mut whole, &data, &cfg(), |_, _| {});
+    assert!(full.epoch_loss[5] < full.epoch_loss[0]);
+
+    let d = tempfile::tempdir().unwrap();
+    let ck = d.path().join("run.fmc");
+    let mut part = Network::new(CFG, 3);
+    let r = train_resumable(&mut part, &data, &cfg(), Some(&ck), Some(2), |_, _| {}).unwrap();
+    assert_eq!(r.epoch_loss.len(), 2);
+    // A fresh process: a new network, the state comes from the checkpoint.
+    let mut resumed = Network::new(CFG, 99);
+    let r = train_resumable(&mut resumed, &data, &cfg(), Some(&ck), Some(1), |_, _| {}).unwrap();
+    assert_eq!(r.epoch_loss.len(), 3);
+    let r = train_resumable(&mut resumed, &data, &cfg(), Some(&ck), None, |_, _| {}).unwrap();
+    assert_eq!(r.epoch_loss, full.epoch_loss);
+    assert_eq!(resumed.params, whole.params, "bit-identical weights");
+    assert_eq!(resumed.running, whole.running);
+}
+
+#[test]
+fn other_runs_and_damage_are_refused() {
+    let data = Line(40);
+    let d = tempfile::tempdir().unwrap();
+    let ck = d.path().join("run.fmc");
+    train_resumable(
+        &mut Network::new(CFG, 3),
+        &data,
+        &cfg(),
+        Some(&ck),
+        Some(1),
+        |_, _| {},
+    )
+    .unwrap();
+    let other = TrainConfig {
+        max_lr: 1e-2,
+        ..cfg()
+    };
+    let e = train_resumable(
+        &mut Network::new(CFG, 3),
+        &data,
+        &other,
+        Some(&ck),
+        None,
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(matches!(e, CheckpointError::OtherRun { .. }), "{e}");
+    assert!(e.to_string().contains("run.fmc"));
+    let e = train_resumable(
+        &mut Network::new(CFG, 3),
+        &Line(48),
+        &cfg(),
+        Some(&ck),
+        None,
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(matches!(e, CheckpointError::OtherRun { .. }), "{e}");
+    let mut bytes = std::fs::read(&ck).unwrap();
+    bytes[10] ^= 1;
+    std::fs::write(&ck, &bytes).unwrap();
+    let e = train_resumable(
+        &mut Network::new(CFG, 3),
+        &data,
+        &cfg(),
+        Some(&ck),
+        None,
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(
+        matches!(e, CheckpointError::Damaged { .. }) && e.to_string().contains("checksum"),
+        "{e}"
+    );
+}
