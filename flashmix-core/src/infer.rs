@@ -80,6 +80,20 @@ pub trait Observer {
 
 impl Observer for () {}
 
+/// Calibration tap: raises `ranges[k]` to the largest absolute input linear layer `k`
+/// has seen, over every forward pass run with it. Their [`crate::quant::scale_for`] are
+/// the int8 model's calibrated input scales.
+#[derive(Debug)]
+pub struct InputRanges<'a>(pub &'a mut [f32]);
+
+impl Observer for InputRanges<'_> {
+    fn linear_input(&mut self, index: usize, values: &[f32]) {
+        if let Some(r) = self.0.get_mut(index) {
+            *r = r.max(crate::quant::max_abs(values));
+        }
+    }
+}
+
 /// The regressor's answer for one scan.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

@@ -7,6 +7,7 @@ use crate::buffer::{self, Buffer, BuildConfig};
 use crate::dataset::{self, Format};
 use crate::sim::{self, SimConfig};
 use anyhow::{Context, Result, bail};
+use flashmix_core::infer::InputRanges;
 use flashmix_core::model::{ModelConfig, Precision};
 use flashmix_core::pose::Quat;
 use flashmix_core::{Blob, Regressor, blob};
@@ -44,39 +45,21 @@ pub const INT8_CALIBRATED_BLOB: &str = "model.int8-calibrated.fmx";
 /// Training scans used for calibration (evenly spaced through the buffer).
 pub const CALIBRATION_SCANS: usize = 256;
 
-/// Records the largest absolute input of every linear layer.
-struct Ranges(Vec<f32>);
-
-impl flashmix_core::infer::Observer for Ranges {
-    fn linear_input(&mut self, index: usize, values: &[f32]) {
-        let m = flashmix_core::quant::max_abs(values);
-        if let Some(r) = self.0.get_mut(index) {
-            *r = r.max(m);
-        }
-    }
-}
-
 /// Int8 input scales from the f32 model's activation ranges on up to
 /// [`CALIBRATION_SCANS`] scans of `buf`.
 fn calibrate(f32_blob: &[u8], buf: &Buffer) -> Result<Vec<f32>> {
     let b = Blob::new_checked(f32_blob).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let model = Regressor::new(&b).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut scratch = vec![0.0; b.config.forward_scratch_len()];
-    let mut ranges = Ranges(vec![0.0; b.config.linear_count()]);
+    let mut ranges = vec![0.0; b.config.linear_count()];
     let step = (buf.len() / CALIBRATION_SCANS).max(1);
     for i in (0..buf.len()).step_by(step) {
-        let raw: Vec<f32> = buf
-            .record(i)?
-            .descriptors
-            .iter()
-            .map(|v| v.to_f32())
-            .collect();
+        let raw = buf.descriptors(i)?;
         model
-            .forward(&raw, &mut scratch, &mut ranges)
+            .forward(&raw, &mut scratch, &mut InputRanges(&mut ranges))
             .map_err(|e| anyhow::anyhow!("calibration scan {i}: {e:?}"))?;
     }
     Ok(ranges
-        .0
         .iter()
         .map(|&m| flashmix_core::quant::scale_for(m))
         .collect())
@@ -228,8 +211,7 @@ pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
     let mut scratch = vec![0.0; file.config().forward_scratch_len()];
     let (mut pred, mut truth) = (Vec::new(), Vec::new());
     for i in 0..buf.len() {
-        let r = buf.record(i)?;
-        let raw: Vec<f32> = r.descriptors.iter().map(|v| v.to_f32()).collect();
+        let raw = buf.descriptors(i)?;
         let e = model
             .forward(&raw, &mut scratch, &mut ())
             .map_err(|e| anyhow::anyhow!("scan {i}: {e:?}"))?;

@@ -148,6 +148,21 @@ pub struct Cache {
     pub out: Vec<f32>,
 }
 
+impl Cache {
+    /// LayerNorm of the rows of `x` (`d` wide), its normalised values, `1 / std` and
+    /// output kept for the backward pass; returns their index.
+    fn norm(&mut self, x: &[f32], d: usize, g: &[f32], b: &[f32]) -> usize {
+        let rows = x.len() / d;
+        let (mut hat, mut y, mut rstd) =
+            (vec![0.0; rows * d], vec![0.0; rows * d], vec![0.0; rows]);
+        layer_norm(x, d, g, b, &mut hat, &mut y, &mut rstd);
+        self.ln_hat.push(hat);
+        self.ln_rstd.push(rstd);
+        self.ln_out.push(y);
+        self.ln_out.len() - 1
+    }
+}
+
 impl Network {
     /// A freshly initialised network: Mixer linears truncated-normal (std 0.02) with zero
     /// bias as the reference; other linears PyTorch's default uniform(+-1/sqrt(fan_in));
@@ -261,17 +276,8 @@ impl Network {
         let layout = self.layout.clone();
         for mx in &layout.mixers {
             // Token mixing.
-            let (mut hat, mut a, mut rs) =
-                (vec![0.0; rows * d], vec![0.0; rows * d], vec![0.0; rows]);
-            layer_norm(
-                &cur,
-                d,
-                self.p(mx.tok_ln.g, d),
-                self.p(mx.tok_ln.b, d),
-                &mut hat,
-                &mut a,
-                &mut rs,
-            );
+            let k = cache.norm(&cur, d, self.p(mx.tok_ln.g, d), self.p(mx.tok_ln.b, d));
+            let a = &cache.ln_out[k];
             let th = mx.tok1.rows;
             let mut h = vec![0.0; batch * th * d];
             let mut next = cur.clone();
@@ -315,22 +321,10 @@ impl Network {
                 );
             }
             cache.xs.push(std::mem::replace(&mut cur, next));
-            cache.ln_hat.push(hat);
-            cache.ln_rstd.push(rs);
-            cache.ln_out.push(a);
             cache.hidden.push(h);
             // Channel mixing.
-            let (mut hat, mut a, mut rs) =
-                (vec![0.0; rows * d], vec![0.0; rows * d], vec![0.0; rows]);
-            layer_norm(
-                &cur,
-                d,
-                self.p(mx.ch_ln.g, d),
-                self.p(mx.ch_ln.b, d),
-                &mut hat,
-                &mut a,
-                &mut rs,
-            );
+            let k = cache.norm(&cur, d, self.p(mx.ch_ln.g, d), self.p(mx.ch_ln.b, d));
+            let a = &cache.ln_out[k];
             let ch = mx.ch1.rows;
             let mut h = bias_rows(rows, self.p(mx.ch1.b, ch));
             gemm(
@@ -338,7 +332,7 @@ impl Network {
                 d,
                 ch,
                 1.0,
-                &a,
+                a,
                 false,
                 self.p(mx.ch1.w, ch * d),
                 true,
@@ -361,22 +355,16 @@ impl Network {
                 &mut next,
             );
             cache.xs.push(std::mem::replace(&mut cur, next));
-            cache.ln_hat.push(hat);
-            cache.ln_rstd.push(rs);
-            cache.ln_out.push(a);
             cache.hidden.push(h);
         }
         // Aggregation: LN -> Linear(d -> l) -> ReLU -> mean over points.
-        let (mut hat, mut a, mut rs) = (vec![0.0; rows * d], vec![0.0; rows * d], vec![0.0; rows]);
-        layer_norm(
+        let k = cache.norm(
             &cur,
             d,
             self.p(layout.agg_ln.g, d),
             self.p(layout.agg_ln.b, d),
-            &mut hat,
-            &mut a,
-            &mut rs,
         );
+        let a = &cache.ln_out[k];
         let mut pooled = vec![0.0; batch * l];
         let mut z = vec![0.0; m * l];
         for b in 0..batch {
@@ -390,9 +378,6 @@ impl Network {
             pb.iter_mut().for_each(|v| *v /= m as f32);
         }
         cache.xs.push(cur);
-        cache.ln_hat.push(hat);
-        cache.ln_rstd.push(rs);
-        cache.ln_out.push(a);
         cache.pooled = pooled.clone();
         // Predictor: Linear -> BatchNorm -> ReLU -> Dropout.
         let mut rng = SmallRng::seed_from_u64(seed);

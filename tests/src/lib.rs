@@ -4,7 +4,7 @@
 //! against, and stage recorders.
 
 use flashmix_core::blob;
-use flashmix_core::infer::{Observer, Stage};
+use flashmix_core::infer::{InputRanges, Observer, Stage};
 use flashmix_core::model::{ModelConfig, Precision, TensorSpec};
 use flashmix_core::{Blob, Regressor, quant};
 use rand::rngs::StdRng;
@@ -81,28 +81,18 @@ pub fn encode(cfg: &ModelConfig, precision: Precision, params: &[f32], scales: &
     out
 }
 
-/// Records the largest absolute input of every linear layer.
-pub struct RangeObserver(pub Vec<f32>);
-
-impl Observer for RangeObserver {
-    fn linear_input(&mut self, index: usize, values: &[f32]) {
-        let m = quant::max_abs(values);
-        if self.0[index] < m {
-            self.0[index] = m;
-        }
-    }
-}
-
 /// Int8 input scales calibrated by running the f32 model over `samples` (each M x d).
 pub fn calibrate(cfg: &ModelConfig, params: &[f32], samples: &[Vec<f32>]) -> Vec<f32> {
     let bytes = encode(cfg, Precision::F32, params, &[]);
     let model = Regressor::new(&Blob::new_checked(&bytes).unwrap()).unwrap();
     let mut scratch = vec![0.0; cfg.forward_scratch_len()];
-    let mut obs = RangeObserver(vec![0.0; cfg.linear_count()]);
+    let mut ranges = vec![0.0; cfg.linear_count()];
     for s in samples {
-        model.forward(s, &mut scratch, &mut obs).unwrap();
+        model
+            .forward(s, &mut scratch, &mut InputRanges(&mut ranges))
+            .unwrap();
     }
-    obs.0.iter().map(|&m| quant::scale_for(m)).collect()
+    ranges.iter().map(|&m| quant::scale_for(m)).collect()
 }
 
 /// Records every stage's output.

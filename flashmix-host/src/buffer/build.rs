@@ -20,7 +20,7 @@ use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
-use std::io::{BufReader, Read, Seek, SeekFrom, Write};
+use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 
 /// Encoded records of one batch, or the first error.
@@ -314,18 +314,15 @@ fn statistics(
     d: usize,
 ) -> Result<(Vec<f32>, Vec<f32>), BufferError> {
     let rs = record_size(m, d);
-    let mut f = File::open(partial).map_err(|e| BufferError::io(partial, e))?;
-    f.seek(SeekFrom::Start(0))
-        .map_err(|e| BufferError::io(partial, e))?;
+    let f = File::open(partial).map_err(|e| BufferError::io(partial, e))?;
     let mut r = BufReader::with_capacity(1 << 20, f);
     let (mut sum, mut sq) = (vec![0f64; d], vec![0f64; d]);
     let mut buf = vec![0u8; rs];
-    let off = rs - 4 - 2 * m * d;
     for _ in 0..count {
         r.read_exact(&mut buf)
             .map_err(|e| BufferError::io(partial, e))?;
-        for (k, c) in buf[off..off + 2 * m * d].chunks_exact(2).enumerate() {
-            let v = f16::from_bits(u16::from_le_bytes([c[0], c[1]])).to_f64();
+        for (k, v) in format::descriptor_values(&buf, m, d).enumerate() {
+            let v = v.to_f64();
             sum[k % d] += v;
             sq[k % d] += v * v;
         }

@@ -110,9 +110,8 @@ impl Record {
             return None;
         }
         let u32_at = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
-        let f64_at = |o: usize| f64::from_le_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]));
         let f32_at = |o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
-        let p: Vec<f64> = (0..7).map(|k| f64_at(16 + 8 * k)).collect();
+        let p = pose_fields(b);
         let pose = Isometry3::from_parts(
             Translation3::new(p[0], p[1], p[2]),
             UnitQuaternion::new_unchecked(Quaternion::new(p[3], p[4], p[5], p[6])),
@@ -127,19 +126,37 @@ impl Record {
                 ]
             })
             .collect();
-        let dof = xo + 12 * m;
-        let descriptors = (0..m * d)
-            .map(|i| f16::from_bits(u16::from_le_bytes([b[dof + 2 * i], b[dof + 2 * i + 1]])))
-            .collect();
+        let descriptors = descriptor_values(b, m, d).collect();
         Some(Record {
             sequence: u32_at(0),
             voxel_points: u32_at(4),
-            timestamp: f64_at(8),
+            timestamp: f64::from_le_bytes(b[8..16].try_into().unwrap_or([0; 8])),
             pose,
             xyz,
             descriptors,
         })
     }
+}
+
+/// The seven pose numbers of a record (`t x y z, q w x y z`); zeros if it is short.
+fn pose_fields(b: &[u8]) -> [f64; 7] {
+    std::array::from_fn(|k| {
+        let o = 16 + 8 * k;
+        f64::from_le_bytes(
+            b.get(o..o + 8)
+                .and_then(|x| x.try_into().ok())
+                .unwrap_or([0; 8]),
+        )
+    })
+}
+
+/// The `M x d` f16 descriptors of a record's bytes, in order (none if it is short).
+pub fn descriptor_values(b: &[u8], m: usize, d: usize) -> impl Iterator<Item = f16> + '_ {
+    let off = FIXED + 12 * m;
+    b.get(off..off + 2 * m * d)
+        .unwrap_or(&[])
+        .chunks_exact(2)
+        .map(|c| f16::from_bits(u16::from_le_bytes([c[0], c[1]])))
 }
 
 /// Whether a record's trailing CRC matches its bytes.
@@ -313,17 +330,27 @@ impl Buffer {
     /// (`(x - mean) / (std + 1e-6)`, as the reference does), into `out` (M x d).
     pub fn standardized(&self, i: usize, out: &mut [f32]) {
         let (m, d) = (self.footer.points as usize, self.footer.channels as usize);
+        for (k, (o, v)) in out
+            .iter_mut()
+            .zip(descriptor_values(self.raw(i), m, d))
+            .enumerate()
+        {
+            let c = k % d;
+            *o = (v.to_f32() - self.footer.mean[c]) / (self.footer.std[c] + 1e-6);
+        }
+    }
+
+    /// Descriptors of record `i` as f32, as stored (the model standardises them itself).
+    pub fn descriptors(&self, i: usize) -> Result<Vec<f32>, BufferError> {
+        let (m, d) = (self.footer.points as usize, self.footer.channels as usize);
         let r = self.raw(i);
         if r.is_empty() {
-            return;
+            return Err(BufferError::RecordChecksum {
+                path: self.path.clone(),
+                index: i,
+            });
         }
-        let off = FIXED + 12 * m;
-        for (k, o) in out.iter_mut().enumerate().take(m * d) {
-            let v =
-                f16::from_bits(u16::from_le_bytes([r[off + 2 * k], r[off + 2 * k + 1]])).to_f32();
-            let c = k % d;
-            *o = (v - self.footer.mean[c]) / (self.footer.std[c] + 1e-6);
-        }
+        Ok(descriptor_values(r, m, d).map(f16::to_f32).collect())
     }
 }
 
@@ -337,14 +364,7 @@ impl flashmix_train::trainer::Samples for Buffer {
     }
 
     fn pose(&self, i: usize) -> ([f64; 3], [f64; 4]) {
-        let r = self.raw(i);
-        let f = |k: usize| {
-            f64::from_le_bytes(
-                r.get(16 + 8 * k..24 + 8 * k)
-                    .and_then(|b| b.try_into().ok())
-                    .unwrap_or([0; 8]),
-            )
-        };
-        ([f(0), f(1), f(2)], [f(3), f(4), f(5), f(6)])
+        let p = pose_fields(self.raw(i));
+        ([p[0], p[1], p[2]], [p[3], p[4], p[5], p[6]])
     }
 }
