@@ -104,6 +104,33 @@ pub struct PoseEstimate {
     pub log_q: [f32; 3],
 }
 
+impl PoseEstimate {
+    /// The pose's seven f32s (translation x, y, z, then rotation w, x, y, z) as bit
+    /// patterns: what a board reports so that its poses can be compared with the host's
+    /// bit for bit.
+    pub fn bits(&self) -> PoseBits {
+        let (t, q) = (self.pose.translation, self.pose.rotation);
+        PoseBits([t[0], t[1], t[2], q.w, q.x, q.y, q.z].map(f32::to_bits))
+    }
+}
+
+/// Bit patterns of a pose's seven f32s; shown as seven 8-digit hex numbers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct PoseBits(pub [u32; 7]);
+
+impl core::fmt::Display for PoseBits {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        for (i, b) in self.0.iter().enumerate() {
+            if i > 0 {
+                f.write_str(" ")?;
+            }
+            write!(f, "{b:08x}")?;
+        }
+        Ok(())
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 struct Norm<'a> {
     gamma: F32s<'a>,

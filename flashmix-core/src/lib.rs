@@ -36,9 +36,10 @@ pub mod linear;
 pub mod model;
 pub mod pose;
 pub mod quant;
+pub mod scans;
 
 pub use blob::{Blob, BlobError};
 pub use fps::FpsError;
-pub use infer::{InferError, PoseEstimate, Regressor};
+pub use infer::{InferError, PoseBits, PoseEstimate, Regressor};
 pub use model::{ModelConfig, Precision};
 pub use pose::{Pose, Quat};

@@ -20,7 +20,9 @@
 
 pub mod atomic;
 pub mod backbone;
+pub mod board;
 pub mod buffer;
+pub mod config;
 pub mod dataset;
 pub mod error;
 pub mod pipeline;

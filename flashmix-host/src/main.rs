@@ -5,10 +5,10 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use flashmix_host::backbone::Geometric;
 use flashmix_host::buffer::{self, Buffer, BuildConfig};
+use flashmix_host::config::{Config, Lidar, World};
 use flashmix_host::dataset::{self, Format};
 use flashmix_host::pipeline;
-use flashmix_host::preprocess::PreprocessConfig;
-use flashmix_host::sim::{self, SimConfig, lidar::LidarModel, world::WorldKind};
+use flashmix_host::sim;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -18,24 +18,6 @@ use std::path::PathBuf;
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum WorldArg {
-    /// Streets between building blocks, a ~900 m loop.
-    Outdoor,
-    /// A 5 x 4 m room with obstacles.
-    Indoor,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum LidarArg {
-    /// 16 beams, +-15 degrees.
-    Vlp16,
-    /// 32 beams, -30.7 to +10.7 degrees.
-    Hdl32,
-    /// 64 beams, +-22.5 degrees.
-    Os64,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -73,36 +55,45 @@ enum BenchCommand {
     },
 }
 
+/// `--config`: a TOML file or a preset name.
+const CONFIG_HELP: &str = "Settings: a TOML file, or a preset (demo, demo-quick, oxford, dcc, vreloc, compact); `flashmix config` prints one. Flags given here override it. Default: the demo preset";
+
 #[derive(Subcommand)]
 enum Command {
-    /// Simulate a LiDAR world: several traversals of one route, each written as a
-    /// KITTI-layout sequence (velodyne/*.bin, poses.txt, times.txt, calib.txt).
+    /// Simulate a LiDAR world ([simulate] of the config): several traversals of one
+    /// route, each written as a KITTI-layout sequence (velodyne/*.bin, poses.txt,
+    /// times.txt, calib.txt).
     Simulate {
         /// Output folder; one sub-folder per traversal.
         #[arg(long)]
         out: PathBuf,
-        /// Which world.
-        #[arg(long, value_enum, default_value = "outdoor")]
-        world: WorldArg,
-        /// World seed: the same seed gives the same world.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Number of traversals.
-        #[arg(long, default_value_t = 3)]
-        traversals: usize,
-        /// Sensor model (default: hdl32 outdoors, vlp16 capped at 20 m indoors).
+        #[arg(long, help = CONFIG_HELP)]
+        config: Option<String>,
+        /// Which world [simulate.world]; choosing another world than the config's
+        /// drops the config's spacing and sensor (the world's own apply).
         #[arg(long, value_enum)]
-        lidar: Option<LidarArg>,
-        /// Mean distance between scans in metres (default: 0.9 outdoors, 0.02 indoors).
+        world: Option<World>,
+        /// Sensor model [simulate.lidar] (default: hdl32 outdoors, vlp16 capped at
+        /// 20 m indoors).
+        #[arg(long, value_enum)]
+        lidar: Option<Lidar>,
+        /// World seed: the same seed gives the same world [simulate.seed].
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Number of traversals [simulate.traversals].
+        #[arg(long)]
+        traversals: Option<usize>,
+        /// Mean distance between scans in metres [simulate.spacing].
         #[arg(long)]
         spacing: Option<f32>,
-        /// At most this many scans per traversal.
+        /// At most this many scans per traversal [simulate.max_scans].
         #[arg(long)]
         max_scans: Option<usize>,
     },
-    /// Build the descriptor buffer of recorded (or simulated) scans: preprocess, sample M
-    /// points by FPS, describe them with the frozen backbone, store f16 descriptors,
-    /// sampled points and poses. An interrupted build resumes when run again.
+    /// Build the descriptor buffer of recorded (or simulated) scans ([preprocess] and
+    /// [buffer] of the config): preprocess, sample M points by FPS, describe them with
+    /// the frozen backbone, store f16 descriptors, sampled points and poses. An
+    /// interrupted build resumes when run again.
     Buffer {
         /// Dataset folder or bag; may be given several times (one or more sequences each).
         #[arg(long, required = true)]
@@ -110,6 +101,8 @@ enum Command {
         /// Output buffer file (.fmb).
         #[arg(long)]
         out: PathBuf,
+        #[arg(long, help = CONFIG_HELP)]
+        config: Option<String>,
         /// Input layout.
         #[arg(long, value_enum, default_value = "auto")]
         format: FormatArg,
@@ -119,23 +112,20 @@ enum Command {
         /// Odometry or PoseStamped topic (MCAP inputs).
         #[arg(long)]
         pose_topic: Option<String>,
-        /// Points kept per scan (M).
-        #[arg(long, default_value_t = 1024)]
-        points: usize,
-        /// Preprocessing preset: oxford, dcc or vreloc (default: the reference's outdoor
-        /// setting, no ground cut).
+        /// Points kept per scan, M [buffer.points].
         #[arg(long)]
-        preset: Option<String>,
-        /// Seed of the sampling start points.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        points: Option<usize>,
+        /// Seed of the sampling start points [buffer.seed].
+        #[arg(long)]
+        seed: Option<u64>,
         /// Use the learned point-network backbone with these safetensors weights
         /// (needs the `learned` feature); the default is the geometric backbone.
         #[arg(long)]
         weights: Option<PathBuf>,
     },
-    /// Train the scene regressor on a buffer and export it as f32 and int8 model blobs
-    /// (model.f32.fmx, model.int8.fmx) into the output folder.
+    /// Train the scene regressor on a buffer ([model] and [train] of the config), with a
+    /// checkpoint after every epoch, then export it (as `flashmix export` does) into
+    /// the output folder.
     Train {
         /// Training buffer (.fmb).
         #[arg(long)]
@@ -143,31 +133,50 @@ enum Command {
         /// Output model folder.
         #[arg(long)]
         out: PathBuf,
-        /// Passes over the buffer.
-        #[arg(long, default_value_t = 60)]
-        epochs: usize,
-        /// Scans per batch.
-        #[arg(long, default_value_t = 32)]
-        batch: usize,
-        /// Peak learning rate of the one-cycle schedule.
-        #[arg(long, default_value_t = 0.01)]
-        lr: f32,
-        /// Weight of the rotation loss.
-        #[arg(long, default_value_t = 20.0)]
-        rot_weight: f32,
-        /// Mixer layers (0: the MLP+GAP aggregator of the demo; the paper uses 1).
-        #[arg(long, default_value_t = 0)]
-        mixers: u8,
-        /// Seed of initialisation, batching and dropout.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Continue from <out>/checkpoint.fmc (written after every epoch) instead of
-        /// starting over; the result equals an uninterrupted run's.
+        #[arg(long, help = CONFIG_HELP)]
+        config: Option<String>,
+        /// Passes over the buffer [train.epochs].
+        #[arg(long)]
+        epochs: Option<usize>,
+        /// Scans per batch [train.batch].
+        #[arg(long)]
+        batch: Option<usize>,
+        /// Peak learning rate of the one-cycle schedule [train.max_lr].
+        #[arg(long)]
+        lr: Option<f32>,
+        /// Weight of the rotation loss [train.rot_weight].
+        #[arg(long)]
+        rot_weight: Option<f32>,
+        /// Mixer layers; 0 is the MLP+GAP aggregator [model.mixer_layers].
+        #[arg(long)]
+        mixers: Option<u8>,
+        /// Seed of initialisation, batching and dropout [train.seed].
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Continue from <out>/checkpoint.fmc instead of starting over; the result
+        /// equals an uninterrupted run's.
         #[arg(long)]
         resume: bool,
     },
+    /// Export a trained model folder's checkpoint as core blobs: BatchNorm folded,
+    /// model.f32.fmx, model.int8.fmx (per-row input scales) and
+    /// model.int8-calibrated.fmx (input scales calibrated on the training buffer).
+    /// With --test, reports how far int8 poses are from f32 poses on that buffer.
+    Export {
+        /// Model folder with checkpoint.fmc (written by `flashmix train`).
+        #[arg(long)]
+        model: PathBuf,
+        /// Training buffer (.fmb): its standardisation goes into the blob and its scans
+        /// calibrate the int8 activation ranges.
+        #[arg(long)]
+        buffer: PathBuf,
+        /// Test buffer (.fmb) to compare int8 with f32 on.
+        #[arg(long)]
+        test: Option<PathBuf>,
+    },
     /// Evaluate a trained model folder on a test buffer: mean and median translation and
-    /// rotation errors and the relocalisation rate, f32 and int8, as a JSON report.
+    /// rotation errors and the relocalisation rate, f32 and int8, as a JSON report, and
+    /// a trajectory PNG per test sequence.
     Eval {
         /// Model folder written by `flashmix train`.
         #[arg(long)]
@@ -175,25 +184,30 @@ enum Command {
         /// Test buffer (.fmb).
         #[arg(long)]
         buffer: PathBuf,
+        #[arg(long, help = CONFIG_HELP)]
+        config: Option<String>,
         /// Where to write the JSON report (default: <model>/report.json).
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Relocalisation threshold in metres (indoor: 0.25).
-        #[arg(long, default_value_t = 5.0)]
-        reloc_m: f64,
-        /// Relocalisation threshold in degrees.
-        #[arg(long, default_value_t = 5.0)]
-        reloc_deg: f64,
+        /// Relocalisation threshold in metres [eval.reloc_m].
+        #[arg(long)]
+        reloc_m: Option<f64>,
+        /// Relocalisation threshold in degrees [eval.reloc_deg].
+        #[arg(long)]
+        reloc_deg: Option<f64>,
     },
-    /// The whole pipeline on the built-in world: simulate three traversals, build the
-    /// buffers, train on two, evaluate f32 and int8 on the third, write report.json.
+    /// The whole pipeline on the built-in world: simulate the traversals, build the
+    /// buffers, train on all but the last, evaluate f32 and int8 on the last, export,
+    /// write report.json and trajectory PNGs.
     Demo {
         /// Output folder.
         #[arg(long, default_value = "flashmix-demo")]
         out: PathBuf,
-        /// A smaller world and fewer epochs.
-        #[arg(long)]
+        /// A sparser route and fewer epochs (the demo-quick preset).
+        #[arg(long, conflicts_with = "config")]
         quick: bool,
+        #[arg(long, help = CONFIG_HELP)]
+        config: Option<String>,
     },
     /// Localise scans with a model blob: one pose per scan, as TUM or KITTI lines.
     Localize {
@@ -212,9 +226,43 @@ enum Command {
         /// Write KITTI 3x4 lines instead of TUM lines.
         #[arg(long)]
         kitti: bool,
-        /// Preprocessing preset (as for `buffer`).
+        /// Settings ([preprocess] is used); see `buffer`.
+        #[arg(long, help = CONFIG_HELP)]
+        config: Option<String>,
+    },
+    /// Write what a board is flashed with besides its firmware (see boards/README.md):
+    /// <out>/model.fmx (a copy of the blob), <out>/scans.fms (the voxel points of the
+    /// first scans with their descriptors) and <out>/expected.txt (this host's poses of
+    /// them with the blob, as bit patterns, for a bit-exact check of the board).
+    BoardData {
+        /// Model blob (.fmx); int8 for a microcontroller.
         #[arg(long)]
-        preset: Option<String>,
+        model: PathBuf,
+        /// Dataset folder (as for `buffer`).
+        #[arg(long)]
+        input: PathBuf,
+        /// Input layout.
+        #[arg(long, value_enum, default_value = "auto")]
+        format: FormatArg,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// How many scans, from the first.
+        #[arg(long, default_value_t = 4)]
+        scans: usize,
+        /// At most this many voxel points per scan (evenly spaced), to fit the board's
+        /// flash.
+        #[arg(long, default_value_t = 2048)]
+        max_points: usize,
+        /// Settings ([preprocess] is used); see `buffer`.
+        #[arg(long, help = CONFIG_HELP)]
+        config: Option<String>,
+    },
+    /// Print a preset's TOML (to save, edit and pass as --config).
+    Config {
+        /// demo, demo-quick, oxford, dcc, vreloc or compact.
+        #[arg(default_value = "demo")]
+        preset: String,
     },
     /// Benchmarks that print one line of figures.
     Bench {
@@ -239,24 +287,29 @@ fn progress(what: &str) -> ProgressBar {
     bar
 }
 
+/// `--config` resolved, with the file or preset named in the error.
+fn config(arg: Option<&str>) -> Result<Config> {
+    Ok(Config::resolve(arg)?)
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Buffer {
             input,
             out,
+            config: c,
             format,
             cloud_topic,
             pose_topic,
             points,
-            preset,
             seed,
             weights,
         } => {
+            let mut cfg = config(c.as_deref())?;
+            cfg.buffer.points = points.unwrap_or(cfg.buffer.points);
+            cfg.buffer.seed = seed.unwrap_or(cfg.buffer.seed);
+            cfg.validate("the command line")?;
             let format = input_format(format, cloud_topic, pose_topic)?;
-            let preprocess = preprocess_preset(preset.as_deref())?;
-            if points == 0 {
-                bail!("--points must be at least 1");
-            }
             let mut inputs = Vec::new();
             for i in &input {
                 inputs.extend(
@@ -265,14 +318,14 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
             let backbone = backbone(weights.as_deref())?;
-            let cfg = BuildConfig {
-                preprocess,
-                points,
-                seed,
+            let bc = BuildConfig {
+                preprocess: cfg.preprocess,
+                points: cfg.buffer.points,
+                seed: cfg.buffer.seed,
                 ..BuildConfig::default()
             };
             let t = std::time::Instant::now();
-            let s = buffer::build(inputs, backbone.as_ref(), &cfg, &out, &progress("buffer"))
+            let s = buffer::build(inputs, backbone.as_ref(), &bc, &out, &progress("buffer"))
                 .with_context(|| format!("building {}", out.display()))?;
             let secs = t.elapsed().as_secs_f64();
             let done = s.scans - s.resumed_from;
@@ -286,6 +339,48 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Inspect { file } => inspect(&file),
+        Command::BoardData {
+            model,
+            input,
+            format,
+            out,
+            scans,
+            max_points,
+            config: c,
+        } => {
+            let cfg = config(c.as_deref())?;
+            let format = input_format(format, None, None)?;
+            let inputs = dataset::open(&input, &format)
+                .with_context(|| format!("opening {}", input.display()))?;
+            let prepared = flashmix_host::board::prepare(
+                inputs,
+                &cfg.preprocess,
+                &Geometric::default(),
+                scans,
+                max_points,
+            )?;
+            let b = flashmix_host::board::write(&out, &model, &prepared)?;
+            println!(
+                "board-data scans={} model_bytes={} scan_bytes={} dir={}",
+                b.expected.len(),
+                b.model_bytes,
+                b.scan_bytes,
+                b.dir.display()
+            );
+            Ok(())
+        }
+        Command::Config { preset } => {
+            let (_, text) = flashmix_host::config::PRESETS
+                .iter()
+                .find(|(n, _)| *n == preset)
+                .with_context(|| {
+                    format!(
+                        "unknown preset '{preset}' (demo, demo-quick, oxford, dcc, vreloc, compact)"
+                    )
+                })?;
+            print!("{text}");
+            Ok(())
+        }
         Command::Bench {
             what:
                 BenchCommand::Train {
@@ -315,24 +410,32 @@ fn run(cli: Cli) -> Result<()> {
             format,
             out,
             kitti,
-            preset,
+            config: c,
         } => {
+            let cfg = config(c.as_deref())?;
             let format = input_format(format, None, None)?;
             let inputs = dataset::open(&input, &format)
                 .with_context(|| format!("opening {}", input.display()))?;
-            let pre = preprocess_preset(preset.as_deref())?;
             let pf = if kitti {
                 pipeline::PoseFormat::Kitti
             } else {
                 pipeline::PoseFormat::Tum
             };
-            let n = pipeline::localize(&model, inputs, &pre, &out, pf, &progress("localize"))?;
+            let n = pipeline::localize(
+                &model,
+                inputs,
+                &cfg.preprocess,
+                &out,
+                pf,
+                &progress("localize"),
+            )?;
             println!("localize scans={n} poses={}", out.display());
             Ok(())
         }
         Command::Train {
             buffer,
             out,
+            config: c,
             epochs,
             batch,
             lr,
@@ -341,29 +444,19 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             resume,
         } => {
-            let model = flashmix_core::model::ModelConfig {
-                mixer_layers: mixers,
-                ..pipeline::DEMO_MODEL
-            };
-            let buf = Buffer::open(&buffer)?;
-            let f = buf.footer();
-            let model = flashmix_core::model::ModelConfig {
-                points: f.points as u16,
-                channels: f.channels as u16,
-                token_hidden: f.points as u16,
-                ..model
-            };
-            drop(buf);
-            let tc = flashmix_train::trainer::TrainConfig {
-                epochs,
-                batch,
-                max_lr: lr,
-                rot_weight,
-                seed,
-                ..Default::default()
-            };
+            let mut cfg = config(c.as_deref())?;
+            let t = &mut cfg.train;
+            t.epochs = epochs.unwrap_or(t.epochs);
+            t.batch = batch.unwrap_or(t.batch);
+            t.max_lr = lr.unwrap_or(t.max_lr);
+            t.rot_weight = rot_weight.unwrap_or(t.rot_weight);
+            t.seed = seed.unwrap_or(t.seed);
+            cfg.model.mixer_layers = mixers.unwrap_or(cfg.model.mixer_layers);
+            cfg.validate("the command line")?;
+            let f = Buffer::open(&buffer)?.footer().clone();
+            let model = cfg.model_config(f.points as u16, f.channels as u16);
             let bar = progress("train");
-            let t = pipeline::train_and_export(&buffer, model, &tc, &out, resume, &bar)?;
+            let t = pipeline::train(&buffer, model, &cfg.train_config(), &out, resume, &bar)?;
             println!(
                 "train seconds={:.1} final_loss={:.4} model={}",
                 t.train_seconds,
@@ -372,14 +465,44 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
+        Command::Export {
+            model,
+            buffer,
+            test,
+        } => {
+            let e = pipeline::export(&model, &buffer)?;
+            println!("export epochs={}", e.epochs);
+            for (path, len) in &e.blobs {
+                println!("  {} ({len} bytes)", path.display());
+            }
+            if let Some(test) = test {
+                let d = pipeline::int8_vs_f32(&model, &test)?;
+                println!(
+                    "int8 vs f32 on {} scans of {}: translation mean {:.3} m, max {:.3} m; rotation mean {:.3} deg, max {:.3} deg",
+                    d.scans,
+                    test.display(),
+                    d.t_mean_m,
+                    d.t_max_m,
+                    d.r_mean_deg,
+                    d.r_max_deg
+                );
+            }
+            Ok(())
+        }
         Command::Eval {
             model,
             buffer,
+            config: c,
             out,
             reloc_m,
             reloc_deg,
         } => {
-            let (report, mf, mq) = pipeline::evaluate_dir(&model, &buffer, (reloc_m, reloc_deg))?;
+            let cfg = config(c.as_deref())?;
+            let th = (
+                reloc_m.unwrap_or(cfg.eval.reloc_m),
+                reloc_deg.unwrap_or(cfg.eval.reloc_deg),
+            );
+            let (report, mf, mq) = pipeline::evaluate_dir(&model, &buffer, th)?;
             print_table(&mf, &mq);
             let path = out.unwrap_or_else(|| model.join("report.json"));
             flashmix_host::atomic::write(&path, serde_json::to_string_pretty(&report)?.as_bytes())
@@ -387,12 +510,16 @@ fn run(cli: Cli) -> Result<()> {
             println!("report {}", path.display());
             Ok(())
         }
-        Command::Demo { out, quick } => {
-            let cfg = if quick {
-                pipeline::DemoConfig::quick()
+        Command::Demo {
+            out,
+            quick,
+            config: c,
+        } => {
+            let cfg = config(if quick {
+                Some("demo-quick")
             } else {
-                pipeline::DemoConfig::full()
-            };
+                c.as_deref()
+            })?;
             let t = std::time::Instant::now();
             let (report, mf, mq) = pipeline::demo(&out, &cfg, progress)?;
             print_table(&mf, &mq);
@@ -409,40 +536,33 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Simulate {
             out,
+            config: c,
             world,
+            lidar,
             seed,
             traversals,
-            lidar,
             spacing,
             max_scans,
         } => {
-            let mut cfg = match world {
-                WorldArg::Outdoor => SimConfig::outdoor(),
-                WorldArg::Indoor => SimConfig::indoor(),
-            };
-            cfg.seed = seed;
-            cfg.traversals = traversals;
-            cfg.max_scans = max_scans;
-            if let Some(s) = spacing {
-                if !s.is_finite() || s <= 0.0 {
-                    bail!("--spacing must be positive, got {s}");
-                }
-                cfg.spacing = s;
+            let mut cfg = config(c.as_deref())?;
+            let s = &mut cfg.simulate;
+            if let Some(w) = world.filter(|w| *w != s.world) {
+                s.world = w;
+                s.spacing = None;
+                s.lidar = None;
             }
-            if let Some(l) = lidar {
-                let keep_range = cfg.kind == WorldKind::Indoor;
-                let max_range = cfg.lidar.max_range;
-                cfg.lidar = match l {
-                    LidarArg::Vlp16 => LidarModel::vlp16(),
-                    LidarArg::Hdl32 => LidarModel::hdl32(),
-                    LidarArg::Os64 => LidarModel::os64(),
-                };
-                if keep_range {
-                    cfg.lidar.max_range = max_range;
+            if let Some(sp) = spacing {
+                if !sp.is_finite() || sp <= 0.0 {
+                    bail!("--spacing must be positive, got {sp}");
                 }
+                s.spacing = Some(sp);
             }
+            s.lidar = lidar.or(s.lidar);
+            s.seed = seed.unwrap_or(s.seed);
+            s.traversals = traversals.unwrap_or(s.traversals);
+            s.max_scans = max_scans.or(s.max_scans);
             let t = std::time::Instant::now();
-            let s = sim::simulate(&cfg, &out, &progress("simulate"))
+            let s = sim::simulate(&cfg.sim_config(), &out, &progress("simulate"))
                 .with_context(|| format!("simulating into {}", out.display()))?;
             let secs = t.elapsed().as_secs_f64();
             println!(
@@ -491,14 +611,6 @@ fn input_format(
             _ => bail!("--format mcap needs --cloud-topic and --pose-topic"),
         },
     })
-}
-
-fn preprocess_preset(preset: Option<&str>) -> Result<PreprocessConfig> {
-    match preset {
-        None => Ok(PreprocessConfig::default()),
-        Some(p) => PreprocessConfig::preset(p)
-            .with_context(|| format!("unknown preset '{p}' (oxford, dcc, vreloc)")),
-    }
 }
 
 fn print_table(f: &flashmix_train::eval::Metrics, q: &flashmix_train::eval::Metrics) {

@@ -4,8 +4,9 @@
 
 use crate::backbone::Geometric;
 use crate::buffer::{self, Buffer, BuildConfig};
+use crate::config::Config;
 use crate::dataset::{self, Format};
-use crate::sim::{self, SimConfig};
+use crate::sim;
 use anyhow::{Context, Result, bail};
 use flashmix_core::infer::InputRanges;
 use flashmix_core::model::{ModelConfig, Precision};
@@ -20,20 +21,6 @@ use std::path::{Path, PathBuf};
 
 /// Positions (f64, metres) and rotations of a set of scans.
 pub type Poses = Vec<([f64; 3], Quat)>;
-
-/// The demo's regressor: the MLP+GAP aggregator (no Mixer layer), M = 128, l = 256,
-/// 3 x 256 predictor. On a few thousand scans it generalises where one Mixer layer
-/// overfits the FPS order (see `tests/end_to_end.rs`).
-pub const DEMO_MODEL: ModelConfig = ModelConfig {
-    points: 128,
-    channels: 32,
-    mixer_layers: 0,
-    token_hidden: 128,
-    channel_hidden: 32,
-    descriptor: 256,
-    predictor_depth: 3,
-    predictor_width: 256,
-};
 
 /// File names inside a model folder.
 pub const F32_BLOB: &str = "model.f32.fmx";
@@ -65,7 +52,7 @@ fn calibrate(f32_blob: &[u8], buf: &Buffer) -> Result<Vec<f32>> {
         .collect())
 }
 
-/// What `train_and_export` wrote.
+/// What `train` did.
 #[derive(Debug, Clone)]
 pub struct Trained {
     /// Wall-clock training time.
@@ -79,11 +66,11 @@ pub struct Trained {
 /// Checkpoint file inside a model folder.
 pub const CHECKPOINT: &str = "checkpoint.fmc";
 
-/// Trains `model` on the buffer at `buffer_path` and writes the f32, int8 and calibrated
-/// int8 blobs into `dir` (atomically). A checkpoint is written to `dir/checkpoint.fmc`
-/// after every epoch; with `resume` an existing one is continued (to the same result as
-/// an uninterrupted run), otherwise training starts over.
-pub fn train_and_export(
+/// Trains `model` on the buffer at `buffer_path`, writing a checkpoint to
+/// `dir/checkpoint.fmc` after every epoch, then [`export`]s the blobs into `dir`. With
+/// `resume` an existing checkpoint is continued (to the same result as an uninterrupted
+/// run), otherwise training starts over.
+pub fn train(
     buffer_path: &Path,
     model: ModelConfig,
     tc: &TrainConfig,
@@ -124,7 +111,54 @@ pub fn train_and_export(
     })?;
     let train_seconds = t0.elapsed().as_secs_f64();
     progress.finish_and_clear();
-    let m = report.translation_mean;
+    drop(buf);
+    export(dir, buffer_path)?;
+    Ok(Trained {
+        train_seconds,
+        epoch_loss: report.epoch_loss,
+        dir: dir.to_path_buf(),
+    })
+}
+
+/// What `export` wrote.
+#[derive(Debug, Clone)]
+pub struct Exported {
+    /// Epochs the exported weights were trained for.
+    pub epochs: u32,
+    /// The blobs written, with their sizes in bytes.
+    pub blobs: Vec<(PathBuf, usize)>,
+}
+
+/// Exports the checkpoint in `dir` as core blobs: BatchNorm folded into the predictor
+/// linears, the buffer's standardisation and the training translation mean built in,
+/// then `model.f32.fmx`, `model.int8.fmx` (input scales per row at run time) and
+/// `model.int8-calibrated.fmx` (input scales from the f32 model's activation ranges on
+/// [`CALIBRATION_SCANS`] scans of the training buffer at `calibration`). Each blob is
+/// written atomically.
+pub fn export(dir: &Path, calibration: &Path) -> Result<Exported> {
+    let ck_path = dir.join(CHECKPOINT);
+    let ck = flashmix_train::checkpoint::Checkpoint::load(&ck_path)?;
+    let model = ck.config;
+    let net = ck.network().with_context(|| {
+        format!(
+            "{}: parameter count does not match its model shape",
+            ck_path.display()
+        )
+    })?;
+    let buf = Buffer::open(calibration)?;
+    let f = buf.footer();
+    if f.points as usize != model.m() || f.channels as usize != model.d() {
+        bail!(
+            "{}: buffer has M={} d={}, the checkpoint {} wants M={} d={}",
+            calibration.display(),
+            f.points,
+            f.channels,
+            ck_path.display(),
+            model.m(),
+            model.d()
+        );
+    }
+    let m = ck.translation_mean;
     let params = net.export_params(
         &f.mean,
         &f.std,
@@ -141,6 +175,7 @@ pub fn train_and_export(
     let dynamic = vec![0.0; model.linear_count()];
     let f32_bytes = encode(Precision::F32, &[])?;
     let calibrated = calibrate(&f32_bytes, &buf)?;
+    let mut blobs = Vec::new();
     for (name, bytes) in [
         (F32_BLOB, f32_bytes.clone()),
         (INT8_BLOB, encode(Precision::Int8, &dynamic)?),
@@ -149,11 +184,11 @@ pub fn train_and_export(
         let path = dir.join(name);
         crate::atomic::write(&path, &bytes)
             .with_context(|| format!("writing {}", path.display()))?;
+        blobs.push((path, bytes.len()));
     }
-    Ok(Trained {
-        train_seconds,
-        epoch_loss: report.epoch_loss,
-        dir: dir.to_path_buf(),
+    Ok(Exported {
+        epochs: ck.epochs_done,
+        blobs,
     })
 }
 
@@ -225,6 +260,56 @@ pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
     Ok((pred, truth))
 }
 
+/// How far one model's poses are from another's on the same scans.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseDiff {
+    /// Scans compared.
+    pub scans: usize,
+    /// Mean translation difference (m).
+    pub t_mean_m: f64,
+    /// Largest translation difference (m).
+    pub t_max_m: f64,
+    /// Mean rotation difference (deg).
+    pub r_mean_deg: f64,
+    /// Largest rotation difference (deg).
+    pub r_max_deg: f64,
+}
+
+impl PoseDiff {
+    /// Compares `a` and `b` scan by scan.
+    pub fn between(a: &Poses, b: &Poses) -> PoseDiff {
+        let n = a.len().min(b.len());
+        let mut d = PoseDiff {
+            scans: n,
+            t_mean_m: 0.0,
+            t_max_m: 0.0,
+            r_mean_deg: 0.0,
+            r_max_deg: 0.0,
+        };
+        for (x, y) in a.iter().zip(b) {
+            let t = (0..3)
+                .map(|k| (x.0[k] - y.0[k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let r = x.1.angle_deg(&y.1) as f64;
+            d.t_mean_m += t / n as f64;
+            d.r_mean_deg += r / n as f64;
+            d.t_max_m = d.t_max_m.max(t);
+            d.r_max_deg = d.r_max_deg.max(r);
+        }
+        d
+    }
+}
+
+/// The poses of the dynamic int8 blob in `model_dir` against its f32 blob's, on every
+/// scan of the buffer at `test`.
+pub fn int8_vs_f32(model_dir: &Path, test: &Path) -> Result<PoseDiff> {
+    let buf = Buffer::open(test)?;
+    let (pf, _) = predict(&model_dir.join(F32_BLOB), &buf)?;
+    let (pq, _) = predict(&model_dir.join(INT8_BLOB), &buf)?;
+    Ok(PoseDiff::between(&pf, &pq))
+}
+
 fn metrics_json(m: &Metrics) -> serde_json::Value {
     json!({
         "t_mean_m": m.t_mean_m, "t_median_m": m.t_median_m, "r_mean_deg": m.r_mean_deg,
@@ -269,16 +354,7 @@ pub fn evaluate_dir(
             pngs.push(path.display().to_string());
         }
     }
-    let diff: Vec<f64> = pf
-        .iter()
-        .zip(&pq)
-        .map(|(a, b)| {
-            (0..3)
-                .map(|k| (a.0[k] - b.0[k]).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
-        .collect();
+    let diff = PoseDiff::between(&pf, &pq);
     let blob_len = |n: &str| {
         std::fs::metadata(model_dir.join(n))
             .map(|m| m.len())
@@ -293,7 +369,7 @@ pub fn evaluate_dir(
         "float": metrics_json(&mf),
         "int8": metrics_json(&mq),
         "int8_calibrated": calibrated,
-        "int8_vs_float_translation_m": { "mean": diff.iter().sum::<f64>() / diff.len().max(1) as f64, "max": diff.iter().copied().fold(0.0, f64::max) },
+        "int8_vs_float": { "t_mean_m": diff.t_mean_m, "t_max_m": diff.t_max_m, "r_mean_deg": diff.r_mean_deg, "r_max_deg": diff.r_max_deg },
         "reloc_thresholds": { "t_m": thresholds.0, "r_deg": thresholds.1 },
         "parameters": cfg.param_count(),
         "blob_bytes": { "f32": blob_len(F32_BLOB), "int8": blob_len(INT8_BLOB) },
@@ -303,77 +379,60 @@ pub fn evaluate_dir(
     Ok((report, mf, mq))
 }
 
-/// Settings of `flashmix demo`.
-#[derive(Clone, Debug)]
-pub struct DemoConfig {
-    /// Scan spacing of the simulated traversals (m).
-    pub spacing: f32,
-    /// Training epochs.
-    pub epochs: usize,
-}
-
-impl DemoConfig {
-    /// The full demo.
-    pub fn full() -> Self {
-        DemoConfig {
-            spacing: 0.5,
-            epochs: 60,
-        }
-    }
-    /// `--quick`.
-    pub fn quick() -> Self {
-        DemoConfig {
-            spacing: 1.5,
-            epochs: 40,
-        }
-    }
-}
-
-/// Simulates the outdoor world (three traversals), builds the train (0, 1) and test (2)
-/// buffers, trains, exports, evaluates f32 and int8, and writes `report.json` into `out`.
+/// Simulates the configured world (at least three traversals), builds the train (all
+/// but the last) and test (the last) buffers, trains, exports, evaluates f32 and int8,
+/// and writes `report.json` into `out`. `cfg` is the `demo` preset unless the user
+/// gave another.
 pub fn demo(
     out: &Path,
-    cfg: &DemoConfig,
+    cfg: &Config,
     bar: impl Fn(&str) -> ProgressBar,
 ) -> Result<(serde_json::Value, Metrics, Metrics)> {
+    use crate::backbone::Backbone;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let world = out.join("world");
-    let mut sc = SimConfig::outdoor();
-    sc.spacing = cfg.spacing;
-    sim::simulate(&sc, &world, &bar("simulate"))?;
+    let sim = sim::simulate(&cfg.sim_config(), &world, &bar("simulate"))?;
+    let Some((test_seq, train_seqs)) = sim.sequences.split_last().filter(|(_, t)| !t.is_empty())
+    else {
+        bail!(
+            "the demo needs at least two traversals (simulate.traversals = {})",
+            cfg.simulate.traversals
+        );
+    };
     let bcfg = BuildConfig {
-        points: DEMO_MODEL.m(),
+        preprocess: cfg.preprocess,
+        points: cfg.buffer.points,
+        seed: cfg.buffer.seed,
         ..BuildConfig::default()
     };
-    let open = |name: &str| dataset::open(&world.join(name), &Format::Auto);
-    let mut train_in = open("outdoor-0")?;
-    train_in.extend(open("outdoor-1")?);
+    let mut train_in = Vec::new();
+    for seq in train_seqs {
+        train_in.extend(dataset::open(seq, &Format::Auto)?);
+    }
     let (train_path, test_path) = (out.join("train.fmb"), out.join("test.fmb"));
     let gb = Geometric::default();
     buffer::build(train_in, &gb, &bcfg, &train_path, &bar("buffer (train)"))?;
     buffer::build(
-        open("outdoor-2")?,
+        dataset::open(test_seq, &Format::Auto)?,
         &gb,
         &bcfg,
         &test_path,
         &bar("buffer (test)"),
     )?;
-    let tc = TrainConfig {
-        epochs: cfg.epochs,
-        batch: 32,
-        max_lr: 0.01,
-        rot_weight: 20.0,
-        ..TrainConfig::default()
-    };
-    let trained = train_and_export(
+    let model = cfg.model_config(cfg.buffer.points as u16, gb.channels() as u16);
+    let trained = train(
         &train_path,
-        DEMO_MODEL,
-        &tc,
+        model,
+        &cfg.train_config(),
         &out.join("model"),
         false,
         &bar("train"),
     )?;
-    let (mut report, mf, mq) = evaluate_dir(&trained.dir, &test_path, (5.0, 5.0))?;
+    let (mut report, mf, mq) = evaluate_dir(
+        &trained.dir,
+        &test_path,
+        (cfg.eval.reloc_m, cfg.eval.reloc_deg),
+    )?;
     report["train_seconds"] = json!(trained.train_seconds);
     report["train_scans"] = json!(Buffer::open(&train_path)?.len());
     report["final_loss"] = json!(trained.epoch_loss.last());

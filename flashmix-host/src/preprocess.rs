@@ -6,8 +6,10 @@ use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rustc_hash::FxHashSet;
 
-/// How the ground is removed.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// How the ground is removed. In TOML: `"none"`, `{ height = -0.9 }` or
+/// `{ ransac = { threshold = 0.2, iterations = 200 } }`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase", deny_unknown_fields)]
 pub enum GroundCut {
     /// Keep everything (the reference on Oxford and vReLoc).
     None,
@@ -24,7 +26,8 @@ pub enum GroundCut {
 }
 
 /// Preprocessing settings; [`Default`] is the reference's outdoor setting.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct PreprocessConfig {
     /// Points nearer than this (metres) are dropped.
     pub min_range: f32,

@@ -9,7 +9,8 @@
 
 use flashmix_core::pose::Quat;
 use flashmix_host::buffer::Buffer;
-use flashmix_host::pipeline::{self, DemoConfig};
+use flashmix_host::config::Config;
+use flashmix_host::pipeline;
 use flashmix_train::eval::evaluate;
 use flashmix_train::trainer::Samples;
 use indicatif::ProgressBar;
@@ -17,8 +18,8 @@ use indicatif::ProgressBar;
 #[test]
 fn quick_demo_localises_the_held_out_traversal() {
     let d = tempfile::tempdir().unwrap();
-    let (report, f32m, int8m) =
-        pipeline::demo(d.path(), &DemoConfig::quick(), |_| ProgressBar::hidden()).unwrap();
+    let cfg = Config::preset("demo-quick").unwrap().unwrap();
+    let (report, f32m, int8m) = pipeline::demo(d.path(), &cfg, |_| ProgressBar::hidden()).unwrap();
 
     // The mean training pose for every test scan.
     let train = Buffer::open(&d.path().join("train.fmb")).unwrap();
@@ -90,7 +91,10 @@ fn quick_demo_localises_the_held_out_traversal() {
         );
     }
     assert!(report["train_seconds"].as_f64().unwrap() > 0.0);
-    assert_eq!(report["parameters"], pipeline::DEMO_MODEL.param_count());
+    assert_eq!(
+        report["parameters"],
+        cfg.model_config(cfg.buffer.points as u16, 32).param_count()
+    );
     let written: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.path().join("report.json")).unwrap()).unwrap();
     assert_eq!(written, report);
@@ -102,6 +106,46 @@ fn quick_demo_localises_the_held_out_traversal() {
         let bytes = std::fs::read(d.path().join("model").join(blob)).unwrap();
         flashmix_core::Blob::new_checked(&bytes).unwrap();
     }
+
+    // `flashmix export` from the checkpoint gives the very blobs `train` wrote, and
+    // reports int8 against f32 on the test buffer.
+    let model_dir = d.path().join("model");
+    let before: Vec<Vec<u8>> = [pipeline::F32_BLOB, pipeline::INT8_CALIBRATED_BLOB]
+        .iter()
+        .map(|b| std::fs::read(model_dir.join(b)).unwrap())
+        .collect();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_flashmix"))
+        .args(["export", "--model"])
+        .arg(&model_dir)
+        .arg("--buffer")
+        .arg(d.path().join("train.fmb"))
+        .arg("--test")
+        .arg(d.path().join("test.fmb"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("export epochs=40") && text.contains("int8 vs f32 on"),
+        "{text}"
+    );
+    for (b, old) in [pipeline::F32_BLOB, pipeline::INT8_CALIBRATED_BLOB]
+        .iter()
+        .zip(&before)
+    {
+        assert_eq!(&std::fs::read(model_dir.join(b)).unwrap(), old, "{b}");
+    }
+    let diff = pipeline::int8_vs_f32(&model_dir, &d.path().join("test.fmb")).unwrap();
+    assert_eq!(diff.scans, test.len());
+    assert!(
+        diff.t_mean_m < 0.2 * f32m.t_median_m + 0.5,
+        "int8 moves poses by {diff:?}"
+    );
+    assert_eq!(report["int8_vs_float"]["t_mean_m"], diff.t_mean_m);
 
     // `flashmix localize` on the raw test scans (its own FPS start, the int8 blob): TUM
     // lines, one per scan, as accurate as the buffer-based evaluation.
@@ -174,4 +218,41 @@ fn cli_errors_name_the_file() {
         missing.to_str().unwrap(),
     ]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("nope.fmb"));
+
+    // Configurations: a preset prints, a typo in a file is an error naming file and key.
+    let o = run(&["config", "dcc"]);
+    assert!(o.status.success());
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    assert_eq!(
+        Config::parse(&text, "dcc").unwrap(),
+        Config::preset("dcc").unwrap().unwrap()
+    );
+    let bad = d.path().join("bad.toml");
+    std::fs::write(&bad, "[train]\nepochz = 3\n").unwrap();
+    let o = run(&[
+        "train",
+        "--config",
+        bad.to_str().unwrap(),
+        "--buffer",
+        missing.to_str().unwrap(),
+        "--out",
+        d.path().join("m").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("bad.toml") && err.contains("epochz"),
+        "{err}"
+    );
+    let o = run(&[
+        "export",
+        "--model",
+        d.path().to_str().unwrap(),
+        "--buffer",
+        "x.fmb",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("checkpoint.fmc"),
+        "{err}"
+    );
 }

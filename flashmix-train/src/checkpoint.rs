@@ -70,6 +70,27 @@ pub enum CheckpointError {
     },
 }
 
+impl Checkpoint {
+    /// The network with these weights and BatchNorm statistics, or `None` when their
+    /// sizes do not fit `config`.
+    pub fn network(&self) -> Option<crate::network::Network> {
+        let mut net = crate::network::Network::new(self.config, 0);
+        if net.params.len() != self.params.len()
+            || net.running.len() != self.running.len()
+            || net
+                .running
+                .iter()
+                .zip(&self.running)
+                .any(|(a, b)| a.len() != b.len())
+        {
+            return None;
+        }
+        net.params.clone_from(&self.params);
+        net.running.clone_from(&self.running);
+        Some(net)
+    }
+}
+
 /// Writes `bytes` to `path` through `<path>.tmp`, synced, and a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let mut tmp = path.as_os_str().to_owned();

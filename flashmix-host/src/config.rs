@@ -1,0 +1,499 @@
+//! Settings of every stage in one TOML file, with the reference's per-dataset settings
+//! as named presets (`configs/*.toml`, compiled in).
+//!
+//! A file has the sections `[simulate]`, `[preprocess]`, `[buffer]`, `[model]`,
+//! `[train]` and `[eval]`; each stage reads its own. Without a file the `demo` preset
+//! applies; in a file, a missing section or key keeps the demo's value (the
+//! simulator's spacing and sensor: the world's own); an unknown key is an error, so a
+//! typo never goes unnoticed. `flashmix config <preset>` prints a preset to start from.
+
+use crate::preprocess::PreprocessConfig;
+use crate::sim::{SimConfig, lidar::LidarModel, world::WorldKind};
+use flashmix_core::model::ModelConfig;
+use flashmix_train::trainer::TrainConfig;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The presets: name and TOML text.
+pub const PRESETS: [(&str, &str); 6] = [
+    ("demo", include_str!("../configs/demo.toml")),
+    ("demo-quick", include_str!("../configs/demo-quick.toml")),
+    ("oxford", include_str!("../configs/oxford.toml")),
+    ("dcc", include_str!("../configs/dcc.toml")),
+    ("vreloc", include_str!("../configs/vreloc.toml")),
+    ("compact", include_str!("../configs/compact.toml")),
+];
+
+/// Why a configuration cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The text is not valid TOML or has unknown keys or wrong types.
+    #[error("{origin}: {message}")]
+    Parse {
+        /// The file, or `preset <name>`.
+        origin: String,
+        /// The parser's message (with line and column).
+        message: String,
+    },
+    /// A value is out of range.
+    #[error("{origin}: {key} = {value}: {why}")]
+    Invalid {
+        /// The file, or `preset <name>`.
+        origin: String,
+        /// The key, as `section.key`.
+        key: &'static str,
+        /// The value found.
+        value: String,
+        /// What it must be.
+        why: &'static str,
+    },
+    /// The name is neither a file nor a preset.
+    #[error(
+        "'{0}' is neither a file nor a preset (demo, demo-quick, oxford, dcc, vreloc, compact)"
+    )]
+    Unknown(String),
+}
+
+/// The world to simulate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum World {
+    /// Streets between building blocks, a ~900 m loop.
+    Outdoor,
+    /// A 5 x 4 m room with obstacles.
+    Indoor,
+}
+
+/// A simulated sensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Lidar {
+    /// 16 beams, +-15 degrees.
+    Vlp16,
+    /// 32 beams, -30.7 to +10.7 degrees.
+    Hdl32,
+    /// 64 beams, +-22.5 degrees.
+    Os64,
+}
+
+/// `[simulate]`: the built-in world.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Simulate {
+    /// Which world.
+    pub world: World,
+    /// World seed.
+    pub seed: u64,
+    /// Traversals of the route.
+    pub traversals: usize,
+    /// Sensor (default: hdl32 outdoors, vlp16 capped at 20 m indoors).
+    pub lidar: Option<Lidar>,
+    /// Metres between scans (default: 0.9 outdoors, 0.02 indoors).
+    pub spacing: Option<f32>,
+    /// At most this many scans per traversal.
+    pub max_scans: Option<usize>,
+}
+
+impl Default for Simulate {
+    fn default() -> Self {
+        Simulate {
+            world: World::Outdoor,
+            seed: 1,
+            traversals: 3,
+            lidar: None,
+            spacing: None,
+            max_scans: None,
+        }
+    }
+}
+
+/// `[buffer]`: sampling.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BufferSection {
+    /// M, points kept per scan.
+    pub points: usize,
+    /// Seed of the sampling start points.
+    pub seed: u64,
+}
+
+impl Default for BufferSection {
+    fn default() -> Self {
+        BufferSection {
+            points: 128,
+            seed: 0,
+        }
+    }
+}
+
+/// `[model]`: the regressor's shape; M and d come from the buffer it trains on, the
+/// token and channel MLP widths equal M and d as in the reference.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelSection {
+    /// Mixer layers (0: the MLP+GAP aggregator; the paper uses 1).
+    pub mixer_layers: u8,
+    /// l, the global descriptor's width.
+    pub descriptor: u16,
+    /// Predictor layers.
+    pub predictor_depth: u8,
+    /// Predictor width.
+    pub predictor_width: u16,
+}
+
+impl Default for ModelSection {
+    fn default() -> Self {
+        ModelSection {
+            mixer_layers: 0,
+            descriptor: 256,
+            predictor_depth: 3,
+            predictor_width: 256,
+        }
+    }
+}
+
+/// `[train]`: the training run (see [`TrainConfig`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainSection {
+    /// Passes over the buffer.
+    pub epochs: usize,
+    /// Scans per batch.
+    pub batch: usize,
+    /// Peak learning rate.
+    pub max_lr: f32,
+    /// Warm-up fraction of the one-cycle schedule.
+    pub warmup: f32,
+    /// Final learning rate.
+    pub final_lr: f32,
+    /// Weight of the rotation loss.
+    pub rot_weight: f32,
+    /// Gradient-norm clip; 0 turns clipping off.
+    pub clip: f32,
+    /// Predictor dropout.
+    pub dropout: f32,
+    /// Seed of initialisation, batching and dropout.
+    pub seed: u64,
+}
+
+impl Default for TrainSection {
+    fn default() -> Self {
+        TrainSection {
+            epochs: 60,
+            batch: 32,
+            max_lr: 0.01,
+            warmup: 0.1,
+            final_lr: 1e-5,
+            rot_weight: 20.0,
+            clip: 1.0,
+            dropout: 0.08,
+            seed: 0,
+        }
+    }
+}
+
+/// `[eval]`: relocalisation thresholds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalSection {
+    /// Metres.
+    pub reloc_m: f64,
+    /// Degrees.
+    pub reloc_deg: f64,
+}
+
+impl Default for EvalSection {
+    fn default() -> Self {
+        EvalSection {
+            reloc_m: 5.0,
+            reloc_deg: 5.0,
+        }
+    }
+}
+
+/// Settings of every stage; [`Default`] holds the values of missing keys (the `demo`
+/// preset's, but for the simulator's spacing, which is the world's own).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// `[simulate]`.
+    pub simulate: Simulate,
+    /// `[preprocess]`.
+    pub preprocess: PreprocessConfig,
+    /// `[buffer]`.
+    pub buffer: BufferSection,
+    /// `[model]`.
+    pub model: ModelSection,
+    /// `[train]`.
+    pub train: TrainSection,
+    /// `[eval]`.
+    pub eval: EvalSection,
+}
+
+impl Config {
+    /// Parses TOML text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let c: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        c.validate(origin)?;
+        Ok(c)
+    }
+
+    /// A preset by name.
+    pub fn preset(name: &str) -> Option<Result<Config, ConfigError>> {
+        PRESETS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(n, text)| Config::parse(text, &format!("preset {n}")))
+    }
+
+    /// A TOML file at `path`.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Config::parse(&text, &path.display().to_string())
+    }
+
+    /// `--config` resolved: an existing file, else a preset name, else the default.
+    pub fn resolve(arg: Option<&str>) -> Result<Config, ConfigError> {
+        match arg {
+            None => {
+                Config::preset("demo").unwrap_or_else(|| Err(ConfigError::Unknown("demo".into())))
+            }
+            Some(a) if Path::new(a).is_file() => Config::load(Path::new(a)),
+            Some(a) => Config::preset(a).unwrap_or_else(|| Err(ConfigError::Unknown(a.into()))),
+        }
+    }
+
+    /// Checks the values a stage would otherwise refuse later or misuse.
+    pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        let bad = |key, value: String, why| ConfigError::Invalid {
+            origin: origin.to_string(),
+            key,
+            value,
+            why,
+        };
+        let p = &self.preprocess;
+        if !(p.min_range >= 0.0 && p.max_range > p.min_range) {
+            return Err(bad(
+                "preprocess.max_range",
+                p.max_range.to_string(),
+                "must exceed min_range >= 0",
+            ));
+        }
+        if !(p.voxel > 0.0 && p.voxel.is_finite()) {
+            return Err(bad("preprocess.voxel", p.voxel.to_string(), "must be > 0"));
+        }
+        if self.buffer.points == 0 || self.buffer.points > u16::MAX as usize {
+            return Err(bad(
+                "buffer.points",
+                self.buffer.points.to_string(),
+                "must be 1..=65535",
+            ));
+        }
+        if let Some(s) = self
+            .simulate
+            .spacing
+            .filter(|s| !(*s > 0.0 && s.is_finite()))
+        {
+            return Err(bad("simulate.spacing", s.to_string(), "must be > 0"));
+        }
+        let m = &self.model;
+        if m.descriptor == 0 || m.predictor_width == 0 || m.predictor_depth == 0 {
+            return Err(bad(
+                "model.descriptor",
+                format!("{} / {}", m.descriptor, m.predictor_width),
+                "descriptor, predictor_width and predictor_depth must be positive",
+            ));
+        }
+        let t = &self.train;
+        if t.epochs == 0 || t.batch == 0 {
+            return Err(bad(
+                "train.epochs",
+                format!("{} (batch {})", t.epochs, t.batch),
+                "epochs and batch must be positive",
+            ));
+        }
+        if !(t.max_lr > 0.0 && t.final_lr >= 0.0 && (0.0..1.0).contains(&t.warmup)) {
+            return Err(bad(
+                "train.max_lr",
+                t.max_lr.to_string(),
+                "max_lr > 0, final_lr >= 0 and 0 <= warmup < 1",
+            ));
+        }
+        if !(0.0..1.0).contains(&t.dropout) || t.clip < 0.0 || t.rot_weight < 0.0 {
+            return Err(bad(
+                "train.dropout",
+                t.dropout.to_string(),
+                "0 <= dropout < 1, clip >= 0, rot_weight >= 0",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The simulator's settings.
+    pub fn sim_config(&self) -> SimConfig {
+        let s = &self.simulate;
+        let mut c = match s.world {
+            World::Outdoor => SimConfig::outdoor(),
+            World::Indoor => SimConfig::indoor(),
+        };
+        c.seed = s.seed;
+        c.traversals = s.traversals;
+        c.max_scans = s.max_scans;
+        if let Some(sp) = s.spacing {
+            c.spacing = sp;
+        }
+        if let Some(l) = s.lidar {
+            let max_range = c.lidar.max_range;
+            c.lidar = match l {
+                Lidar::Vlp16 => LidarModel::vlp16(),
+                Lidar::Hdl32 => LidarModel::hdl32(),
+                Lidar::Os64 => LidarModel::os64(),
+            };
+            if c.kind == WorldKind::Indoor {
+                c.lidar.max_range = max_range;
+            }
+        }
+        c
+    }
+
+    /// The regressor for a buffer of `points` x `channels` descriptors.
+    pub fn model_config(&self, points: u16, channels: u16) -> ModelConfig {
+        let m = &self.model;
+        ModelConfig {
+            points,
+            channels,
+            mixer_layers: m.mixer_layers,
+            token_hidden: points,
+            channel_hidden: channels,
+            descriptor: m.descriptor,
+            predictor_depth: m.predictor_depth,
+            predictor_width: m.predictor_width,
+        }
+    }
+
+    /// The training run's settings.
+    pub fn train_config(&self) -> TrainConfig {
+        let t = &self.train;
+        TrainConfig {
+            epochs: t.epochs,
+            batch: t.batch,
+            max_lr: t.max_lr,
+            warmup: t.warmup,
+            final_lr: t.final_lr,
+            rot_weight: t.rot_weight,
+            clip: (t.clip > 0.0).then_some(t.clip),
+            dropout: t.dropout,
+            seed: t.seed,
+        }
+    }
+
+    /// As TOML text (what `flashmix config` prints for an edited configuration).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_parses_and_the_default_is_the_demo() {
+        for (name, _) in PRESETS {
+            Config::preset(name).unwrap().unwrap();
+        }
+        let demo = Config::preset("demo").unwrap().unwrap();
+        assert_eq!(Config::resolve(None).unwrap(), demo);
+        let mut fallback = demo.clone();
+        fallback.simulate.spacing = None;
+        assert_eq!(fallback, Config::default());
+        assert!(Config::preset("nope").is_none());
+    }
+
+    #[test]
+    fn presets_carry_the_reference_settings() {
+        let dcc = Config::preset("dcc").unwrap().unwrap();
+        assert_eq!(
+            dcc.preprocess.ground,
+            crate::preprocess::GroundCut::Height(-0.9)
+        );
+        assert_eq!(dcc.preprocess, PreprocessConfig::DCC);
+        assert_eq!(dcc.train.rot_weight, 50.0);
+        let ox = Config::preset("oxford").unwrap().unwrap();
+        assert_eq!(ox.preprocess, PreprocessConfig::OXFORD);
+        assert_eq!(ox.train_config().clip, None);
+        assert_eq!(
+            ox.model_config(1024, 32),
+            flashmix_core::model::ModelConfig::PAPER
+        );
+        let vr = Config::preset("vreloc").unwrap().unwrap();
+        assert_eq!(vr.buffer.points, 512);
+        assert_eq!(vr.eval.reloc_m, 0.25);
+        assert_eq!(vr.train.batch, 1280);
+        let c = Config::preset("compact").unwrap().unwrap();
+        assert_eq!(
+            c.model_config(c.buffer.points as u16, 32),
+            flashmix_core::model::ModelConfig::COMPACT
+        );
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        for (name, _) in PRESETS {
+            let c = Config::preset(name).unwrap().unwrap();
+            assert_eq!(Config::parse(&c.to_toml(), "round trip").unwrap(), c);
+        }
+    }
+
+    #[test]
+    fn typos_and_bad_values_are_errors_naming_the_key() {
+        let e = Config::parse("[train]\nepochz = 3\n", "my.toml").unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("my.toml") && s.contains("epochz"), "{s}");
+        let e = Config::parse("[buffer]\npoints = 0\n", "my.toml").unwrap_err();
+        assert!(e.to_string().contains("buffer.points"), "{e}");
+        let e = Config::parse("[train]\nepochs = \"many\"\n", "my.toml").unwrap_err();
+        assert!(matches!(e, ConfigError::Parse { .. }), "{e}");
+        let e = Config::parse("[preprocess]\nground = { slope = 1 }\n", "x").unwrap_err();
+        assert!(matches!(e, ConfigError::Parse { .. }), "{e}");
+        assert!(matches!(
+            Config::resolve(Some("no-such-preset")),
+            Err(ConfigError::Unknown(_))
+        ));
+    }
+
+    #[test]
+    fn ground_cuts_parse_in_all_forms() {
+        use crate::preprocess::GroundCut;
+        let g = |s: &str| {
+            Config::parse(&format!("[preprocess]\nground = {s}\n"), "x")
+                .unwrap()
+                .preprocess
+                .ground
+        };
+        assert_eq!(g("\"none\""), GroundCut::None);
+        assert_eq!(g("{ height = -1.5 }"), GroundCut::Height(-1.5));
+        assert_eq!(
+            g("{ ransac = { threshold = 0.2, iterations = 50 } }"),
+            GroundCut::Ransac {
+                threshold: 0.2,
+                iterations: 50
+            }
+        );
+    }
+}
