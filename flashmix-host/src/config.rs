@@ -10,6 +10,7 @@
 use crate::preprocess::PreprocessConfig;
 use crate::sim::{SimConfig, lidar::LidarModel, world::WorldKind};
 use flashmix_core::model::ModelConfig;
+use flashmix_train::regularise::Regulariser;
 use flashmix_train::trainer::TrainConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -161,6 +162,22 @@ impl Default for ModelSection {
     }
 }
 
+/// The regulariser on the projector's output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RegulariserKind {
+    /// Pose loss only.
+    None,
+    /// Batch-all triplet on normalised embeddings (the reference on Oxford and DCC).
+    Triplet,
+    /// Barlow Twins on the first pair of each cluster (the reference on vReLoc).
+    BarlowTwins,
+    /// NT-Xent (SimCLR) on the same pairs.
+    NtXent,
+    /// SigLIP with learnable temperature and bias on the same pairs.
+    Siglip,
+}
+
 /// `[train]`: the training run (see [`TrainConfig`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -183,6 +200,30 @@ pub struct TrainSection {
     pub dropout: f32,
     /// Seed of initialisation, batching and dropout.
     pub seed: u64,
+    /// `none`, `triplet`, `barlow_twins`, `nt_xent` or `siglip`.
+    pub regulariser: RegulariserKind,
+    /// Its weight s in `pose + s * reg`.
+    pub reg_weight: f32,
+    /// Triplet margin.
+    pub margin: f32,
+    /// Barlow Twins off-diagonal weight.
+    pub off_diagonal: f32,
+    /// NT-Xent temperature.
+    pub temperature: f32,
+    /// KMeans clusters of the training positions (same cluster = positive).
+    pub clusters: usize,
+    /// Projector hidden width.
+    pub projector_hidden: usize,
+    /// Projector output width.
+    pub projector_out: usize,
+    /// Passes over the buffer per epoch; all but the first augmented.
+    pub passes: usize,
+    /// Augmentation: relative scale change per scan.
+    pub augment_scale: f32,
+    /// Augmentation: shift per scan and channel.
+    pub augment_shift: f32,
+    /// Augmentation: noise per value.
+    pub augment_jitter: f32,
 }
 
 impl Default for TrainSection {
@@ -197,6 +238,18 @@ impl Default for TrainSection {
             clip: 1.0,
             dropout: 0.08,
             seed: 0,
+            regulariser: RegulariserKind::None,
+            reg_weight: 1.0,
+            margin: 0.05,
+            off_diagonal: 0.005,
+            temperature: 0.1,
+            clusters: 1000,
+            projector_hidden: 2048,
+            projector_out: 2048,
+            passes: 1,
+            augment_scale: 0.1,
+            augment_shift: 0.1,
+            augment_jitter: 0.05,
         }
     }
 }
@@ -334,6 +387,19 @@ impl Config {
                 "max_lr > 0, final_lr >= 0 and 0 <= warmup < 1",
             ));
         }
+        if t.clusters == 0
+            || t.passes == 0
+            || t.projector_hidden == 0
+            || t.projector_out == 0
+            || t.temperature.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
+            || t.reg_weight < 0.0
+        {
+            return Err(bad(
+                "train.clusters",
+                t.clusters.to_string(),
+                "clusters, passes, projector widths and temperature > 0, reg_weight >= 0",
+            ));
+        }
         if !(0.0..1.0).contains(&t.dropout) || t.clip < 0.0 || t.rot_weight < 0.0 {
             return Err(bad(
                 "train.dropout",
@@ -399,6 +465,26 @@ impl Config {
             clip: (t.clip > 0.0).then_some(t.clip),
             dropout: t.dropout,
             seed: t.seed,
+            regulariser: match t.regulariser {
+                RegulariserKind::None => Regulariser::None,
+                RegulariserKind::Triplet => Regulariser::Triplet { margin: t.margin },
+                RegulariserKind::BarlowTwins => Regulariser::BarlowTwins {
+                    off_diagonal: t.off_diagonal,
+                },
+                RegulariserKind::NtXent => Regulariser::NtXent {
+                    temperature: t.temperature,
+                },
+                RegulariserKind::Siglip => Regulariser::SigLip,
+            },
+            reg_weight: t.reg_weight,
+            clusters: t.clusters,
+            projector: (t.projector_hidden, t.projector_out),
+            passes: t.passes,
+            augment: flashmix_train::trainer::Augment {
+                scale: t.augment_scale,
+                shift: t.augment_shift,
+                jitter: t.augment_jitter,
+            },
         }
     }
 
@@ -434,6 +520,11 @@ mod tests {
         );
         assert_eq!(dcc.preprocess, PreprocessConfig::DCC);
         assert_eq!(dcc.train.rot_weight, 50.0);
+        assert_eq!(
+            dcc.train_config().regulariser,
+            Regulariser::Triplet { margin: 0.05 }
+        );
+        assert_eq!(dcc.train.reg_weight, 1.0);
         let ox = Config::preset("oxford").unwrap().unwrap();
         assert_eq!(ox.preprocess, PreprocessConfig::OXFORD);
         assert_eq!(ox.train_config().clip, None);
@@ -445,6 +536,8 @@ mod tests {
         assert_eq!(vr.buffer.points, 512);
         assert_eq!(vr.eval.reloc_m, 0.25);
         assert_eq!(vr.train.batch, 1280);
+        assert_eq!(vr.train.regulariser, RegulariserKind::BarlowTwins);
+        assert_eq!((vr.train.reg_weight, vr.train.clusters), (1e-4, 50));
         let c = Config::preset("compact").unwrap().unwrap();
         assert_eq!(
             c.model_config(c.buffer.points as u16, 32),

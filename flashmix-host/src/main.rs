@@ -38,10 +38,9 @@ enum FormatArg {
 
 #[derive(Subcommand)]
 enum BenchCommand {
-    /// Full training steps (forward, backward, Adam) of the paper architecture (one Mixer
-    /// layer, l = 1024, 6 x 1024 predictor) on random data; prints
-    /// `train_step samples_per_s=<float>`. The pose loss only: the contrastive
-    /// regulariser is not implemented yet.
+    /// Full training steps of the paper architecture (one Mixer layer, l = 1024,
+    /// 6 x 1024 predictor, the 2048 x 2048 projector) on random data: forward, pose L1
+    /// plus Barlow Twins, backward, Adam. Prints `train_step samples_per_s=<float>`.
     Train {
         /// M, tokens per scan.
         #[arg(long, default_value_t = 1024)]

@@ -310,10 +310,14 @@ pub fn int8_vs_f32(model_dir: &Path, test: &Path) -> Result<PoseDiff> {
     Ok(PoseDiff::between(&pf, &pq))
 }
 
-fn metrics_json(m: &Metrics) -> serde_json::Value {
+/// Metrics as JSON, with the relocalisation rate at the reference's two thresholds
+/// besides the configured one.
+fn metrics_json(m: &Metrics, pred: &Poses, truth: &Poses) -> serde_json::Value {
+    let at = |t, r| evaluate(pred, truth, t, r).reloc_rate;
     json!({
         "t_mean_m": m.t_mean_m, "t_median_m": m.t_median_m, "r_mean_deg": m.r_mean_deg,
         "r_median_deg": m.r_median_deg, "reloc_rate": m.reloc_rate, "scans": m.count,
+        "reloc_rate_5m_5deg": at(5.0, 5.0), "reloc_rate_0.25m_5deg": at(0.25, 5.0),
     })
 }
 
@@ -334,6 +338,7 @@ pub fn evaluate_dir(
     // One trajectory picture per test sequence and precision, beside the model.
     let f = buf.footer();
     let mut pngs = Vec::new();
+    let mut per_sequence = serde_json::Map::new();
     for (s, name) in f.sequences.iter().enumerate() {
         let rows: Vec<usize> = (0..buf.len())
             .filter(|&i| {
@@ -347,6 +352,13 @@ pub fn evaluate_dir(
                 .map(|&i| [v[i].0[0], v[i].0[1]])
                 .collect::<Vec<_>>()
         };
+        let pick = |v: &Poses| rows.iter().map(|&i| v[i]).collect::<Poses>();
+        let t = pick(&truth);
+        let m = |pred: &Poses| {
+            let p = pick(pred);
+            metrics_json(&evaluate(&p, &t, thresholds.0, thresholds.1), &p, &t)
+        };
+        per_sequence.insert(name.clone(), json!({ "float": m(&pf), "int8": m(&pq) }));
         for (tag, pred) in [("f32", &pf), ("int8", &pq)] {
             let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
             crate::plot::trajectory_png(&path, &xy(&truth), &xy(pred), 800)
@@ -362,12 +374,17 @@ pub fn evaluate_dir(
     };
     let cfg = *ModelFile::open(&model_dir.join(F32_BLOB))?.config();
     let calibrated = match predict(&model_dir.join(INT8_CALIBRATED_BLOB), &buf) {
-        Ok((pc, _)) => metrics_json(&evaluate(&pc, &truth, thresholds.0, thresholds.1)),
+        Ok((pc, _)) => metrics_json(
+            &evaluate(&pc, &truth, thresholds.0, thresholds.1),
+            &pc,
+            &truth,
+        ),
         Err(_) => serde_json::Value::Null,
     };
     let report = json!({
-        "float": metrics_json(&mf),
-        "int8": metrics_json(&mq),
+        "float": metrics_json(&mf, &pf, &truth),
+        "int8": metrics_json(&mq, &pq, &truth),
+        "per_sequence": per_sequence,
         "int8_calibrated": calibrated,
         "int8_vs_float": { "t_mean_m": diff.t_mean_m, "t_max_m": diff.t_max_m, "r_mean_deg": diff.r_mean_deg, "r_max_deg": diff.r_max_deg },
         "reloc_thresholds": { "t_m": thresholds.0, "r_deg": thresholds.1 },

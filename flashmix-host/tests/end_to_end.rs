@@ -2,7 +2,7 @@
 //! f32 and int8 blobs, and localise the held-out third through the core, far better than
 //! predicting the mean pose.
 //!
-//! Measured (deterministic): held-out median 9.1 m / 6.6 deg in f32, 9.3 m / 6.4 deg in
+//! Measured (deterministic): held-out median 8.5 m / 5.9 deg in f32, 8.8 m / 6.0 deg in
 //! int8, against about 120 m / 90 deg for the mean pose. The test asserts a fifth of the
 //! baseline, which an untrained or broken model cannot reach, and int8 within 20 % (plus
 //! 1 m or 1 degree) of f32.
@@ -91,6 +91,18 @@ fn quick_demo_localises_the_held_out_traversal() {
         );
     }
     assert!(report["train_seconds"].as_f64().unwrap() > 0.0);
+    let seqs = report["per_sequence"].as_object().unwrap();
+    assert_eq!(seqs.len(), 1, "one test sequence");
+    let seq = seqs.values().next().unwrap();
+    assert_eq!(
+        seq["float"]["t_median_m"], report["float"]["t_median_m"],
+        "one test sequence"
+    );
+    let (coarse, fine) = (
+        report["float"]["reloc_rate_5m_5deg"].as_f64().unwrap(),
+        report["float"]["reloc_rate_0.25m_5deg"].as_f64().unwrap(),
+    );
+    assert!(fine <= coarse && coarse == report["float"]["reloc_rate"].as_f64().unwrap());
     assert_eq!(
         report["parameters"],
         cfg.model_config(cfg.buffer.points as u16, 32).param_count()

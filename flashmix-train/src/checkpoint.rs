@@ -10,7 +10,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Format version of checkpoints.
-pub const VERSION: u16 = 1;
+pub const VERSION: u16 = 2;
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// A training run's state after some epochs.
@@ -20,6 +20,8 @@ pub struct Checkpoint {
     pub version: u16,
     /// The network's shape.
     pub config: ModelConfig,
+    /// The training projector's `(hidden, out)` widths, if the run has one.
+    pub projector: Option<(u32, u32)>,
     /// Hash of the training settings and the data size: resuming needs the same.
     pub run_hash: u64,
     /// Epochs completed.
@@ -74,7 +76,8 @@ impl Checkpoint {
     /// The network with these weights and BatchNorm statistics, or `None` when their
     /// sizes do not fit `config`.
     pub fn network(&self) -> Option<crate::network::Network> {
-        let mut net = crate::network::Network::new(self.config, 0);
+        let proj = self.projector.map(|(h, o)| (h as usize, o as usize));
+        let mut net = crate::network::Network::with_projector(self.config, proj, 0);
         if net.params.len() != self.params.len()
             || net.running.len() != self.running.len()
             || net

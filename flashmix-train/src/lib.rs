@@ -18,10 +18,12 @@
 
 pub mod bench;
 pub mod checkpoint;
+pub mod cluster;
 pub mod eval;
 pub mod gemm;
 pub mod layers;
 pub mod loss;
 pub mod network;
 pub mod optim;
+pub mod regularise;
 pub mod trainer;

@@ -16,6 +16,7 @@ use crate::layers::*;
 use flashmix_core::model::{HEAD_OUT, ModelConfig};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 
 /// Offsets of a linear layer's weights and bias in the flat parameter vector.
 #[derive(Clone, Copy, Debug)]
@@ -51,11 +52,14 @@ struct Layout {
     agg: Lin,
     pred: Vec<(Lin, Norm)>,
     head: Lin,
+    /// Training only: the projector's two linears and the two learnable scalars of the
+    /// SigLIP regulariser (log-temperature, bias), after everything the core exports.
+    proj: Option<(Lin, Lin, usize)>,
     total: usize,
 }
 
 impl Layout {
-    fn new(c: &ModelConfig) -> Layout {
+    fn new(c: &ModelConfig, projector: Option<(usize, usize)>) -> Layout {
         let mut at = 0usize;
         let mut take = |n: usize| {
             let o = at;
@@ -99,12 +103,18 @@ impl Layout {
             width = w;
         }
         let head = lin(HEAD_OUT, width, &mut take);
+        let proj = projector.map(|(hidden, out)| {
+            let a = lin(hidden, l, &mut take);
+            let b = lin(out, hidden, &mut take);
+            (a, b, take(2))
+        });
         Layout {
             mixers,
             agg_ln,
             agg,
             pred,
             head,
+            proj,
             total: at,
         }
     }
@@ -146,6 +156,10 @@ pub struct Cache {
     head_in: Vec<f32>,
     /// `B x 6` head outputs (translation then log-quaternion).
     pub out: Vec<f32>,
+    /// Projector pre-ReLU hidden activations.
+    proj_hidden: Vec<f32>,
+    /// `B x p` projector outputs (empty without a projector), for the regulariser.
+    pub projection: Vec<f32>,
 }
 
 impl Cache {
@@ -168,7 +182,19 @@ impl Network {
     /// bias as the reference; other linears PyTorch's default uniform(+-1/sqrt(fan_in));
     /// norms at gain 1, bias 0.
     pub fn new(config: ModelConfig, seed: u64) -> Network {
-        let layout = Layout::new(&config);
+        Network::with_projector(config, None, seed)
+    }
+
+    /// [`Network::new`] with the training-only projector on the global descriptor:
+    /// `Linear(l -> hidden) -> ReLU -> Linear(hidden -> out)` (the reference: 2048, 2048),
+    /// initialised like the other linears, and the SigLIP scalars at log-temperature
+    /// ln 10 and bias -10. The exported model never contains it.
+    pub fn with_projector(
+        config: ModelConfig,
+        projector: Option<(usize, usize)>,
+        seed: u64,
+    ) -> Network {
+        let layout = Layout::new(&config, projector);
         let mut params = vec![0f32; layout.total];
         let mut rng = SmallRng::seed_from_u64(seed);
         let trunc_normal = |rng: &mut SmallRng| loop {
@@ -206,6 +232,12 @@ impl Network {
             running.push(r);
         }
         uniform(&mut params, &layout.head, &mut rng);
+        if let Some((a, b, sc)) = &layout.proj {
+            uniform(&mut params, a, &mut rng);
+            uniform(&mut params, b, &mut rng);
+            params[*sc] = 10f32.ln();
+            params[sc + 1] = -10.0;
+        }
         Network {
             config,
             params,
@@ -219,6 +251,28 @@ impl Network {
     /// Number of trainable parameters.
     pub fn param_count(&self) -> usize {
         self.layout.total
+    }
+
+    /// This network with a projector added (its other weights and statistics kept); the
+    /// projector is initialised as [`Network::with_projector`] would from `seed`.
+    pub fn add_projector(&mut self, hidden: usize, out: usize, seed: u64) {
+        let mut next = Network::with_projector(self.config, Some((hidden, out)), seed);
+        let n = self.layout.proj.map_or(self.layout.total, |(a, _, _)| a.w);
+        next.params[..n].copy_from_slice(&self.params[..n]);
+        next.running.clone_from(&self.running);
+        next.dropout = self.dropout;
+        next.bn_momentum = self.bn_momentum;
+        *self = next;
+    }
+
+    /// The projector's `(hidden, out)` widths, if it has one.
+    pub fn projector(&self) -> Option<(usize, usize)> {
+        self.layout.proj.map(|(a, b, _)| (a.rows, b.rows))
+    }
+
+    /// Offset in [`Network::params`] of the SigLIP log-temperature (the bias follows).
+    pub fn siglip_scalars(&self) -> Option<usize> {
+        self.layout.proj.map(|(_, _, s)| s)
     }
 
     /// Every trainable tensor by name (`mixer0.token1.weight`, `pred2.bn.bias`, ...) with
@@ -249,6 +303,11 @@ impl Network {
             norm(&mut v, format!("pred{k}.bn"), n);
         }
         lin(&mut v, "head".into(), &lay.head);
+        if let Some((a, b, sc)) = &lay.proj {
+            lin(&mut v, "projector1".into(), a);
+            lin(&mut v, "projector2".into(), b);
+            v.push(("projector.siglip".into(), *sc..sc + 2));
+        }
         v
     }
 
@@ -281,19 +340,20 @@ impl Network {
             let th = mx.tok1.rows;
             let mut h = vec![0.0; batch * th * d];
             let mut next = cur.clone();
-            for b in 0..batch {
-                let hb = &mut h[b * th * d..(b + 1) * th * d];
+            let this = &*self;
+            let samples = h.par_chunks_mut(th * d).zip(next.par_chunks_mut(m * d));
+            samples.enumerate().for_each(|(b, (hb, yb))| {
                 for r in 0..th {
                     hb[r * d..(r + 1) * d]
                         .iter_mut()
-                        .for_each(|v| *v = self.params[mx.tok1.b + r]);
+                        .for_each(|v| *v = this.params[mx.tok1.b + r]);
                 }
                 gemm(
                     th,
                     m,
                     d,
                     1.0,
-                    self.p(mx.tok1.w, th * m),
+                    this.p(mx.tok1.w, th * m),
                     false,
                     &a[b * m * d..(b + 1) * m * d],
                     false,
@@ -301,25 +361,24 @@ impl Network {
                     hb,
                 );
                 let g: Vec<f32> = hb.iter().map(|&v| gelu(v)).collect();
-                let yb = &mut next[b * m * d..(b + 1) * m * d];
                 for r in 0..m {
                     yb[r * d..(r + 1) * d]
                         .iter_mut()
-                        .for_each(|v| *v += self.params[mx.tok2.b + r]);
+                        .for_each(|v| *v += this.params[mx.tok2.b + r]);
                 }
                 gemm(
                     m,
                     th,
                     d,
                     1.0,
-                    self.p(mx.tok2.w, m * th),
+                    this.p(mx.tok2.w, m * th),
                     false,
                     &g,
                     false,
                     1.0,
                     yb,
                 );
-            }
+            });
             cache.xs.push(std::mem::replace(&mut cur, next));
             cache.hidden.push(h);
             // Channel mixing.
@@ -366,18 +425,51 @@ impl Network {
         );
         let a = &cache.ln_out[k];
         let mut pooled = vec![0.0; batch * l];
-        let mut z = vec![0.0; m * l];
-        for b in 0..batch {
-            self.agg_pre(&a[b * m * d..(b + 1) * m * d], &mut z);
-            let pb = &mut pooled[b * l..(b + 1) * l];
-            for zr in z.chunks_exact(l) {
-                for (p, &v) in pb.iter_mut().zip(zr) {
-                    *p += v.max(0.0);
+        let this = &*self;
+        pooled.par_chunks_mut(l).enumerate().for_each_init(
+            || vec![0.0; m * l],
+            |z, (b, pb)| {
+                this.agg_pre(&a[b * m * d..(b + 1) * m * d], z);
+                for zr in z.chunks_exact(l) {
+                    for (p, &v) in pb.iter_mut().zip(zr) {
+                        *p += v.max(0.0);
+                    }
                 }
-            }
-            pb.iter_mut().for_each(|v| *v /= m as f32);
-        }
+                pb.iter_mut().for_each(|v| *v /= m as f32);
+            },
+        );
         cache.xs.push(cur);
+        if let Some((p1, p2, _)) = layout.proj {
+            let mut h = bias_rows(batch, self.p(p1.b, p1.rows));
+            gemm(
+                batch,
+                l,
+                p1.rows,
+                1.0,
+                &pooled,
+                false,
+                self.p(p1.w, p1.rows * l),
+                true,
+                1.0,
+                &mut h,
+            );
+            let r: Vec<f32> = h.iter().map(|v| v.max(0.0)).collect();
+            let mut z = bias_rows(batch, self.p(p2.b, p2.rows));
+            gemm(
+                batch,
+                p1.rows,
+                p2.rows,
+                1.0,
+                &r,
+                false,
+                self.p(p2.w, p2.rows * p1.rows),
+                true,
+                1.0,
+                &mut z,
+            );
+            cache.proj_hidden = h;
+            cache.projection = z;
+        }
         cache.pooled = pooled.clone();
         // Predictor: Linear -> BatchNorm -> ReLU -> Dropout.
         let mut rng = SmallRng::seed_from_u64(seed);
@@ -490,6 +582,18 @@ impl Network {
     /// `grad` (same layout as `params`, accumulated). Needs the cache of a training-mode
     /// forward.
     pub fn backward(&self, cache: &Cache, d_out: &[f32], grad: &mut [f32]) {
+        self.backward_with(cache, d_out, None, grad);
+    }
+
+    /// [`Network::backward`] with the gradient `d_proj` (`B x p`) of a regulariser on the
+    /// projector's output as well.
+    pub fn backward_with(
+        &self,
+        cache: &Cache,
+        d_out: &[f32],
+        d_proj: Option<&[f32]>,
+        grad: &mut [f32],
+    ) {
         let c = self.config;
         let (m, d, l) = (c.m(), c.d(), c.l());
         let batch = cache.batch;
@@ -568,47 +672,111 @@ impl Network {
             );
             dv = dp;
         }
+        // Projector, into the same global-descriptor gradient.
+        if let (Some((p1, p2, _)), Some(dz)) = (lay.proj, d_proj) {
+            let (hid, out) = (p1.rows, p2.rows);
+            let r: Vec<f32> = cache.proj_hidden.iter().map(|v| v.max(0.0)).collect();
+            gemm(
+                out,
+                batch,
+                hid,
+                1.0,
+                dz,
+                true,
+                &r,
+                false,
+                1.0,
+                &mut grad[p2.w..p2.w + out * hid],
+            );
+            col_sum(dz, out, &mut grad[p2.b..p2.b + out]);
+            let mut dh = vec![0.0; batch * hid];
+            gemm(
+                batch,
+                out,
+                hid,
+                1.0,
+                dz,
+                false,
+                self.p(p2.w, out * hid),
+                false,
+                0.0,
+                &mut dh,
+            );
+            dh.iter_mut()
+                .zip(&cache.proj_hidden)
+                .for_each(|(g, &h)| *g = if h > 0.0 { *g } else { 0.0 });
+            gemm(
+                hid,
+                batch,
+                l,
+                1.0,
+                &dh,
+                true,
+                &cache.pooled,
+                false,
+                1.0,
+                &mut grad[p1.w..p1.w + hid * l],
+            );
+            col_sum(&dh, hid, &mut grad[p1.b..p1.b + hid]);
+            gemm(
+                batch,
+                hid,
+                l,
+                1.0,
+                &dh,
+                false,
+                self.p(p1.w, hid * l),
+                false,
+                1.0,
+                &mut dv,
+            );
+        }
         // Aggregation, recomputing each sample's pre-activations.
         let li = cache.ln_out.len() - 1;
         let a = &cache.ln_out[li];
         let agg = lay.agg;
         let mut da = vec![0.0; rows * d];
-        let mut z = vec![0.0; m * l];
-        for b in 0..batch {
-            let ab = &a[b * m * d..(b + 1) * m * d];
-            self.agg_pre(ab, &mut z);
-            let dp = &dv[b * l..(b + 1) * l];
-            for zr in z.chunks_exact_mut(l) {
-                for (zv, &g) in zr.iter_mut().zip(dp) {
-                    *zv = if *zv > 0.0 { g / m as f32 } else { 0.0 };
+        let ranges = [agg.w..agg.w + l * d, agg.b..agg.b + l];
+        chunked_grad(
+            batch,
+            &mut da,
+            m * d,
+            grad,
+            &ranges,
+            |samples, da_c, parts| {
+                let mut z = vec![0.0; m * l];
+                let [gw, gb] = parts else { return };
+                for (j, b) in samples.enumerate() {
+                    let ab = &a[b * m * d..(b + 1) * m * d];
+                    self.agg_pre(ab, &mut z);
+                    // d(mean of ReLU) / dz: the pooled gradient over M where z > 0. Scaled once
+                    // per sample so that the loop is a branch-free select the compiler vectorises.
+                    let dp: Vec<f32> = dv[b * l..(b + 1) * l]
+                        .iter()
+                        .map(|g| g / m as f32)
+                        .collect();
+                    for zr in z.chunks_exact_mut(l) {
+                        for (zv, &g) in zr.iter_mut().zip(&dp) {
+                            *zv = if *zv > 0.0 { g } else { 0.0 };
+                        }
+                    }
+                    gemm(l, m, d, 1.0, &z, true, ab, false, 1.0, gw);
+                    col_sum(&z, l, gb);
+                    gemm(
+                        m,
+                        l,
+                        d,
+                        1.0,
+                        &z,
+                        false,
+                        self.p(agg.w, l * d),
+                        false,
+                        0.0,
+                        &mut da_c[j * m * d..(j + 1) * m * d],
+                    );
                 }
-            }
-            gemm(
-                l,
-                m,
-                d,
-                1.0,
-                &z,
-                true,
-                ab,
-                false,
-                1.0,
-                &mut grad[agg.w..agg.w + l * d],
-            );
-            col_sum(&z, l, &mut grad[agg.b..agg.b + l]);
-            gemm(
-                m,
-                l,
-                d,
-                1.0,
-                &z,
-                false,
-                self.p(agg.w, l * d),
-                false,
-                0.0,
-                &mut da[b * m * d..(b + 1) * m * d],
-            );
-        }
+            },
+        );
         let mut dx = vec![0.0; rows * d];
         let (dg, db) = two_mut(grad, lay.agg_ln.g, lay.agg_ln.b, d);
         layer_norm_backward(
@@ -698,64 +866,59 @@ impl Network {
             let ti = 2 * k;
             let th = mx.tok1.rows;
             let mut da = vec![0.0; rows * d];
-            for b in 0..batch {
-                let dyb = &dx[b * m * d..(b + 1) * m * d];
-                let hb = &cache.hidden[ti][b * th * d..(b + 1) * th * d];
-                let g: Vec<f32> = hb.iter().map(|&v| gelu(v)).collect();
-                gemm(
-                    m,
-                    d,
-                    th,
-                    1.0,
-                    dyb,
-                    false,
-                    &g,
-                    true,
-                    1.0,
-                    &mut grad[mx.tok2.w..mx.tok2.w + m * th],
-                );
-                row_sum(dyb, d, &mut grad[mx.tok2.b..mx.tok2.b + m]);
-                let mut dh = vec![0.0; th * d];
-                gemm(
-                    th,
-                    m,
-                    d,
-                    1.0,
-                    self.p(mx.tok2.w, m * th),
-                    true,
-                    dyb,
-                    false,
-                    0.0,
-                    &mut dh,
-                );
-                dh.iter_mut().zip(hb).for_each(|(v, &x)| *v *= gelu_grad(x));
-                let ab = &cache.ln_out[ti][b * m * d..(b + 1) * m * d];
-                gemm(
-                    th,
-                    d,
-                    m,
-                    1.0,
-                    &dh,
-                    false,
-                    ab,
-                    true,
-                    1.0,
-                    &mut grad[mx.tok1.w..mx.tok1.w + th * m],
-                );
-                row_sum(&dh, d, &mut grad[mx.tok1.b..mx.tok1.b + th]);
-                gemm(
-                    m,
-                    th,
-                    d,
-                    1.0,
-                    self.p(mx.tok1.w, th * m),
-                    true,
-                    &dh,
-                    false,
-                    0.0,
-                    &mut da[b * m * d..(b + 1) * m * d],
-                );
-            }
+            let ranges = [
+                mx.tok2.w..mx.tok2.w + m * th,
+                mx.tok2.b..mx.tok2.b + m,
+                mx.tok1.w..mx.tok1.w + th * m,
+                mx.tok1.b..mx.tok1.b + th,
+            ];
+            let dx_in = &dx;
+            chunked_grad(
+                batch,
+                &mut da,
+                m * d,
+                grad,
+                &ranges,
+                |samples, da_c, parts| {
+                    let [g2w, g2b, g1w, g1b] = parts else { return };
+                    for (j, b) in samples.enumerate() {
+                        let dyb = &dx_in[b * m * d..(b + 1) * m * d];
+                        let hb = &cache.hidden[ti][b * th * d..(b + 1) * th * d];
+                        let g: Vec<f32> = hb.iter().map(|&v| gelu(v)).collect();
+                        gemm(m, d, th, 1.0, dyb, false, &g, true, 1.0, g2w);
+                        row_sum(dyb, d, g2b);
+                        let mut dh = vec![0.0; th * d];
+                        gemm(
+                            th,
+                            m,
+                            d,
+                            1.0,
+                            self.p(mx.tok2.w, m * th),
+                            true,
+                            dyb,
+                            false,
+                            0.0,
+                            &mut dh,
+                        );
+                        dh.iter_mut().zip(hb).for_each(|(v, &x)| *v *= gelu_grad(x));
+                        let ab = &cache.ln_out[ti][b * m * d..(b + 1) * m * d];
+                        gemm(th, d, m, 1.0, &dh, false, ab, true, 1.0, g1w);
+                        row_sum(&dh, d, g1b);
+                        gemm(
+                            m,
+                            th,
+                            d,
+                            1.0,
+                            self.p(mx.tok1.w, th * m),
+                            true,
+                            &dh,
+                            false,
+                            0.0,
+                            &mut da_c[j * m * d..(j + 1) * m * d],
+                        );
+                    }
+                },
+            );
             let (dg, db) = two_mut(grad, mx.tok_ln.g, mx.tok_ln.b, d);
             layer_norm_backward(
                 &da,
@@ -831,6 +994,41 @@ impl Network {
         out.extend_from_slice(&translation_mean);
         out.push(translation_scale);
         out
+    }
+}
+
+/// Fixed number of contiguous batch chunks that the backward loops summing weight
+/// gradients over samples run on in parallel. Each chunk sums its samples in order and
+/// the chunks are added in order, so gradients do not depend on the thread count.
+const CHUNKS: usize = 4;
+
+/// Runs `f(samples, out_chunk, partial_gradients)` on the [`CHUNKS`] chunks of a batch
+/// in parallel; `out` holds `per` values per sample (each chunk writes its own), the
+/// partial gradients are zeroed buffers for `ranges` of `grad`, added into it in chunk
+/// order afterwards.
+fn chunked_grad(
+    batch: usize,
+    out: &mut [f32],
+    per: usize,
+    grad: &mut [f32],
+    ranges: &[std::ops::Range<usize>],
+    f: impl Fn(std::ops::Range<usize>, &mut [f32], &mut [Vec<f32>]) + Sync,
+) {
+    let size = batch.div_ceil(CHUNKS).max(1);
+    let parts: Vec<Vec<Vec<f32>>> = out
+        .par_chunks_mut(size * per)
+        .enumerate()
+        .map(|(c, o)| {
+            let mut p: Vec<Vec<f32>> = ranges.iter().map(|r| vec![0.0; r.len()]).collect();
+            let first = c * size;
+            f(first..(first + size).min(batch), o, &mut p);
+            p
+        })
+        .collect();
+    for p in parts {
+        for (r, v) in ranges.iter().zip(p) {
+            grad[r.clone()].iter_mut().zip(v).for_each(|(g, x)| *g += x);
+        }
     }
 }
 

@@ -1,15 +1,19 @@
 //! The training loop: epochs over a random permutation of the samples, batches (the last
-//! partial one dropped), pose L1 loss, Adam on a one-cycle schedule with optional
-//! gradient clipping. Seeded: the same inputs and config give the same model.
+//! partial one dropped), pose L1 loss plus an optional regulariser on the projector's
+//! output with positives from KMeans clusters of the training positions, Adam on a
+//! one-cycle schedule with optional gradient clipping. Seeded: the same inputs and
+//! config give the same model.
 
 use crate::checkpoint::{Checkpoint, CheckpointError};
+use crate::cluster::kmeans;
 use crate::loss::pose_l1;
 use crate::network::Network;
 use crate::optim::{Adam, OneCycle, clip_grad_norm};
+use crate::regularise::Regulariser;
 use flashmix_core::pose::Quat;
-use rand::SeedableRng;
 use rand::rngs::SmallRng;
 use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 use std::path::Path;
 
 /// Training samples: standardised `M x d` descriptors and a pose per scan.
@@ -47,6 +51,60 @@ pub struct TrainConfig {
     pub dropout: f32,
     /// Seed of initialisation, batching and dropout.
     pub seed: u64,
+    /// Regulariser on the projector's output [triplet Oxford and DCC, Barlow Twins vReLoc].
+    pub regulariser: Regulariser,
+    /// Its weight `s` in `pose + s * reg` [100 Oxford, 1 DCC, 1e-4 vReLoc].
+    pub reg_weight: f32,
+    /// KMeans clusters of the training positions: same cluster = positive [1000 outdoor,
+    /// 50 indoor].
+    pub clusters: usize,
+    /// Projector widths `(hidden, out)` [2048, 2048].
+    pub projector: (usize, usize),
+    /// Passes over the buffer per epoch: the first as stored, the others augmented
+    /// [1; vReLoc 6].
+    pub passes: usize,
+    /// Augmentation of the extra passes, on the standardised descriptors of a scan:
+    /// `x * (1 + scale * u) + shift * s_c + jitter * e`, with `u` uniform in [-1, 1] per
+    /// scan, `s_c` uniform in [-1, 1] per scan and channel, `e` uniform in [-1, 1] per
+    /// value.
+    pub augment: Augment,
+}
+
+/// Strengths of the descriptor augmentation (see [`TrainConfig::augment`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Augment {
+    /// Relative scale change per scan.
+    pub scale: f32,
+    /// Shift per scan and channel.
+    pub shift: f32,
+    /// Noise per value.
+    pub jitter: f32,
+}
+
+impl Default for Augment {
+    fn default() -> Self {
+        Augment {
+            scale: 0.1,
+            shift: 0.1,
+            jitter: 0.05,
+        }
+    }
+}
+
+impl Augment {
+    /// Augments one scan's `M x d` standardised descriptors in place, from `seed`.
+    pub fn apply(&self, x: &mut [f32], d: usize, seed: u64) {
+        let mut rng = SmallRng::seed_from_u64(seed);
+        let scale = 1.0 + self.scale * rng.random_range(-1.0f32..=1.0);
+        let shift: Vec<f32> = (0..d)
+            .map(|_| self.shift * rng.random_range(-1.0f32..=1.0))
+            .collect();
+        for row in x.chunks_exact_mut(d) {
+            for (v, s) in row.iter_mut().zip(&shift) {
+                *v = *v * scale + s + self.jitter * rng.random_range(-1.0f32..=1.0);
+            }
+        }
+    }
 }
 
 impl Default for TrainConfig {
@@ -61,6 +119,12 @@ impl Default for TrainConfig {
             clip: Some(1.0),
             dropout: 0.08,
             seed: 0,
+            regulariser: Regulariser::None,
+            reg_weight: 1.0,
+            clusters: 1000,
+            projector: (2048, 2048),
+            passes: 1,
+            augment: Augment::default(),
         }
     }
 }
@@ -84,6 +148,7 @@ fn target(t: [f64; 3], q: [f64; 4], mean: [f64; 3], out: &mut [f32]) {
 }
 
 /// Trains `net` on `data`; `on_epoch(epoch, mean_loss)` is called after each epoch.
+/// A regularised run adds the projector to `net` if it has none.
 pub fn train(
     net: &mut Network,
     data: &dyn Samples,
@@ -99,7 +164,7 @@ pub fn train(
 /// Hash of what makes two runs the same: the settings and the data size.
 fn run_hash(cfg: &TrainConfig, n: usize) -> u64 {
     let key = format!(
-        "{} {} {} {} {} {} {:?} {} {} {n}",
+        "{} {} {} {} {} {} {:?} {} {} {:?} {} {} {:?} {} {:?} {n}",
         cfg.epochs,
         cfg.batch,
         cfg.max_lr,
@@ -108,7 +173,13 @@ fn run_hash(cfg: &TrainConfig, n: usize) -> u64 {
         cfg.rot_weight,
         cfg.clip,
         cfg.dropout,
-        cfg.seed
+        cfg.seed,
+        cfg.regulariser,
+        cfg.reg_weight,
+        cfg.clusters,
+        cfg.projector,
+        cfg.passes,
+        cfg.augment
     );
     crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182).checksum(key.as_bytes())
 }
@@ -132,9 +203,25 @@ pub fn train_resumable(
         (0..3).for_each(|k| mean[k] += t[k] / n as f64);
     }
     net.dropout = cfg.dropout;
+    let regularised = cfg.regulariser != Regulariser::None;
+    let labels = if regularised {
+        if net.projector() != Some(cfg.projector) {
+            net.add_projector(cfg.projector.0, cfg.projector.1, cfg.seed);
+        }
+        let xy: Vec<[f64; 2]> = (0..n)
+            .map(|i| {
+                let (t, _) = data.pose(i);
+                [t[0], t[1]]
+            })
+            .collect();
+        kmeans(&xy, cfg.clusters, cfg.seed, 50)
+    } else {
+        Vec::new()
+    };
     let (m, d) = (net.config.m(), net.config.d());
     let batch = cfg.batch.min(n).max(1);
-    let per_epoch = n / batch;
+    let passes = cfg.passes.max(1);
+    let per_epoch = n * passes / batch;
     let sched = OneCycle {
         max_lr: cfg.max_lr,
         total_steps: (per_epoch * cfg.epochs).max(1) as u64,
@@ -173,25 +260,52 @@ pub fn train_resumable(
     }
     let mut x = vec![0f32; batch * m * d];
     let mut tgt = vec![0f32; batch * 6];
+    let mut batch_labels = vec![0u32; batch];
     let mut grad = vec![0f32; net.param_count()];
     let last = stop_after.map_or(cfg.epochs, |s| (first + s).min(cfg.epochs));
     for epoch in first..last {
-        let mut order: Vec<usize> = (0..n).collect();
+        let mut order: Vec<usize> = (0..n * passes).collect();
         order.shuffle(&mut SmallRng::seed_from_u64(
             cfg.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
         ));
         let mut total = 0.0;
         for b in 0..per_epoch {
-            for (j, &i) in order[b * batch..(b + 1) * batch].iter().enumerate() {
-                data.tokens(i, &mut x[j * m * d..(j + 1) * m * d]);
+            for (j, &v) in order[b * batch..(b + 1) * batch].iter().enumerate() {
+                let (pass, i) = (v / n, v % n);
+                let xs = &mut x[j * m * d..(j + 1) * m * d];
+                data.tokens(i, xs);
+                if pass > 0 {
+                    let key = (epoch * per_epoch + b) as u64 * batch as u64 + j as u64;
+                    cfg.augment
+                        .apply(xs, d, cfg.seed ^ key.wrapping_mul(0xD1B5_4A32_D192_ED03));
+                }
                 let (t, q) = data.pose(i);
                 target(t, q, mean, &mut tgt[j * 6..(j + 1) * 6]);
+                if regularised {
+                    batch_labels[j] = labels[i];
+                }
             }
             let step = adam.steps();
             let cache = net.forward(&x, batch, true, cfg.seed ^ step.wrapping_mul(0x9E37_79B9));
-            let (loss, d_out) = pose_l1(&cache.out, &tgt, cfg.rot_weight);
+            let (mut loss, d_out) = pose_l1(&cache.out, &tgt, cfg.rot_weight);
             grad.iter_mut().for_each(|g| *g = 0.0);
-            net.backward(&cache, &d_out, &mut grad);
+            if let (true, Some(sc)) = (regularised, net.siglip_scalars()) {
+                let s = cfg.reg_weight;
+                let scalars = [net.params[sc], net.params[sc + 1]];
+                let r = cfg.regulariser.loss(
+                    &cache.projection,
+                    cfg.projector.1,
+                    &batch_labels,
+                    scalars,
+                );
+                loss += s * r.loss;
+                let d_proj: Vec<f32> = r.d_embed.iter().map(|g| g * s).collect();
+                net.backward_with(&cache, &d_out, Some(&d_proj), &mut grad);
+                grad[sc] += s * r.d_scalars[0];
+                grad[sc + 1] += s * r.d_scalars[1];
+            } else {
+                net.backward(&cache, &d_out, &mut grad);
+            }
             if let Some(c) = cfg.clip {
                 clip_grad_norm(&mut grad, c);
             }
@@ -205,6 +319,7 @@ pub fn train_resumable(
             Checkpoint {
                 version: crate::checkpoint::VERSION,
                 config: net.config,
+                projector: net.projector().map(|(h, o)| (h as u32, o as u32)),
                 run_hash: hash,
                 epochs_done: epoch as u32 + 1,
                 params: net.params.clone(),

@@ -61,43 +61,112 @@ fn every_tensor_gradient_matches_finite_differences() {
         let cache = net.forward(&x, batch, true, 7);
         let mut grad = vec![0.0; net.param_count()];
         net.backward(&cache, &r, &mut grad);
-        let mut rng = SmallRng::seed_from_u64(seed + 100);
-        let tensors = net.tensors();
-        assert_eq!(
-            tensors.iter().map(|t| t.1.len()).sum::<usize>(),
-            net.param_count()
+        let what = format!("dropout {dropout}");
+        check_tensors(&mut net, &grad, seed + 100, &what, &|net| {
+            let l = loss(net, &x, batch, &r);
+            net.running = running.clone();
+            l
+        });
+    }
+}
+
+/// For each tensor, the directional derivative of `f` along a random unit direction
+/// inside it, central differences against `<grad, v>`.
+fn check_tensors(
+    net: &mut Network,
+    grad: &[f32],
+    seed: u64,
+    what: &str,
+    f: &dyn Fn(&mut Network) -> f64,
+) {
+    let mut rng = SmallRng::seed_from_u64(seed);
+    let tensors = net.tensors();
+    assert_eq!(
+        tensors.iter().map(|t| t.1.len()).sum::<usize>(),
+        net.param_count()
+    );
+    for (name, range) in tensors {
+        let dir: Vec<f32> = range
+            .clone()
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
+        let norm = dir.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let dir: Vec<f32> = dir.iter().map(|v| v / norm).collect();
+        let analytic: f64 = range
+            .clone()
+            .zip(&dir)
+            .map(|(i, v)| grad[i] as f64 * *v as f64)
+            .sum();
+        let orig = net.params[range.clone()].to_vec();
+        let h = 3e-3f32;
+        let mut at = |s: f32| {
+            for ((p, o), v) in net.params[range.clone()].iter_mut().zip(&orig).zip(&dir) {
+                *p = o + s * v;
+            }
+            f(net)
+        };
+        let fd = (at(h) - at(-h)) / (2.0 * h as f64);
+        net.params[range.clone()].copy_from_slice(&orig);
+        // Relative, with an absolute floor at the f32 noise of the difference (~1e-3).
+        let err = (fd - analytic).abs() / (fd.abs().max(analytic.abs()) + 5e-2);
+        assert!(
+            err < 3e-2,
+            "{name} ({what}): backward {analytic:.6} vs finite difference {fd:.6}"
         );
-        for (name, range) in tensors {
-            let dir: Vec<f32> = range
-                .clone()
-                .map(|_| rng.random_range(-1.0f32..1.0))
-                .collect();
-            let norm = dir.iter().map(|v| v * v).sum::<f32>().sqrt();
-            let dir: Vec<f32> = dir.iter().map(|v| v / norm).collect();
-            let analytic: f64 = range
-                .clone()
-                .zip(&dir)
-                .map(|(i, v)| grad[i] as f64 * *v as f64)
-                .sum();
-            let orig = net.params[range.clone()].to_vec();
-            let h = 3e-3f32;
-            let at = |s: f32, net: &mut Network| {
-                for ((p, o), v) in net.params[range.clone()].iter_mut().zip(&orig).zip(&dir) {
-                    *p = o + s * v;
-                }
-                let l = loss(net, &x, batch, &r);
-                net.running = running.clone();
-                l
-            };
-            let fd = (at(h, &mut net) - at(-h, &mut net)) / (2.0 * h as f64);
-            net.params[range.clone()].copy_from_slice(&orig);
-            // Relative, with an absolute floor at the f32 noise of the difference (~1e-3).
-            let err = (fd - analytic).abs() / (fd.abs().max(analytic.abs()) + 5e-2);
-            assert!(
-                err < 3e-2,
-                "{name} (dropout {dropout}): backward {analytic:.6} vs finite difference {fd:.6}"
-            );
+    }
+}
+
+#[test]
+fn projector_and_regulariser_gradients_reach_every_tensor() {
+    // Pose-like term plus each regulariser on the projector's output, through
+    // backward_with: the projector's tensors, the SigLIP scalars and everything upstream
+    // of the global descriptor.
+    use flashmix_train::regularise::Regulariser;
+    let labels = [0u32, 1, 0, 1, 2, 2, 0];
+    let batch = labels.len();
+    for reg in [
+        Regulariser::Triplet { margin: 0.3 },
+        Regulariser::BarlowTwins {
+            off_diagonal: 0.005,
+        },
+        Regulariser::NtXent { temperature: 0.5 },
+        Regulariser::SigLip,
+    ] {
+        let mut net = Network::with_projector(TINY, Some((6, 5)), 3);
+        net.dropout = 0.0;
+        let mut rng = SmallRng::seed_from_u64(4);
+        for v in &mut net.params {
+            *v += rng.random_range(-0.4..0.4);
         }
+        let x: Vec<f32> = (0..batch * 6 * 4)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
+        let r: Vec<f32> = (0..batch * 6)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let sc = net.siglip_scalars().unwrap();
+        let weight = 0.7f32;
+        let total = |net: &mut Network| -> f64 {
+            let c = net.forward(&x, batch, true, 7);
+            let scalars = [net.params[sc], net.params[sc + 1]];
+            let pose: f64 = c.out.iter().zip(&r).map(|(a, b)| (a * b) as f64).sum();
+            pose + (weight * reg.loss(&c.projection, 5, &labels, scalars).loss) as f64
+        };
+        let running = net.running.clone();
+        let c = net.forward(&x, batch, true, 7);
+        let scalars = [net.params[sc], net.params[sc + 1]];
+        let rl = reg.loss(&c.projection, 5, &labels, scalars);
+        let d_proj: Vec<f32> = rl.d_embed.iter().map(|g| g * weight).collect();
+        let mut grad = vec![0.0; net.param_count()];
+        net.backward_with(&c, &r, Some(&d_proj), &mut grad);
+        grad[sc] += weight * rl.d_scalars[0];
+        grad[sc + 1] += weight * rl.d_scalars[1];
+        assert!(rl.loss > 0.0, "{reg:?} has no positives in the batch");
+        check_tensors(&mut net, &grad, 9, &format!("{reg:?}"), &|net| {
+            let l = total(net);
+            net.running = running.clone();
+            l
+        });
     }
 }
 

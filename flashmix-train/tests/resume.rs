@@ -49,6 +49,54 @@ fn cfg() -> TrainConfig {
 
 #[test]
 fn resumed_run_equals_uninterrupted_run() {
+    resumes_bit_identically(&cfg());
+}
+
+#[test]
+fn resumed_regularised_run_equals_uninterrupted_run() {
+    // The projector, the SigLIP scalars and the clusters come back from the checkpoint.
+    use flashmix_train::regularise::Regulariser;
+    for regulariser in [
+        Regulariser::Triplet { margin: 0.05 },
+        Regulariser::BarlowTwins {
+            off_diagonal: 0.005,
+        },
+        Regulariser::SigLip,
+    ] {
+        let c = TrainConfig {
+            regulariser,
+            reg_weight: 0.5,
+            clusters: 6,
+            projector: (12, 10),
+            ..cfg()
+        };
+        resumes_bit_identically(&c);
+    }
+    // Augmented extra passes draw their noise from the step, so they resume too.
+    resumes_bit_identically(&TrainConfig { passes: 3, ..cfg() });
+}
+
+#[test]
+fn augmentation_is_seeded_and_zero_strength_is_identity() {
+    use flashmix_train::trainer::Augment;
+    let x: Vec<f32> = (0..24).map(|i| (i as f32 * 0.3).sin()).collect();
+    let (mut a, mut b) = (x.clone(), x.clone());
+    Augment::default().apply(&mut a, 4, 7);
+    Augment::default().apply(&mut b, 4, 7);
+    assert_eq!(a, b);
+    assert_ne!(a, x);
+    let mut c = x.clone();
+    Augment {
+        scale: 0.0,
+        shift: 0.0,
+        jitter: 0.0,
+    }
+    .apply(&mut c, 4, 7);
+    assert_eq!(c, x);
+}
+
+fn resumes_bit_identically(cfg: &TrainConfig) {
+    let cfg = || cfg.clone();
     let data = Line(40);
     let mut whole = Network::new(CFG, 3);
     let full = train(&mut whole, &data, &cfg(), |_, _| {});

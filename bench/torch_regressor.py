@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""The FlashMix scene regressor in PyTorch fp32, timed side by side with `flashmix bench train`.
+
+Same architecture and step as `flashmix_train::bench::train_step_samples_per_s`: one
+Mixer layer (token MLP M -> M -> M, channel MLP d -> d -> d, LayerNorm, GELU, residuals),
+LayerNorm -> Linear(d -> l) -> ReLU -> mean over points, 6 x [Linear(l -> l), BatchNorm,
+ReLU, Dropout 0.08], translation and log-quaternion heads, the 2048 x 2048 projector;
+pose L1 (rotation weight 50) plus Barlow Twins (s = 1e-4, consecutive scans paired),
+backward, Adam. Random data, batch 256, fp32, eager mode.
+
+    pip install torch numpy
+    cargo build --release -p flashmix-host
+    python3 bench/torch_regressor.py [--points 512 1024] [--batch 256] [--steps 3]
+
+Prints one table: samples/s of both, the ratio, and GFLOP/s of each against this
+machine's fp32 GEMM peak as PyTorch's own 2048^3 matmul measures it, on all cores. Both
+use every core (flashmix: rayon over the samples of the batch); PyTorch runs again on
+one thread for reference.
+"""
+
+import argparse
+import re
+import subprocess
+import time
+
+import torch
+from torch import nn
+
+D, L, DEPTH, PROJ = 32, 1024, 6, 2048
+
+
+class Regressor(nn.Module):
+    def __init__(self, m):
+        super().__init__()
+        self.tok_ln, self.ch_ln, self.agg_ln = nn.LayerNorm(D), nn.LayerNorm(D), nn.LayerNorm(D)
+        self.tok = nn.Sequential(nn.Linear(m, m), nn.GELU(), nn.Linear(m, m))
+        self.ch = nn.Sequential(nn.Linear(D, D), nn.GELU(), nn.Linear(D, D))
+        self.agg = nn.Linear(D, L)
+        layers = []
+        for _ in range(DEPTH):
+            layers += [nn.Linear(L, L), nn.BatchNorm1d(L), nn.ReLU(), nn.Dropout(0.08)]
+        self.pred = nn.Sequential(*layers)
+        self.t_head, self.q_head = nn.Linear(L, 3), nn.Linear(L, 3)
+        self.proj = nn.Sequential(nn.Linear(L, PROJ), nn.ReLU(), nn.Linear(PROJ, PROJ))
+
+    def forward(self, x):  # x: B x M x d
+        x = x + self.tok(self.tok_ln(x).transpose(1, 2)).transpose(1, 2)
+        x = x + self.ch(self.ch_ln(x))
+        g = torch.relu(self.agg(self.agg_ln(x))).mean(dim=1)
+        h = self.pred(g)
+        return self.t_head(h), self.q_head(h), self.proj(g)
+
+
+def barlow_twins(a, b):
+    a = (a - a.mean(0)) / (a.std(0) + 1e-7)
+    b = (b - b.mean(0)) / (b.std(0) + 1e-7)
+    c = a.T @ b / a.shape[0]
+    diag = torch.diagonal(c)
+    return ((diag - 1) ** 2).sum() + 0.005 * ((c**2).sum() - (diag**2).sum())
+
+
+def torch_samples_per_s(m, batch, steps, threads):
+    torch.set_num_threads(threads)
+    torch.manual_seed(1)
+    net = Regressor(m).train()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    x = torch.rand(batch, m, D) * 2 - 1
+    tt, tq = torch.rand(batch, 3), torch.rand(batch, 3)
+
+    def step():
+        t, q, z = net(x)
+        loss = (t - tt).abs().mean() + 50 * (q - tq).abs().mean()
+        loss = loss + 1e-4 * barlow_twins(z[0::2], z[1::2])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    step()
+    start = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return batch * steps / (time.perf_counter() - start)
+
+
+def gemm_peak_gflops(threads):
+    torch.set_num_threads(threads)
+    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    a @ b
+    start = time.perf_counter()
+    reps = 8
+    for _ in range(reps):
+        a @ b
+    return reps * 2 * 2048**3 / (time.perf_counter() - start) / 1e9
+
+
+def flops_per_sample(m):
+    """2 x multiply-adds of forward, x3 for forward + backward."""
+    macs = 2 * m * m * D + 2 * D * D * m + m * D * L + DEPTH * L * L + 6 * L
+    macs += L * PROJ + PROJ * PROJ
+    return 3 * 2 * macs
+
+
+def flashmix_samples_per_s(m, batch, steps):
+    out = subprocess.run(
+        ["target/release/flashmix", "bench", "train", "--points", str(m), "--batch", str(batch),
+         "--steps", str(steps)],
+        check=True, capture_output=True, text=True,
+    ).stdout
+    return float(re.search(r"samples_per_s=([0-9.]+)", out).group(1))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--points", type=int, nargs="+", default=[512, 1024])
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--steps", type=int, default=3)
+    args = ap.parse_args()
+    cores = torch.get_num_threads()
+    peak1, peak_all = gemm_peak_gflops(1), gemm_peak_gflops(cores)
+    print(f"fp32 GEMM peak (torch 2048^3 matmul): {peak1:.0f} GFLOP/s on 1 thread, "
+          f"{peak_all:.0f} on {cores}")
+    print(f"| M | flashmix ({cores} cores) | torch ({cores} threads) | torch (1 thread) "
+          f"| flashmix / torch {cores}t | flashmix / torch 1t | flashmix GFLOP/s (% of peak) "
+          f"| torch {cores}t GFLOP/s (% of peak) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for m in args.points:
+        ours = flashmix_samples_per_s(m, args.batch, args.steps)
+        t_all = torch_samples_per_s(m, args.batch, args.steps, cores)
+        t_one = torch_samples_per_s(m, args.batch, args.steps, 1)
+        f = flops_per_sample(m) / 1e9
+        print(f"| {m} | {ours:.1f} | {t_all:.1f} | {t_one:.1f} | {ours / t_all:.2f} | "
+              f"{ours / t_one:.2f} | {ours * f:.0f} ({100 * ours * f / peak_all:.0f} %) | "
+              f"{t_all * f:.0f} ({100 * t_all * f / peak_all:.0f} %) |")
+
+
+if __name__ == "__main__":
+    main()

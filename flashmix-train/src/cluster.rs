@@ -1,0 +1,90 @@
+//! KMeans on the training positions (xy), which defines the regulariser's positives
+//! (same cluster) and negatives (other clusters), as in the reference (K = 1000 outdoor,
+//! 50 indoor). k-means++ seeding, then Lloyd iterations; seeded, deterministic.
+
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+
+/// Cluster label of each of `points`, with at most `k` clusters (fewer when there are
+/// fewer points).
+pub fn kmeans(points: &[[f64; 2]], k: usize, seed: u64, iterations: usize) -> Vec<u32> {
+    let n = points.len();
+    let k = k.min(n).max(1);
+    if n == 0 {
+        return Vec::new();
+    }
+    let d2 = |a: &[f64; 2], b: &[f64; 2]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
+    let mut rng = SmallRng::seed_from_u64(seed);
+    let mut centres = vec![points[rng.random_range(0..n)]];
+    let mut near: Vec<f64> = points.iter().map(|p| d2(p, &centres[0])).collect();
+    while centres.len() < k {
+        let total: f64 = near.iter().sum();
+        let next = if total > 0.0 {
+            let mut r = rng.random::<f64>() * total;
+            near.iter()
+                .position(|&w| {
+                    r -= w;
+                    r <= 0.0
+                })
+                .unwrap_or(n - 1)
+        } else {
+            rng.random_range(0..n)
+        };
+        centres.push(points[next]);
+        let c = centres[centres.len() - 1];
+        near.iter_mut()
+            .zip(points)
+            .for_each(|(w, p)| *w = w.min(d2(p, &c)));
+    }
+    let mut labels = vec![0u32; n];
+    for _ in 0..iterations.max(1) {
+        let mut changed = false;
+        for (l, p) in labels.iter_mut().zip(points) {
+            let best = (0..k)
+                .min_by(|&a, &b| d2(p, &centres[a]).total_cmp(&d2(p, &centres[b])))
+                .unwrap_or(0) as u32;
+            changed |= best != *l;
+            *l = best;
+        }
+        let mut sum = vec![[0.0f64; 3]; k];
+        for (l, p) in labels.iter().zip(points) {
+            let s = &mut sum[*l as usize];
+            s[0] += p[0];
+            s[1] += p[1];
+            s[2] += 1.0;
+        }
+        for (c, s) in centres.iter_mut().zip(&sum) {
+            if s[2] > 0.0 {
+                *c = [s[0] / s[2], s[1] / s[2]];
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    labels
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn separates_blobs_and_is_deterministic() {
+        let mut pts = Vec::new();
+        for (cx, cy) in [(0.0, 0.0), (100.0, 0.0), (0.0, 100.0)] {
+            for i in 0..20 {
+                let a = i as f64 * 0.7;
+                pts.push([cx + a.cos(), cy + a.sin()]);
+            }
+        }
+        let l = kmeans(&pts, 3, 1, 50);
+        assert_eq!(l, kmeans(&pts, 3, 1, 50));
+        for blob in l.chunks(20) {
+            assert!(blob.iter().all(|&x| x == blob[0]));
+        }
+        assert!(l[0] != l[20] && l[20] != l[40] && l[0] != l[40]);
+        assert_eq!(kmeans(&pts, 500, 1, 10).len(), 60);
+        assert!(kmeans(&[], 3, 1, 10).is_empty());
+    }
+}
