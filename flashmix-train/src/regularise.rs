@@ -162,14 +162,12 @@ fn normalise_backward(u: &[f32], norms: &[f32], du: &[f32], p: usize) -> Vec<f32
 fn triplet(x: &[f32], p: usize, labels: &[u32], margin: f32) -> RegLoss {
     let n = labels.len();
     let (u, norms) = normalise(x, p);
+    // Unit rows: |u_i - u_j|^2 = 2 - 2 <u_i, u_j>, one product for all pairs.
     let mut dist = vec![0.0f32; n * n];
-    for i in 0..n {
-        for j in 0..n {
-            let s: f32 = (0..p).map(|k| (u[i * p + k] - u[j * p + k]).powi(2)).sum();
-            dist[i * n + j] = s.max(1e-12).sqrt();
-        }
-    }
-    // d dist(i, j) / d u_i = (u_i - u_j) / dist(i, j); accumulate coefficients first.
+    gemm(n, p, n, 1.0, &u, false, &u, true, 0.0, &mut dist);
+    dist.iter_mut()
+        .for_each(|s| *s = (2.0 - 2.0 * *s).max(1e-12).sqrt());
+    // Count how often each distance enters an active hinge, with its sign.
     let mut coef = vec![0.0f32; n * n];
     let (mut total, mut active) = (0.0f32, 0usize);
     for a in 0..n {
@@ -187,18 +185,16 @@ fn triplet(x: &[f32], p: usize, labels: &[u32], margin: f32) -> RegLoss {
     }
     let mut du = vec![0.0f32; n * p];
     if active > 0 {
+        // d dist_ij / d u_i = (u_i - u_j) / dist_ij = -(d / d u_j). With W = coef / dist
+        // / active: dU = diag(rowsum W + colsum W) U - (W + W^T) U.
         let scale = 1.0 / active as f32;
+        let w: Vec<f32> = coef.iter().zip(&dist).map(|(c, d)| c * scale / d).collect();
+        let sym: Vec<f32> = (0..n * n).map(|k| w[k] + w[(k % n) * n + k / n]).collect();
+        gemm(n, n, p, -1.0, &sym, false, &u, false, 0.0, &mut du);
         for i in 0..n {
-            for j in 0..n {
-                let c = coef[i * n + j] * scale;
-                if c != 0.0 {
-                    let inv = c / dist[i * n + j];
-                    for k in 0..p {
-                        let g = inv * (u[i * p + k] - u[j * p + k]);
-                        du[i * p + k] += g;
-                        du[j * p + k] -= g;
-                    }
-                }
+            let diag: f32 = sym[i * n..(i + 1) * n].iter().sum();
+            for k in 0..p {
+                du[i * p + k] += diag * u[i * p + k];
             }
         }
     }
