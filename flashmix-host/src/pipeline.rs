@@ -12,6 +12,7 @@ use flashmix_core::infer::InputRanges;
 use flashmix_core::model::{ModelConfig, Precision};
 use flashmix_core::pose::Quat;
 use flashmix_core::{Blob, Regressor, blob};
+use flashmix_train::checkpoint::Checkpoint;
 use flashmix_train::eval::{Metrics, evaluate};
 use flashmix_train::network::Network;
 use flashmix_train::trainer::{Samples, TrainConfig, train_resumable};
@@ -52,6 +53,23 @@ fn calibrate(f32_blob: &[u8], buf: &Buffer) -> Result<Vec<f32>> {
         .collect())
 }
 
+/// Fails unless `buf` holds the `M x d` descriptors `model` reads; `who` names the
+/// model in the message.
+fn require_shape(buf: &Buffer, model: &ModelConfig, who: &dyn std::fmt::Display) -> Result<()> {
+    let f = buf.footer();
+    if f.points as usize != model.m() || f.channels as usize != model.d() {
+        bail!(
+            "{}: buffer has M={} d={}, {who} wants M={} d={}",
+            buf.path().display(),
+            f.points,
+            f.channels,
+            model.m(),
+            model.d()
+        );
+    }
+    Ok(())
+}
+
 /// What `train` did.
 #[derive(Debug, Clone)]
 pub struct Trained {
@@ -79,17 +97,7 @@ pub fn train(
     progress: &ProgressBar,
 ) -> Result<Trained> {
     let buf = Buffer::open(buffer_path)?;
-    let f = buf.footer();
-    if f.points as usize != model.m() || f.channels as usize != model.d() {
-        bail!(
-            "{}: buffer has M={} d={}, the model wants M={} d={}",
-            buffer_path.display(),
-            f.points,
-            f.channels,
-            model.m(),
-            model.d()
-        );
-    }
+    require_shape(&buf, &model, &"the model")?;
     if buf.len() < 2 {
         bail!(
             "{}: {} scans is too few to train on",
@@ -111,8 +119,7 @@ pub fn train(
     })?;
     let train_seconds = t0.elapsed().as_secs_f64();
     progress.finish_and_clear();
-    drop(buf);
-    export(dir, buffer_path)?;
+    export_checkpoint(dir, Checkpoint::load(&ck)?, &buf)?;
     Ok(Trained {
         train_seconds,
         epoch_loss: report.epoch_loss,
@@ -136,8 +143,13 @@ pub struct Exported {
 /// [`CALIBRATION_SCANS`] scans of the training buffer at `calibration`). Each blob is
 /// written atomically.
 pub fn export(dir: &Path, calibration: &Path) -> Result<Exported> {
+    let ck = Checkpoint::load(&dir.join(CHECKPOINT))?;
+    export_checkpoint(dir, ck, &Buffer::open(calibration)?)
+}
+
+/// [`export`] of a loaded checkpoint with the training buffer already open.
+fn export_checkpoint(dir: &Path, ck: Checkpoint, buf: &Buffer) -> Result<Exported> {
     let ck_path = dir.join(CHECKPOINT);
-    let ck = flashmix_train::checkpoint::Checkpoint::load(&ck_path)?;
     let model = ck.config;
     let net = ck.network().with_context(|| {
         format!(
@@ -145,19 +157,12 @@ pub fn export(dir: &Path, calibration: &Path) -> Result<Exported> {
             ck_path.display()
         )
     })?;
-    let buf = Buffer::open(calibration)?;
+    require_shape(
+        buf,
+        &model,
+        &format_args!("the checkpoint {}", ck_path.display()),
+    )?;
     let f = buf.footer();
-    if f.points as usize != model.m() || f.channels as usize != model.d() {
-        bail!(
-            "{}: buffer has M={} d={}, the checkpoint {} wants M={} d={}",
-            calibration.display(),
-            f.points,
-            f.channels,
-            ck_path.display(),
-            model.m(),
-            model.d()
-        );
-    }
     let m = ck.translation_mean;
     let params = net.export_params(
         &f.mean,
@@ -174,7 +179,7 @@ pub fn export(dir: &Path, calibration: &Path) -> Result<Exported> {
     };
     let dynamic = vec![0.0; model.linear_count()];
     let f32_bytes = encode(Precision::F32, &[])?;
-    let calibrated = calibrate(&f32_bytes, &buf)?;
+    let calibrated = calibrate(&f32_bytes, buf)?;
     let mut blobs = Vec::new();
     for (name, bytes) in [
         (F32_BLOB, f32_bytes.clone()),
@@ -231,18 +236,11 @@ impl ModelFile {
 pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
     let file = ModelFile::open(model_path)?;
     let model = file.regressor()?;
-    let f = buf.footer();
-    if f.points != file.config().points as u32 || f.channels != file.config().channels as u32 {
-        bail!(
-            "{}: model wants M={} d={}, buffer {} has M={} d={}",
-            model_path.display(),
-            file.config().points,
-            file.config().channels,
-            buf.path().display(),
-            f.points,
-            f.channels
-        );
-    }
+    require_shape(
+        buf,
+        file.config(),
+        &format_args!("the model {}", model_path.display()),
+    )?;
     let mut scratch = vec![0.0; file.config().forward_scratch_len()];
     let (mut pred, mut truth) = (Vec::new(), Vec::new());
     for i in 0..buf.len() {
