@@ -76,6 +76,20 @@ fn write(path: &Path, bytes: &[u8]) -> Result<(), String> {
     std::fs::write(path, bytes).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// The whole build script of a board: [`embed`], [`memory_x`] of the board crate, and
+/// each of `linker_scripts` (`link.x`, `defmt.x`) passed to the linker. Exits the build
+/// with the error on stderr when the data are missing or damaged.
+pub fn build_script(linker_scripts: &[&str]) {
+    let dir = PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_default());
+    if let Err(e) = embed().and_then(|()| memory_x(&dir)) {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+    for script in linker_scripts {
+        println!("cargo:rustc-link-arg-bins=-T{script}");
+    }
+}
+
 /// Copies `memory.x` of the board crate into `OUT_DIR` and puts it on the link path.
 pub fn memory_x(manifest_dir: &Path) -> Result<(), String> {
     let out = PathBuf::from(std::env::var_os("OUT_DIR").ok_or("OUT_DIR is not set")?);

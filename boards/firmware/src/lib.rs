@@ -22,6 +22,22 @@ use flashmix_core::{Blob, BlobError, InferError, PoseEstimate, Regressor};
 #[repr(C, align(16))]
 pub struct Aligned<B: ?Sized>(pub B);
 
+/// Declares, in a board crate whose build script runs `board_build::build_script`, the
+/// embedded data: `MODEL` and `SCANS` (the blob and the scan set, aligned, in flash) and
+/// the module `sizes` (`SCRATCH_LEN`, `SCANS`, `MULTIPLY_ADDS`).
+#[macro_export]
+macro_rules! embed_board_data {
+    () => {
+        mod sizes {
+            include!(concat!(env!("OUT_DIR"), "/sizes.rs"));
+        }
+        static MODEL: &$crate::Aligned<[u8]> =
+            &$crate::Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/model.fmx")));
+        static SCANS: &$crate::Aligned<[u8]> =
+            &$crate::Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/scans.fms")));
+    };
+}
+
 /// Why the firmware stopped.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

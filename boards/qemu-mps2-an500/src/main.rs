@@ -18,14 +18,8 @@ use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::{debug, hprintln};
-use flashmix_firmware::Aligned;
 
-mod sizes {
-    include!(concat!(env!("OUT_DIR"), "/sizes.rs"));
-}
-
-static MODEL: &Aligned<[u8]> = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/model.fmx")));
-static SCANS: &Aligned<[u8]> = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/scans.fms")));
+flashmix_firmware::embed_board_data!();
 
 /// SysTick wraps since start.
 static WRAPS: AtomicU32 = AtomicU32::new(0);

@@ -10,15 +10,9 @@
 
 use cortex_m_rt::entry;
 use defmt_rtt as _;
-use flashmix_firmware::Aligned;
 use panic_probe as _;
 
-mod sizes {
-    include!(concat!(env!("OUT_DIR"), "/sizes.rs"));
-}
-
-static MODEL: &Aligned<[u8]> = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/model.fmx")));
-static SCANS: &Aligned<[u8]> = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/scans.fms")));
+flashmix_firmware::embed_board_data!();
 
 #[entry]
 fn main() -> ! {
