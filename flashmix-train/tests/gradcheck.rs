@@ -32,14 +32,25 @@ fn loss(net: &mut Network, x: &[f32], batch: usize, r: &[f32]) -> f64 {
 }
 
 fn setup(seed: u64, dropout: f32) -> (Network, Vec<f32>, Vec<f32>, usize) {
-    let mut net = Network::new(TINY, seed);
+    setup_with(None, 5, seed, seed + 1, dropout)
+}
+
+/// A perturbed TINY network (with `projector` if given), a batch of inputs and a head
+/// weighting `r`; weights from `net_seed`, data from `data_seed`.
+fn setup_with(
+    projector: Option<(usize, usize)>,
+    batch: usize,
+    net_seed: u64,
+    data_seed: u64,
+    dropout: f32,
+) -> (Network, Vec<f32>, Vec<f32>, usize) {
+    let mut net = Network::with_projector(TINY, projector, net_seed);
     net.dropout = dropout;
-    let mut rng = SmallRng::seed_from_u64(seed + 1);
+    let mut rng = SmallRng::seed_from_u64(data_seed);
     // Larger-than-init weights so every path carries gradient.
     for v in &mut net.params {
         *v += rng.random_range(-0.4..0.4);
     }
-    let batch = 5;
     let x: Vec<f32> = (0..batch * 6 * 4)
         .map(|_| rng.random_range(-2.0..2.0))
         .collect();
@@ -132,18 +143,7 @@ fn projector_and_regulariser_gradients_reach_every_tensor() {
         Regulariser::NtXent { temperature: 0.5 },
         Regulariser::SigLip,
     ] {
-        let mut net = Network::with_projector(TINY, Some((6, 5)), 3);
-        net.dropout = 0.0;
-        let mut rng = SmallRng::seed_from_u64(4);
-        for v in &mut net.params {
-            *v += rng.random_range(-0.4..0.4);
-        }
-        let x: Vec<f32> = (0..batch * 6 * 4)
-            .map(|_| rng.random_range(-2.0..2.0))
-            .collect();
-        let r: Vec<f32> = (0..batch * 6)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
+        let (mut net, x, r, _) = setup_with(Some((6, 5)), batch, 3, 4, 0.0);
         let sc = net.siglip_scalars().unwrap();
         let weight = 0.7f32;
         let total = |net: &mut Network| -> f64 {
