@@ -120,11 +120,11 @@ pub fn write(dir: &Path, model: &Path, scans_in: &[BoardScan]) -> Result<BoardDa
     let mut bytes = vec![0u8; len];
     scans::encode(d as u16, views, &mut bytes).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let blob = std::fs::read(model).with_context(|| format!("reading {}", model.display()))?;
+    let blob = file.bytes();
     let mut text = expected.join("\n");
     text.push('\n');
     for (name, content) in [
-        (MODEL, &blob[..]),
+        (MODEL, blob),
         (SCANS, &bytes[..]),
         (EXPECTED, text.as_bytes()),
     ] {

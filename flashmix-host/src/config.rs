@@ -25,6 +25,11 @@ pub const PRESETS: [(&str, &str); 6] = [
     ("compact", include_str!("../configs/compact.toml")),
 ];
 
+/// The preset names, comma-separated, for messages.
+pub fn preset_names() -> String {
+    PRESETS.map(|(n, _)| n).join(", ")
+}
+
 /// Why a configuration cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -58,9 +63,7 @@ pub enum ConfigError {
         why: &'static str,
     },
     /// The name is neither a file nor a preset.
-    #[error(
-        "'{0}' is neither a file nor a preset (demo, demo-quick, oxford, dcc, vreloc, compact)"
-    )]
+    #[error("'{0}' is neither a file nor a preset ({names})", names = preset_names())]
     Unknown(String),
 }
 

@@ -374,7 +374,8 @@ fn run(cli: Cli) -> Result<()> {
                 .find(|(n, _)| *n == preset)
                 .with_context(|| {
                     format!(
-                        "unknown preset '{preset}' (demo, demo-quick, oxford, dcc, vreloc, compact)"
+                        "unknown preset '{preset}' ({})",
+                        flashmix_host::config::preset_names()
                     )
                 })?;
             print!("{text}");

@@ -219,6 +219,11 @@ impl ModelFile {
         })
     }
 
+    /// The blob's bytes, as read and checked.
+    pub fn bytes(&self) -> &[u8] {
+        &self.bytes
+    }
+
     /// The model's shape.
     pub fn config(&self) -> &ModelConfig {
         &self.config
