@@ -15,14 +15,14 @@
 //! copied, so on a board the weights are read from flash. Every failure is a
 //! [`BlobError`]; no input makes it panic.
 
-use crate::model::{ConfigError, ModelConfig, Precision, TensorSpec};
+use crate::model::{ConfigError, ModelConfig, Precision, TensorId, TensorSpec};
 use crate::quant;
 use serde::{Deserialize, Serialize};
 
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"FMXB";
 /// The format version this core reads and writes.
-pub const VERSION: u16 = 1;
+pub const VERSION: u16 = 2;
 /// Bytes of the trailing checksum.
 pub const CRC_LEN: usize = 4;
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
@@ -65,8 +65,64 @@ pub enum BlobError {
         /// Bytes present.
         found: usize,
     },
+    /// A stored value is NaN or infinite.
+    NonFinite {
+        /// The tensor holding it.
+        tensor: TensorId,
+        /// Index of the value within the tensor (weights, then bias, then scales).
+        index: usize,
+    },
+    /// A standard deviation or scale that must be positive is not.
+    BadStatistic {
+        /// The tensor holding it.
+        tensor: TensorId,
+        /// Index of the value within the tensor.
+        index: usize,
+    },
     /// Internal capacity exceeded (a config the limits should have refused).
     Config,
+}
+
+/// Bytes of a backbone id in [`InputSource`].
+pub const BACKBONE_ID_LEN: usize = 16;
+
+/// What made the descriptors a model reads: the frozen backbone (its id and the hash of
+/// its settings) and the front end before it (preprocessing and the sampling rule). A
+/// host refuses to feed a model descriptors from any other source.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct InputSource {
+    /// The backbone's id, UTF-8, zero-padded (`geometric`, `learned`); all zero if
+    /// unknown.
+    pub backbone: [u8; BACKBONE_ID_LEN],
+    /// Hash of the backbone's settings and weights.
+    pub backbone_hash: u64,
+    /// Hash of the preprocessing and sampling settings.
+    pub frontend_hash: u64,
+}
+
+impl InputSource {
+    /// A source from a backbone id (cut to [`BACKBONE_ID_LEN`] bytes) and the hashes.
+    pub fn new(backbone: &str, backbone_hash: u64, frontend_hash: u64) -> Self {
+        let mut id = [0u8; BACKBONE_ID_LEN];
+        let n = backbone.len().min(BACKBONE_ID_LEN);
+        id[..n].copy_from_slice(&backbone.as_bytes()[..n]);
+        InputSource {
+            backbone: id,
+            backbone_hash,
+            frontend_hash,
+        }
+    }
+
+    /// The backbone id as text (empty if unknown or not UTF-8).
+    pub fn backbone_id(&self) -> &str {
+        let n = self
+            .backbone
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(BACKBONE_ID_LEN);
+        core::str::from_utf8(&self.backbone[..n]).unwrap_or("")
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -75,6 +131,7 @@ struct Header {
     version: u16,
     config: ModelConfig,
     precision: Precision,
+    source: InputSource,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -91,6 +148,8 @@ pub struct Blob<'a> {
     pub config: ModelConfig,
     /// How linear weights are stored.
     pub precision: Precision,
+    /// What made the descriptors the model reads.
+    pub source: InputSource,
     /// The tensors (see the module docs), borrowed from the input bytes.
     pub payload: &'a [u8],
     /// The CRC-32 the blob carries (and matches).
@@ -127,7 +186,10 @@ impl<'a> Blob<'a> {
             return Err(BlobError::Malformed);
         }
         let Header {
-            config, precision, ..
+            config,
+            precision,
+            source,
+            ..
         } = repr.header;
         config.validate().map_err(BlobError::InvalidConfig)?;
         let expected = config.payload_len(precision);
@@ -137,13 +199,72 @@ impl<'a> Blob<'a> {
                 found: repr.payload.len(),
             });
         }
+        check_values(&config, precision, repr.payload)?;
         Ok(Blob {
             config,
             precision,
+            source,
             payload: repr.payload,
             checksum: stored,
         })
     }
+}
+
+/// The little-endian f32s of `bytes`.
+fn f32s(bytes: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+}
+
+/// Every stored value finite; standard deviations, the translation scale and the int8
+/// scales positive (an int8 input scale may be 0: dynamic). The payload length was
+/// checked before.
+fn check_values(config: &ModelConfig, p: Precision, payload: &[u8]) -> Result<(), BlobError> {
+    let mut at = 0;
+    config.for_each_tensor(|id, spec| {
+        let bytes = &payload[at..at + spec.stored_len(p)];
+        at += bytes.len();
+        let nonfinite = |index| BlobError::NonFinite { tensor: id, index };
+        let bad = |index| BlobError::BadStatistic { tensor: id, index };
+        match spec {
+            TensorSpec::Vector { .. } => {
+                let positive = matches!(id, TensorId::InputStd | TensorId::TranslationScale);
+                for (i, v) in f32s(bytes).enumerate() {
+                    if !v.is_finite() {
+                        return Err(nonfinite(i));
+                    }
+                    if positive && v <= 0.0 {
+                        return Err(bad(i));
+                    }
+                }
+            }
+            TensorSpec::Linear { rows, cols } => {
+                let (w, rest) = bytes.split_at(rows * cols * p.weight_bytes());
+                let weights = match p {
+                    Precision::F32 => f32s(w).position(|v| !v.is_finite()),
+                    Precision::F16 => w
+                        .chunks_exact(2)
+                        .position(|c| !half::f16::from_le_bytes([c[0], c[1]]).is_finite()),
+                    Precision::Int8 => None,
+                };
+                if let Some(i) = weights {
+                    return Err(nonfinite(i));
+                }
+                let n = rows * cols;
+                for (i, v) in f32s(rest).enumerate() {
+                    if !v.is_finite() {
+                        return Err(nonfinite(n + i));
+                    }
+                    // Int8: bias, row scales (> 0 unless the row is all zero), input scale.
+                    if v < 0.0 && i >= rows {
+                        return Err(bad(n + i));
+                    }
+                }
+            }
+        }
+        Ok(())
+    })
 }
 
 /// Why a model could not be encoded.
@@ -182,12 +303,13 @@ pub enum EncodeError {
     Header,
 }
 
-fn header(config: ModelConfig, precision: Precision) -> Header {
+fn header(config: ModelConfig, precision: Precision, source: InputSource) -> Header {
     Header {
         magic: MAGIC,
         version: VERSION,
         config,
         precision,
+        source,
     }
 }
 
@@ -202,9 +324,13 @@ fn varint_len(mut v: usize) -> usize {
 }
 
 /// Exact size of the blob of `config` at `precision`.
-pub fn encoded_len(config: &ModelConfig, precision: Precision) -> Result<usize, EncodeError> {
+pub fn encoded_len(
+    config: &ModelConfig,
+    precision: Precision,
+    source: &InputSource,
+) -> Result<usize, EncodeError> {
     config.validate().map_err(EncodeError::InvalidConfig)?;
-    let h = postcard::experimental::serialized_size(&header(*config, precision))
+    let h = postcard::experimental::serialized_size(&header(*config, precision, *source))
         .map_err(|_| EncodeError::Header)?;
     let p = config.payload_len(precision);
     Ok(h + varint_len(p) + p + CRC_LEN)
@@ -218,11 +344,12 @@ pub fn encoded_len(config: &ModelConfig, precision: Precision) -> Result<usize, 
 pub fn encode(
     config: &ModelConfig,
     precision: Precision,
+    source: &InputSource,
     params: &[f32],
     input_scales: &[f32],
     out: &mut [u8],
 ) -> Result<usize, EncodeError> {
-    let needed = encoded_len(config, precision)?;
+    let needed = encoded_len(config, precision, source)?;
     if params.len() != config.param_count() {
         return Err(EncodeError::ParamLength {
             expected: config.param_count(),
@@ -252,7 +379,7 @@ pub fn encode(
         });
     }
     let out = &mut out[..needed];
-    let h = postcard::to_slice(&header(*config, precision), out)
+    let h = postcard::to_slice(&header(*config, precision, *source), out)
         .map_err(|_| EncodeError::Header)?
         .len();
     let payload_len = config.payload_len(precision);
@@ -281,7 +408,7 @@ fn write_payload(
     out: &mut [u8],
 ) {
     let (mut p, mut o, mut k) = (0usize, 0usize, 0usize);
-    let _ = config.for_each_tensor::<()>(|t| {
+    let _ = config.for_each_tensor::<()>(|_, t| {
         let dst = &mut out[o..o + t.stored_len(precision)];
         let src = &params[p..p + t.param_len()];
         match t {

@@ -8,7 +8,8 @@ use crate::blob::{Blob, BlobError};
 use crate::fps::{self, FpsError};
 use crate::linear::{F32s, Linear, QuantBuf};
 use crate::model::{
-    AGG_BLOCK, HEAD_OUT, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH, ModelConfig, Precision,
+    AGG_BLOCK, HEAD_OUT, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH, MAX_TENSORS, ModelConfig, NormPart,
+    Precision, TensorId, TensorSpec,
 };
 use crate::pose::{Pose, Quat};
 use heapless::Vec;
@@ -163,92 +164,110 @@ pub struct Regressor<'a> {
     translation_scale: f32,
 }
 
-/// Walks a payload in the tensor order of [`ModelConfig::for_each_tensor`].
-struct Cursor<'a> {
-    rest: &'a [u8],
-    precision: Precision,
-    linears: usize,
+/// One tensor of a payload, parsed.
+#[derive(Clone, Copy, Debug)]
+enum Parsed<'a> {
+    Vector(F32s<'a>),
+    Linear(Linear<'a>),
 }
 
-impl<'a> Cursor<'a> {
-    fn vector(&mut self, len: usize) -> Result<F32s<'a>, BlobError> {
-        let (v, rest) = self
-            .rest
-            .split_at_checked(4 * len)
-            .ok_or(BlobError::Truncated)?;
-        self.rest = rest;
-        Ok(F32s::new(v))
+/// The payload's tensors by name, parsed in the order [`ModelConfig::for_each_tensor`]
+/// gives; stages are then assembled by [`TensorId`], never by position.
+struct Tensors<'a>(Vec<(TensorId, Parsed<'a>), MAX_TENSORS>);
+
+impl<'a> Tensors<'a> {
+    fn parse(blob: &Blob<'a>) -> Result<Self, BlobError> {
+        let mut rest = blob.payload;
+        let mut linears = 0;
+        let mut out = Vec::new();
+        blob.config.for_each_tensor(|id, spec| {
+            let parsed = match spec {
+                TensorSpec::Vector { len } => {
+                    let (v, r) = rest.split_at_checked(4 * len).ok_or(BlobError::Truncated)?;
+                    rest = r;
+                    Parsed::Vector(F32s::new(v))
+                }
+                TensorSpec::Linear { rows, cols } => {
+                    let (l, r) = Linear::parse(rest, rows, cols, blob.precision, linears)
+                        .ok_or(BlobError::Truncated)?;
+                    rest = r;
+                    linears += 1;
+                    Parsed::Linear(l)
+                }
+            };
+            out.push((id, parsed)).map_err(|_| BlobError::Config)
+        })?;
+        if !rest.is_empty() {
+            return Err(BlobError::PayloadLength {
+                expected: blob.payload.len() - rest.len(),
+                found: blob.payload.len(),
+            });
+        }
+        Ok(Tensors(out))
     }
-    fn norm(&mut self, len: usize) -> Result<Norm<'a>, BlobError> {
+
+    fn find(&self, id: TensorId) -> Option<Parsed<'a>> {
+        self.0.iter().find(|(t, _)| *t == id).map(|(_, p)| *p)
+    }
+
+    fn vector(&self, id: TensorId) -> Result<F32s<'a>, BlobError> {
+        match self.find(id) {
+            Some(Parsed::Vector(v)) => Ok(v),
+            _ => Err(BlobError::Config),
+        }
+    }
+
+    fn linear(&self, id: TensorId) -> Result<Linear<'a>, BlobError> {
+        match self.find(id) {
+            Some(Parsed::Linear(l)) => Ok(l),
+            _ => Err(BlobError::Config),
+        }
+    }
+
+    fn norm(&self, id: impl Fn(NormPart) -> TensorId) -> Result<Norm<'a>, BlobError> {
         Ok(Norm {
-            gamma: self.vector(len)?,
-            beta: self.vector(len)?,
+            gamma: self.vector(id(NormPart::Gain))?,
+            beta: self.vector(id(NormPart::Bias))?,
         })
-    }
-    fn linear(&mut self, rows: usize, cols: usize) -> Result<Linear<'a>, BlobError> {
-        let (l, rest) = Linear::parse(self.rest, rows, cols, self.precision, self.linears)
-            .ok_or(BlobError::Truncated)?;
-        self.rest = rest;
-        self.linears += 1;
-        Ok(l)
     }
 }
 
 impl<'a> Regressor<'a> {
     /// The regressor stored in a checked blob.
     pub fn new(blob: &Blob<'a>) -> Result<Self, BlobError> {
+        use TensorId::*;
         let cfg = blob.config;
-        let (m, d, l) = (cfg.m(), cfg.d(), cfg.l());
-        let (th, ch) = (cfg.token_hidden as usize, cfg.channel_hidden as usize);
-        let mut c = Cursor {
-            rest: blob.payload,
-            precision: blob.precision,
-            linears: 0,
-        };
-        let input_mean = c.vector(d)?;
-        let input_std = c.vector(d)?;
+        let t = Tensors::parse(blob)?;
         let mut mixers = Vec::new();
-        for _ in 0..cfg.mixer_layers {
+        for k in 0..cfg.mixer_layers {
             let layer = MixerLayer {
-                token_norm: c.norm(d)?,
-                token_in: c.linear(th, m)?,
-                token_out: c.linear(m, th)?,
-                channel_norm: c.norm(d)?,
-                channel_in: c.linear(ch, d)?,
-                channel_out: c.linear(d, ch)?,
+                token_norm: t.norm(|p| TokenNorm(k, p))?,
+                token_in: t.linear(TokenIn(k))?,
+                token_out: t.linear(TokenOut(k))?,
+                channel_norm: t.norm(|p| ChannelNorm(k, p))?,
+                channel_in: t.linear(ChannelIn(k))?,
+                channel_out: t.linear(ChannelOut(k))?,
             };
             mixers.push(layer).map_err(|_| BlobError::Config)?;
         }
-        let agg_norm = c.norm(d)?;
-        let agg = c.linear(l, d)?;
         let mut predictor = Vec::new();
-        let mut width = l;
-        for _ in 0..cfg.predictor_depth {
-            let lin = c.linear(cfg.predictor_width as usize, width)?;
-            width = lin.rows();
-            predictor.push(lin).map_err(|_| BlobError::Config)?;
-        }
-        let head = c.linear(HEAD_OUT, width)?;
-        let translation_mean = c.vector(3)?;
-        let translation_scale = c.vector(1)?.get(0);
-        if !c.rest.is_empty() {
-            return Err(BlobError::PayloadLength {
-                expected: blob.payload.len() - c.rest.len(),
-                found: blob.payload.len(),
-            });
+        for k in 0..cfg.predictor_depth {
+            predictor
+                .push(t.linear(Predictor(k))?)
+                .map_err(|_| BlobError::Config)?;
         }
         Ok(Regressor {
             config: cfg,
             precision: blob.precision,
-            input_mean,
-            input_std,
+            input_mean: t.vector(InputMean)?,
+            input_std: t.vector(InputStd)?,
             mixers,
-            agg_norm,
-            agg,
+            agg_norm: t.norm(AggregateNorm)?,
+            agg: t.linear(Aggregate)?,
             predictor,
-            head,
-            translation_mean,
-            translation_scale,
+            head: t.linear(Head)?,
+            translation_mean: t.vector(TranslationMean)?,
+            translation_scale: t.vector(TranslationScale)?.get(0),
         })
     }
 

@@ -30,6 +30,7 @@
 extern crate std;
 
 pub mod blob;
+mod error;
 pub mod fps;
 pub mod infer;
 pub mod linear;

@@ -58,6 +58,8 @@ impl Precision {
 pub const MAX_MIXER_LAYERS: usize = 4;
 /// Most predictor layers a config may have (the reference uses 6).
 pub const MAX_PREDICTOR_DEPTH: usize = 8;
+/// Most tensors a config may have (see [`ModelConfig::for_each_tensor`]).
+pub const MAX_TENSORS: usize = 2 + 8 * MAX_MIXER_LAYERS + 3 + MAX_PREDICTOR_DEPTH + 3;
 /// Largest width of any dimension.
 pub const MAX_DIM: u16 = 8192;
 /// Tokens per block when the aggregation layer is applied (bounds its scratch).
@@ -99,6 +101,25 @@ pub enum ConfigError {
     BadPredictorDepth,
 }
 
+impl core::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            ConfigError::BadDimension => write!(
+                f,
+                "a dimension (points, channels, hidden widths, descriptor, predictor width) is 0 or above {MAX_DIM}"
+            ),
+            ConfigError::TooManyMixerLayers => {
+                write!(f, "more than {MAX_MIXER_LAYERS} Mixer layers")
+            }
+            ConfigError::BadPredictorDepth => {
+                write!(f, "the predictor depth is 0 or above {MAX_PREDICTOR_DEPTH}")
+            }
+        }
+    }
+}
+
+impl core::error::Error for ConfigError {}
+
 /// One tensor of the stored model, in storage order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TensorSpec {
@@ -137,6 +158,89 @@ impl TensorSpec {
                 };
                 rows * cols * p.weight_bytes() + 4 * rows + extra
             }
+        }
+    }
+}
+
+/// Which of a normalisation layer's two vectors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum NormPart {
+    /// The per-channel gain (LayerNorm's gamma).
+    Gain,
+    /// The per-channel bias (LayerNorm's beta).
+    Bias,
+}
+
+/// The name of one stored tensor, by the stage it belongs to. Mixer layers and
+/// predictor layers carry their index.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TensorId {
+    /// Per-channel mean of the raw descriptors (standardisation).
+    InputMean,
+    /// Per-channel standard deviation of the raw descriptors.
+    InputStd,
+    /// LayerNorm before the token-mixing MLP of Mixer layer `k`.
+    TokenNorm(u8, NormPart),
+    /// Token-mixing MLP, first linear (`M -> token_hidden`).
+    TokenIn(u8),
+    /// Token-mixing MLP, second linear (`token_hidden -> M`).
+    TokenOut(u8),
+    /// LayerNorm before the channel-mixing MLP of Mixer layer `k`.
+    ChannelNorm(u8, NormPart),
+    /// Channel-mixing MLP, first linear (`d -> channel_hidden`).
+    ChannelIn(u8),
+    /// Channel-mixing MLP, second linear (`channel_hidden -> d`).
+    ChannelOut(u8),
+    /// LayerNorm before the aggregation linear.
+    AggregateNorm(NormPart),
+    /// The aggregation linear (`d -> l`), followed by ReLU and the mean over points.
+    Aggregate,
+    /// Pose predictor layer `k` (Linear + ReLU; BatchNorm folded in at export).
+    Predictor(u8),
+    /// The fused head: translation rows 0..3, log-quaternion rows 3..6.
+    Head,
+    /// Training translation mean, added back to the head's translation.
+    TranslationMean,
+    /// Training translation scale, multiplied into the head's translation.
+    TranslationScale,
+}
+
+impl TensorId {
+    /// Whether the tensor is learned (not a statistic of the training data).
+    pub const fn is_trained(&self) -> bool {
+        !matches!(
+            self,
+            TensorId::InputMean
+                | TensorId::InputStd
+                | TensorId::TranslationMean
+                | TensorId::TranslationScale
+        )
+    }
+}
+
+impl core::fmt::Display for TensorId {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let part = |p: &NormPart| match p {
+            NormPart::Gain => "gain",
+            NormPart::Bias => "bias",
+        };
+        match self {
+            TensorId::InputMean => f.write_str("input.mean"),
+            TensorId::InputStd => f.write_str("input.std"),
+            TensorId::TokenNorm(k, p) => write!(f, "mixer{k}.token_norm.{}", part(p)),
+            TensorId::TokenIn(k) => write!(f, "mixer{k}.token1"),
+            TensorId::TokenOut(k) => write!(f, "mixer{k}.token2"),
+            TensorId::ChannelNorm(k, p) => write!(f, "mixer{k}.channel_norm.{}", part(p)),
+            TensorId::ChannelIn(k) => write!(f, "mixer{k}.channel1"),
+            TensorId::ChannelOut(k) => write!(f, "mixer{k}.channel2"),
+            TensorId::AggregateNorm(p) => write!(f, "aggregate.norm.{}", part(p)),
+            TensorId::Aggregate => f.write_str("aggregate.linear"),
+            TensorId::Predictor(k) => write!(f, "pred{k}.linear"),
+            TensorId::Head => f.write_str("head"),
+            TensorId::TranslationMean => f.write_str("translation.mean"),
+            TensorId::TranslationScale => f.write_str("translation.scale"),
         }
     }
 }
@@ -219,51 +323,80 @@ impl ModelConfig {
         self.descriptor as usize
     }
 
-    /// The tensors in storage order; `visit` is called once per tensor.
+    /// The tensors in storage order, each with its name; `visit` is called once per
+    /// tensor. This is the one place the order is written: the blob, inference, the
+    /// trainer's parameter layout, BatchNorm folding and the tests' reference all walk it
+    /// and pick tensors by [`TensorId`].
     ///
-    /// Order: input mean, input std; per Mixer layer: token LN gamma, beta, token linear 1,
-    /// token linear 2, channel LN gamma, beta, channel linear 1, channel linear 2; then
-    /// aggregation LN gamma, beta, aggregation linear; predictor linears; head; translation
+    /// Order: input mean, input std; per Mixer layer: token LN gain, bias, token linear 1,
+    /// token linear 2, channel LN gain, bias, channel linear 1, channel linear 2; then
+    /// aggregation LN gain, bias, aggregation linear; predictor linears; head; translation
     /// mean (3); translation scale (1).
     pub fn for_each_tensor<E>(
         &self,
-        mut visit: impl FnMut(TensorSpec) -> Result<(), E>,
+        mut visit: impl FnMut(TensorId, TensorSpec) -> Result<(), E>,
     ) -> Result<(), E> {
+        use NormPart::{Bias, Gain};
+        use TensorId::*;
         let (m, d, l) = (self.m(), self.d(), self.l());
         let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
         let w = self.predictor_width as usize;
         let vec = |len| TensorSpec::Vector { len };
         let lin = |rows, cols| TensorSpec::Linear { rows, cols };
-        visit(vec(d))?;
-        visit(vec(d))?;
-        for _ in 0..self.mixer_layers {
-            for t in [vec(d), vec(d), lin(th, m), lin(m, th)] {
-                visit(t)?;
-            }
-            for t in [vec(d), vec(d), lin(ch, d), lin(d, ch)] {
-                visit(t)?;
-            }
+        visit(InputMean, vec(d))?;
+        visit(InputStd, vec(d))?;
+        for k in 0..self.mixer_layers {
+            visit(TokenNorm(k, Gain), vec(d))?;
+            visit(TokenNorm(k, Bias), vec(d))?;
+            visit(TokenIn(k), lin(th, m))?;
+            visit(TokenOut(k), lin(m, th))?;
+            visit(ChannelNorm(k, Gain), vec(d))?;
+            visit(ChannelNorm(k, Bias), vec(d))?;
+            visit(ChannelIn(k), lin(ch, d))?;
+            visit(ChannelOut(k), lin(d, ch))?;
         }
-        visit(vec(d))?;
-        visit(vec(d))?;
-        visit(lin(l, d))?;
+        visit(AggregateNorm(Gain), vec(d))?;
+        visit(AggregateNorm(Bias), vec(d))?;
+        visit(Aggregate, lin(l, d))?;
         let mut width = l;
-        for _ in 0..self.predictor_depth {
-            visit(lin(w, width))?;
+        for k in 0..self.predictor_depth {
+            visit(Predictor(k), lin(w, width))?;
             width = w;
         }
-        visit(lin(HEAD_OUT, width))?;
-        visit(vec(3))?;
-        visit(vec(1))
+        visit(Head, lin(HEAD_OUT, width))?;
+        visit(TranslationMean, vec(3))?;
+        visit(TranslationScale, vec(1))
     }
 
     fn sum(&self, f: impl Fn(TensorSpec) -> usize) -> usize {
         let mut total = 0;
-        let _ = self.for_each_tensor::<()>(|t| {
+        let _ = self.for_each_tensor::<()>(|_, t| {
             total += f(t);
             Ok(())
         });
         total
+    }
+
+    /// Where tensor `id` starts in the flat f32 parameter vector, if the config has it.
+    pub fn param_offset(&self, id: TensorId) -> Option<usize> {
+        self.offset_of(id, TensorSpec::param_len)
+    }
+
+    /// Where tensor `id` starts in a blob payload of precision `p`, if the config has it.
+    pub fn stored_offset(&self, id: TensorId, p: Precision) -> Option<usize> {
+        self.offset_of(id, |t| t.stored_len(p))
+    }
+
+    fn offset_of(&self, want: TensorId, len: impl Fn(&TensorSpec) -> usize) -> Option<usize> {
+        let mut at = 0;
+        self.for_each_tensor(|id, t| {
+            if id == want {
+                return Err(at);
+            }
+            at += len(&t);
+            Ok(())
+        })
+        .err()
     }
 
     /// Length of the flat f32 parameter vector (all tensors, weights then bias).

@@ -1,7 +1,7 @@
 //! The model blob: round trips, and every kind of damage decodes to an error.
 
-use flashmix_core::blob::{self, BlobError, EncodeError, MAGIC, VERSION};
-use flashmix_core::model::{ModelConfig, Precision};
+use flashmix_core::blob::{self, BlobError, EncodeError, InputSource, MAGIC, VERSION};
+use flashmix_core::model::{ModelConfig, Precision, TensorId};
 use flashmix_core::{Blob, Regressor};
 use proptest::prelude::*;
 
@@ -16,17 +16,145 @@ const TINY: ModelConfig = ModelConfig {
     predictor_width: 7,
 };
 
+/// Deterministic parameters; standard deviations and the translation scale positive.
 fn params(cfg: &ModelConfig) -> Vec<f32> {
-    (0..cfg.param_count())
-        .map(|i| ((i * 7919 % 1000) as f32 / 500.0 - 1.0) * 0.3)
-        .collect()
+    let mut out = Vec::new();
+    cfg.for_each_tensor::<()>(|id, spec| {
+        let positive = matches!(id, TensorId::InputStd | TensorId::TranslationScale);
+        for _ in 0..spec.param_len() {
+            let i = out.len();
+            let v = ((i * 7919 % 1000) as f32 / 500.0 - 1.0) * 0.3;
+            out.push(if positive { v.abs() + 0.1 } else { v });
+        }
+        Ok(())
+    })
+    .unwrap();
+    out
+}
+
+fn source() -> InputSource {
+    InputSource::new("geometric", 0x1234_5678_9abc_def0, 42)
+}
+
+fn encode(cfg: &ModelConfig, p: Precision, params: &[f32]) -> Vec<u8> {
+    let scales = vec![0.02; cfg.linear_count()];
+    let mut out = vec![0u8; blob::encoded_len(cfg, p, &source()).unwrap()];
+    blob::encode(cfg, p, &source(), params, &scales, &mut out).unwrap();
+    out
 }
 
 fn blob_of(cfg: &ModelConfig, p: Precision) -> Vec<u8> {
-    let scales = vec![0.02; cfg.linear_count()];
-    let mut out = vec![0u8; blob::encoded_len(cfg, p).unwrap()];
-    blob::encode(cfg, p, &params(cfg), &scales, &mut out).unwrap();
-    out
+    encode(cfg, p, &params(cfg))
+}
+
+/// Offset of `id`'s first value in the flat parameter vector.
+fn offset_of(cfg: &ModelConfig, want: TensorId) -> usize {
+    let mut at = 0;
+    let mut found = None;
+    cfg.for_each_tensor::<()>(|id, spec| {
+        if id == want {
+            found = Some(at);
+        }
+        at += spec.param_len();
+        Ok(())
+    })
+    .unwrap();
+    found.unwrap()
+}
+
+#[test]
+fn the_input_source_round_trips() {
+    let bytes = blob_of(&TINY, Precision::Int8);
+    let b = Blob::new_checked(&bytes).unwrap();
+    assert_eq!(b.source, source());
+    assert_eq!(b.source.backbone_id(), "geometric");
+    assert_eq!(InputSource::default().backbone_id(), "");
+    // Ids longer than the field are cut, never rejected.
+    assert_eq!(
+        InputSource::new("a-very-long-backbone-name", 0, 0).backbone_id(),
+        "a-very-long-back"
+    );
+}
+
+#[test]
+fn values_are_checked_not_only_bytes() {
+    // NaN in a LayerNorm gain, a zero standard deviation, a negative translation scale:
+    // each has a valid checksum and is refused, naming the tensor.
+    let cases = [
+        (
+            TensorId::AggregateNorm(flashmix_core::model::NormPart::Gain),
+            f32::NAN,
+        ),
+        (TensorId::InputStd, 0.0),
+        (TensorId::TranslationScale, -1.0),
+        (TensorId::Head, f32::INFINITY),
+    ];
+    for (id, v) in cases {
+        for p in [Precision::F32, Precision::F16, Precision::Int8] {
+            let mut w = params(&TINY);
+            w[offset_of(&TINY, id)] = v;
+            // encode refuses non-finite parameters itself; write them through a finite
+            // blob patched afterwards.
+            if !v.is_finite() {
+                assert!(matches!(
+                    blob::encode(
+                        &TINY,
+                        p,
+                        &source(),
+                        &w,
+                        &vec![0.02; TINY.linear_count()],
+                        &mut [0u8; 1 << 16]
+                    ),
+                    Err(EncodeError::NonFinite { .. })
+                ));
+                continue;
+            }
+            let bytes = encode(&TINY, p, &w);
+            let e = Blob::new_checked(&bytes).unwrap_err();
+            assert_eq!(
+                e,
+                BlobError::BadStatistic {
+                    tensor: id,
+                    index: 0
+                },
+                "{id} {p:?}"
+            );
+            assert!(e.to_string().contains(&id.to_string()), "{e}");
+        }
+    }
+    // A NaN patched into the stored bytes of an f32 blob (checksum recomputed).
+    let mut bytes = blob_of(&TINY, Precision::F32);
+    let b = Blob::new_checked(&bytes).unwrap();
+    let start = b.payload.as_ptr() as usize - bytes.as_ptr() as usize;
+    let at = start + 4 * offset_of(&TINY, TensorId::TokenIn(0));
+    bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    let n = bytes.len();
+    let crc = blob::crc32(&bytes[..n - 4]);
+    bytes[n - 4..].copy_from_slice(&crc.to_le_bytes());
+    assert_eq!(
+        Blob::new_checked(&bytes).unwrap_err(),
+        BlobError::NonFinite {
+            tensor: TensorId::TokenIn(0),
+            index: 0
+        }
+    );
+}
+
+#[test]
+fn errors_read_as_sentences() {
+    let e = BlobError::Checksum {
+        stored: 1,
+        computed: 2,
+    };
+    assert_eq!(
+        e.to_string(),
+        "the model blob is damaged: its CRC-32 is 00000001, its bytes give 00000002"
+    );
+    let e = BlobError::UnsupportedVersion {
+        found: 1,
+        supported: VERSION,
+    };
+    assert!(e.to_string().contains("flashmix export"), "{e}");
 }
 
 #[test]
@@ -40,7 +168,7 @@ fn round_trip_every_precision() {
         assert_eq!(b.checksum, blob::crc32(&bytes[..bytes.len() - 4]));
         // The payload is borrowed in place, not copied.
         let start = b.payload.as_ptr() as usize - bytes.as_ptr() as usize;
-        assert!(start < 32 && start + b.payload.len() == bytes.len() - 4);
+        assert!(start < 64 && start + b.payload.len() == bytes.len() - 4);
         Regressor::new(&b).unwrap();
     }
 }
@@ -61,7 +189,7 @@ fn f32_payload_holds_the_parameters_in_layout_order() {
 fn known_header_bytes() {
     let bytes = blob_of(&TINY, Precision::Int8);
     assert_eq!(&bytes[..4], &MAGIC);
-    assert_eq!(bytes[4], VERSION as u8); // postcard varint of 1
+    assert_eq!(bytes[4], VERSION as u8); // postcard varint of 2
     // config as varints: 6, 4, 1, 5, 3, 8, 2, 7; precision Int8 = variant 2
     assert_eq!(&bytes[5..14], &[6, 4, 1, 5, 3, 8, 2, 7, 2]);
 }
@@ -73,11 +201,11 @@ fn wrong_magic_version_and_config_are_named() {
     assert_eq!(Blob::new_checked(&bytes).unwrap_err(), BlobError::BadMagic);
 
     let mut bytes = blob_of(&TINY, Precision::F32);
-    bytes[4] = 2;
+    bytes[4] = 1;
     assert_eq!(
         Blob::new_checked(&bytes).unwrap_err(),
         BlobError::UnsupportedVersion {
-            found: 2,
+            found: 1,
             supported: VERSION
         }
     );
@@ -120,24 +248,25 @@ fn every_truncation_is_an_error() {
 #[test]
 fn encode_rejects_bad_input() {
     let cfg = TINY;
-    let mut out = vec![0u8; blob::encoded_len(&cfg, Precision::Int8).unwrap()];
+    let src = source();
+    let mut out = vec![0u8; blob::encoded_len(&cfg, Precision::Int8, &src).unwrap()];
     let mut p = params(&cfg);
     let scales = vec![0.02; cfg.linear_count()];
     assert!(matches!(
-        blob::encode(&cfg, Precision::F32, &p[1..], &[], &mut out),
+        blob::encode(&cfg, Precision::F32, &src, &p[1..], &[], &mut out),
         Err(EncodeError::ParamLength { .. })
     ));
     assert!(matches!(
-        blob::encode(&cfg, Precision::Int8, &p, &scales[1..], &mut out),
+        blob::encode(&cfg, Precision::Int8, &src, &p, &scales[1..], &mut out),
         Err(EncodeError::ScaleCount { .. })
     ));
     assert!(matches!(
-        blob::encode(&cfg, Precision::Int8, &p, &scales, &mut out[1..]),
+        blob::encode(&cfg, Precision::Int8, &src, &p, &scales, &mut out[1..]),
         Err(EncodeError::OutputTooSmall { .. })
     ));
     p[3] = f32::NAN;
     assert_eq!(
-        blob::encode(&cfg, Precision::F32, &p, &[], &mut out),
+        blob::encode(&cfg, Precision::F32, &src, &p, &[], &mut out),
         Err(EncodeError::NonFinite { index: 3 })
     );
 }

@@ -2,13 +2,16 @@
 
 use flashmix_core::blob;
 use flashmix_core::linear::{Linear, QuantBuf, Weights};
-use flashmix_core::model::{ModelConfig, Precision, TensorSpec};
+use flashmix_core::model::{ModelConfig, Precision, TensorId, TensorSpec};
 use flashmix_core::{Blob, quant};
 use proptest::prelude::*;
 
 /// The first linear layer (token mixing, `th x m`) of a blob of `cfg`.
 fn first_linear<'a>(b: &Blob<'a>, rows: usize, cols: usize) -> Linear<'a> {
-    let skip = 4 * 2 * b.config.d() * 2; // input mean, std, token LN gamma, beta
+    let skip = b
+        .config
+        .stored_offset(TensorId::TokenIn(0), b.precision)
+        .unwrap();
     Linear::parse(&b.payload[skip..], rows, cols, b.precision, 0)
         .unwrap()
         .0
@@ -31,7 +34,11 @@ proptest! {
             token_hidden: rows as u16, channel_hidden: 1, descriptor: 1, predictor_depth: 1,
             predictor_width: 1 };
         let mut params = vec![0.0f32; cfg.param_count()];
-        let off = 4 * n;
+        for id in [TensorId::InputStd, TensorId::TranslationScale] {
+            let at = cfg.param_offset(id).unwrap();
+            params[at..at + if id == TensorId::InputStd { n } else { 1 }].fill(1.0);
+        }
+        let off = cfg.param_offset(TensorId::TokenIn(0)).unwrap();
         let (w, b, x) = (&w[..rows * cols], &b[..rows], &x[..n * cols]);
         params[off..off + rows * cols].copy_from_slice(w);
         params[off + rows * cols..off + rows * cols + rows].copy_from_slice(b);
@@ -39,12 +46,12 @@ proptest! {
         let s_x = if dynamic { 0.0 } else { quant::scale_for(quant::max_abs(x) * headroom) };
         let mut scales = vec![0.0; cfg.linear_count()];
         scales[0] = s_x;
-        let mut fb = vec![0u8; blob::encoded_len(&cfg, Precision::F32).unwrap()];
-        let mut qb = vec![0u8; blob::encoded_len(&cfg, Precision::Int8).unwrap()];
-        blob::encode(&cfg, Precision::F32, &params, &[], &mut fb).unwrap();
-        blob::encode(&cfg, Precision::Int8, &params, &scales, &mut qb).unwrap();
+        let mut fb = vec![0u8; blob::encoded_len(&cfg, Precision::F32, &Default::default()).unwrap()];
+        let mut qb = vec![0u8; blob::encoded_len(&cfg, Precision::Int8, &Default::default()).unwrap()];
+        blob::encode(&cfg, Precision::F32, &Default::default(), &params, &[], &mut fb).unwrap();
+        blob::encode(&cfg, Precision::Int8, &Default::default(), &params, &scales, &mut qb).unwrap();
         let (fblob, qblob) = (Blob::new_checked(&fb).unwrap(), Blob::new_checked(&qb).unwrap());
-        prop_assert!(matches!(cfg.for_each_tensor::<()>(|_| Ok(())), Ok(())));
+        prop_assert!(matches!(cfg.for_each_tensor::<()>(|_, _| Ok(())), Ok(())));
         prop_assert_eq!(TensorSpec::Linear { rows, cols }.param_len(), rows * cols + rows);
         let (lf, lq) = (first_linear(&fblob, rows, cols), first_linear(&qblob, rows, cols));
         let Weights::Int8 { row_scale, input_scale, .. } = *lq.weights() else { panic!() };
