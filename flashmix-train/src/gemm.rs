@@ -1,10 +1,19 @@
 //! Matrix products for the trainer, over `matrixmultiply` (runtime-dispatched SIMD
-//! kernels). Matrices are row-major slices; transposes are expressed as strides, so no
-//! copy is ever made.
+//! kernels). Matrices are row-major slices; a transpose is a stride, so no copy is ever
+//! made.
+
+/// How an operand of [`gemm`] is read.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Op {
+    /// As stored.
+    N,
+    /// Transposed.
+    T,
+}
 
 /// `C = alpha * op(A) * op(B) + beta * C`, where `op(A)` is `m x k` and `op(B)` is
-/// `k x n`, all row-major: `A` is stored `m x k` (or `k x m` if `ta`), `B` is stored
-/// `k x n` (or `n x k` if `tb`), `C` is `m x n`.
+/// `k x n`, all row-major: `A` is stored `m x k` (or `k x m` for [`Op::T`]), `B` is stored
+/// `k x n` (or `n x k`), `C` is `m x n`.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm(
     m: usize,
@@ -12,9 +21,9 @@ pub fn gemm(
     n: usize,
     alpha: f32,
     a: &[f32],
-    ta: bool,
+    ta: Op,
     b: &[f32],
-    tb: bool,
+    tb: Op,
     beta: f32,
     c: &mut [f32],
 ) {
@@ -22,8 +31,14 @@ pub fn gemm(
         a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
         "gemm operand too short"
     );
-    let (rsa, csa) = if ta { (1, m as isize) } else { (k as isize, 1) };
-    let (rsb, csb) = if tb { (1, k as isize) } else { (n as isize, 1) };
+    let (rsa, csa) = match ta {
+        Op::N => (k as isize, 1),
+        Op::T => (1, m as isize),
+    };
+    let (rsb, csb) = match tb {
+        Op::N => (n as isize, 1),
+        Op::T => (1, k as isize),
+    };
     // SAFETY: the slices hold at least the m x k, k x n and m x n elements the strides
     // address (asserted above), and `c` does not alias `a` or `b` (Rust borrows).
     unsafe {
@@ -50,9 +65,16 @@ pub fn gemm(
 mod tests {
     use super::*;
 
-    fn naive(m: usize, k: usize, n: usize, a: &[f32], ta: bool, b: &[f32], tb: bool) -> Vec<f32> {
-        let at = |i: usize, p: usize| if ta { a[p * m + i] } else { a[i * k + p] };
-        let bt = |p: usize, j: usize| if tb { b[j * k + p] } else { b[p * n + j] };
+    #[allow(clippy::too_many_arguments)]
+    fn naive(m: usize, k: usize, n: usize, a: &[f32], ta: Op, b: &[f32], tb: Op) -> Vec<f32> {
+        let at = |i: usize, p: usize| match ta {
+            Op::T => a[p * m + i],
+            Op::N => a[i * k + p],
+        };
+        let bt = |p: usize, j: usize| match tb {
+            Op::T => b[j * k + p],
+            Op::N => b[p * n + j],
+        };
         (0..m * n)
             .map(|ij| (0..k).map(|p| at(ij / n, p) * bt(p, ij % n)).sum())
             .collect()
@@ -63,8 +85,8 @@ mod tests {
         let (m, k, n) = (5, 7, 3);
         let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
         let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.91).cos()).collect();
-        for ta in [false, true] {
-            for tb in [false, true] {
+        for ta in [Op::N, Op::T] {
+            for tb in [Op::N, Op::T] {
                 let mut c = vec![1.0; m * n];
                 gemm(m, k, n, 2.0, &a, ta, &b, tb, 0.5, &mut c);
                 let want = naive(m, k, n, &a, ta, &b, tb);

@@ -5,16 +5,15 @@
 //!
 //! - [`gemm`]: matrix products (matrixmultiply);
 //! - [`layers`]: LayerNorm, GELU, BatchNorm forward and backward;
-//! - [`network`]: the regressor in f32 with its backward pass, and BatchNorm folding for
-//!   export;
+//! - [`network`]: the regressor in f32 with its backward pass, stage by stage (Mixer,
+//!   aggregation, pose head, projector), and BatchNorm folding for export;
 //! - [`loss`]: the pose L1 loss;
+//! - [`regularise`]: the regularisers on the projector's output (triplet, Barlow Twins,
+//!   NT-Xent, SigLIP) and [`cluster`]: the KMeans that mines their positives;
 //! - [`optim`]: Adam, the one-cycle schedule, gradient clipping;
 //! - [`trainer`]: the training loop over any [`trainer::Samples`];
 //! - [`eval`]: the reference's error measures;
 //! - [`checkpoint`]: per-epoch checkpoints for resuming to the same result.
-//!
-//! Not yet here: the contrastive regularisers (Barlow Twins, triplet, NT-Xent, SigLIP) and
-//! their KMeans mining, the projector, descriptor augmentation, multi-threaded steps.
 
 pub mod bench;
 pub mod checkpoint;

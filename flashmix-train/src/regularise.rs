@@ -20,7 +20,7 @@
 
 #![allow(clippy::needless_range_loop)] // index arithmetic over rows and columns
 
-use crate::gemm::gemm;
+use crate::gemm::{Op, gemm};
 
 /// Which regulariser, with its settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -164,7 +164,7 @@ fn triplet(x: &[f32], p: usize, labels: &[u32], margin: f32) -> RegLoss {
     let (u, norms) = normalise(x, p);
     // Unit rows: |u_i - u_j|^2 = 2 - 2 <u_i, u_j>, one product for all pairs.
     let mut dist = vec![0.0f32; n * n];
-    gemm(n, p, n, 1.0, &u, false, &u, true, 0.0, &mut dist);
+    gemm(n, p, n, 1.0, &u, Op::N, &u, Op::T, 0.0, &mut dist);
     dist.iter_mut()
         .for_each(|s| *s = (2.0 - 2.0 * *s).max(1e-12).sqrt());
     // Count how often each distance enters an active hinge, with its sign.
@@ -190,7 +190,7 @@ fn triplet(x: &[f32], p: usize, labels: &[u32], margin: f32) -> RegLoss {
         let scale = 1.0 / active as f32;
         let w: Vec<f32> = coef.iter().zip(&dist).map(|(c, d)| c * scale / d).collect();
         let sym: Vec<f32> = (0..n * n).map(|k| w[k] + w[(k % n) * n + k / n]).collect();
-        gemm(n, n, p, -1.0, &sym, false, &u, false, 0.0, &mut du);
+        gemm(n, n, p, -1.0, &sym, Op::N, &u, Op::N, 0.0, &mut du);
         for i in 0..n {
             let diag: f32 = sym[i * n..(i + 1) * n].iter().sum();
             for k in 0..p {
@@ -267,7 +267,7 @@ pub fn barlow_twins(a: &[f32], b: &[f32], p: usize, off: f32) -> (f32, Vec<f32>,
     let (ah, ac, asd, aden) = standardise(a, p);
     let (bh, bc, bsd, bden) = standardise(b, p);
     let mut c = vec![0.0f32; p * p];
-    gemm(p, n, p, 1.0 / n as f32, &ah, true, &bh, false, 0.0, &mut c);
+    gemm(p, n, p, 1.0 / n as f32, &ah, Op::T, &bh, Op::N, 0.0, &mut c);
     let mut loss = 0.0f32;
     let mut g = vec![0.0f32; p * p];
     for i in 0..p {
@@ -284,16 +284,27 @@ pub fn barlow_twins(a: &[f32], b: &[f32], p: usize, off: f32) -> (f32, Vec<f32>,
     }
     // C = A^T B / n: dA = B G^T / n, dB = A G / n.
     let (mut dah, mut dbh) = (vec![0.0; n * p], vec![0.0; n * p]);
-    gemm(n, p, p, 1.0 / n as f32, &bh, false, &g, true, 0.0, &mut dah);
+    gemm(
+        n,
+        p,
+        p,
+        1.0 / n as f32,
+        &bh,
+        Op::N,
+        &g,
+        Op::T,
+        0.0,
+        &mut dah,
+    );
     gemm(
         n,
         p,
         p,
         1.0 / n as f32,
         &ah,
-        false,
+        Op::N,
         &g,
-        false,
+        Op::N,
         0.0,
         &mut dbh,
     );
@@ -312,7 +323,7 @@ pub fn nt_xent(a: &[f32], b: &[f32], p: usize, tau: f32) -> (f32, Vec<f32>, Vec<
     let (u, norms) = normalise(&x, p);
     let m = 2 * n;
     let mut s = vec![0.0f32; m * m];
-    gemm(m, p, m, 1.0 / tau, &u, false, &u, true, 0.0, &mut s);
+    gemm(m, p, m, 1.0 / tau, &u, Op::N, &u, Op::T, 0.0, &mut s);
     let mut loss = 0.0f32;
     let mut g = vec![0.0f32; m * m];
     for i in 0..m {
@@ -336,7 +347,7 @@ pub fn nt_xent(a: &[f32], b: &[f32], p: usize, tau: f32) -> (f32, Vec<f32>, Vec<
     // s = U U^T / tau: dU = (G + G^T) U / tau.
     let gs: Vec<f32> = (0..m * m).map(|k| g[k] + g[(k % m) * m + k / m]).collect();
     let mut du = vec![0.0; m * p];
-    gemm(m, m, p, 1.0 / tau, &gs, false, &u, false, 0.0, &mut du);
+    gemm(m, m, p, 1.0 / tau, &gs, Op::N, &u, Op::N, 0.0, &mut du);
     let dx = normalise_backward(&u, &norms, &du, p);
     let (da, db) = dx.split_at(n * p);
     (loss, da.to_vec(), db.to_vec())
@@ -354,7 +365,7 @@ pub fn siglip(
     let (ub, nb) = normalise(b, p);
     let t = scalars[0].exp();
     let mut dots = vec![0.0f32; n * n];
-    gemm(n, p, n, 1.0, &ua, false, &ub, true, 0.0, &mut dots);
+    gemm(n, p, n, 1.0, &ua, Op::N, &ub, Op::T, 0.0, &mut dots);
     let (mut loss, mut dt, mut dbias) = (0.0f32, 0.0f32, 0.0f32);
     let mut g = vec![0.0f32; n * n];
     for i in 0..n {
@@ -371,8 +382,8 @@ pub fn siglip(
         }
     }
     let (mut dua, mut dub) = (vec![0.0; n * p], vec![0.0; n * p]);
-    gemm(n, n, p, 1.0, &g, false, &ub, false, 0.0, &mut dua);
-    gemm(n, n, p, 1.0, &g, true, &ua, false, 0.0, &mut dub);
+    gemm(n, n, p, 1.0, &g, Op::N, &ub, Op::N, 0.0, &mut dua);
+    gemm(n, n, p, 1.0, &g, Op::T, &ua, Op::N, 0.0, &mut dub);
     (
         loss,
         normalise_backward(&ua, &na, &dua, p),

@@ -6,7 +6,7 @@
 use flashmix_core::blob;
 use flashmix_core::model::{ModelConfig, Precision};
 use flashmix_core::{Blob, Regressor};
-use flashmix_train::network::Network;
+use flashmix_train::network::{DataStats, Network};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
@@ -230,10 +230,16 @@ fn exported_network_equals_core_inference() {
     let mean = [0.0f32; 4];
     let std = [1.0f32 - 1e-6; 4]; // (x - 0) / (std + 1e-6) = x: tokens are already standardised
     let t_mean = [10.0, -5.0, 2.0];
-    let params = net.export_params(&mean, &std, t_mean, 1.0);
+    let params = net.export_params(&DataStats {
+        input_mean: &mean,
+        input_std: &std,
+        translation_mean: t_mean,
+        translation_scale: 1.0,
+    });
     assert_eq!(params.len(), TINY.param_count());
-    let mut bytes = vec![0u8; blob::encoded_len(&TINY, Precision::F32).unwrap()];
-    blob::encode(&TINY, Precision::F32, &params, &[], &mut bytes).unwrap();
+    let src = Default::default();
+    let mut bytes = vec![0u8; blob::encoded_len(&TINY, Precision::F32, &src).unwrap()];
+    blob::encode(&TINY, Precision::F32, &src, &params, &[], &mut bytes).unwrap();
     let b = Blob::new_checked(&bytes).unwrap();
     let core = Regressor::new(&b).unwrap();
     let mut scratch = vec![0.0; TINY.forward_scratch_len()];
