@@ -97,20 +97,20 @@ pub struct InputSource {
     pub backbone: [u8; BACKBONE_ID_LEN],
     /// Hash of the backbone's settings and weights.
     pub backbone_hash: u64,
-    /// Hash of the preprocessing and sampling settings.
-    pub frontend_hash: u64,
+    /// Hash of the preprocessing settings (range, ground cut, voxel size).
+    pub preprocess_hash: u64,
 }
 
 impl InputSource {
     /// A source from a backbone id (cut to [`BACKBONE_ID_LEN`] bytes) and the hashes.
-    pub fn new(backbone: &str, backbone_hash: u64, frontend_hash: u64) -> Self {
+    pub fn new(backbone: &str, backbone_hash: u64, preprocess_hash: u64) -> Self {
         let mut id = [0u8; BACKBONE_ID_LEN];
         let n = backbone.len().min(BACKBONE_ID_LEN);
         id[..n].copy_from_slice(&backbone.as_bytes()[..n]);
         InputSource {
             backbone: id,
             backbone_hash,
-            frontend_hash,
+            preprocess_hash,
         }
     }
 

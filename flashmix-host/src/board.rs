@@ -7,9 +7,8 @@
 //! every voxel point of a scan (or an even subsample of at most `max_points`, to fit a
 //! microcontroller's flash); descriptors are computed on the host from the whole scan.
 
-use crate::backbone::Backbone;
-use crate::pipeline::ModelFile;
-use crate::preprocess::{PreprocessConfig, preprocess};
+use crate::frontend::{FrontEnd, check_source};
+use crate::model::ModelFile;
 use crate::read::ScanIter;
 use anyhow::{Context, Result, bail};
 use flashmix_core::scans::{self, ScanView};
@@ -33,12 +32,13 @@ pub struct BoardScan {
     pub descriptors: Vec<f32>,
 }
 
-/// The first `count` scans of `inputs`, preprocessed, cut to at most `max_points` evenly
-/// spaced voxel points, with the backbone's descriptors of those points.
+/// The first `count` scans of `inputs` through `front`'s preprocessing, cut to at most
+/// `max_points` evenly spaced voxel points, with the backbone's descriptors of those
+/// points. The board samples them itself, from the first point
+/// ([`crate::frontend::StartRule::First`]).
 pub fn prepare(
     inputs: Vec<(String, ScanIter)>,
-    pre: &PreprocessConfig,
-    backbone: &dyn Backbone,
+    front: &FrontEnd<'_>,
     count: usize,
     max_points: usize,
 ) -> Result<Vec<BoardScan>> {
@@ -48,14 +48,10 @@ pub fn prepare(
     let mut out = Vec::new();
     for scan in inputs.into_iter().flat_map(|(_, it)| it).take(count) {
         let scan = scan?;
-        let (pts, _) = preprocess(&scan.scan.points, pre);
-        if pts.is_empty() {
-            bail!("{}: no points left after preprocessing", scan.source);
-        }
+        let pts = front.voxels(&scan)?;
         let n = pts.len().min(max_points);
         let idx: Vec<u32> = (0..n).map(|i| (i * pts.len() / n) as u32).collect();
-        let mut descriptors = vec![0f32; n * backbone.channels()];
-        backbone.describe(&pts, &idx, &mut descriptors);
+        let descriptors = front.describe(&pts, &idx);
         out.push(BoardScan {
             source: scan.source,
             points: idx.iter().map(|&i| pts[i as usize]).collect(),
@@ -88,9 +84,16 @@ pub fn pose_line(i: usize, e: &flashmix_core::PoseEstimate) -> String {
 
 /// Writes `dir/model.fmx` (a copy of the blob at `model`), `dir/scans.fms` and
 /// `dir/expected.txt`: the host's poses of the scans with that blob, FPS started at
-/// point 0 as the firmware does. Files are written atomically.
-pub fn write(dir: &Path, model: &Path, scans_in: &[BoardScan]) -> Result<BoardData> {
+/// point 0 as the firmware does. A model trained on another backbone or preprocessing
+/// than `front`'s is refused. Files are written atomically.
+pub fn write(
+    dir: &Path,
+    model: &Path,
+    front: &FrontEnd<'_>,
+    scans_in: &[BoardScan],
+) -> Result<BoardData> {
     let file = ModelFile::open(model)?;
+    check_source(model, file.source(), &front.source(), "this front end")?;
     let cfg = *file.config();
     let d = cfg.d();
     let reg = file.regressor()?;
@@ -108,7 +111,7 @@ pub fn write(dir: &Path, model: &Path, scans_in: &[BoardScan]) -> Result<BoardDa
         let mut scratch = vec![0f32; cfg.scratch_len(s.points.len())];
         let e = reg
             .localize(&s.points, &s.descriptors, 0, &mut scratch, &mut ())
-            .map_err(|e| anyhow::anyhow!("{}: {e:?}", s.source))?;
+            .map_err(|e| anyhow::anyhow!("{}: {e}", s.source))?;
         expected.push(pose_line(i, &e));
     }
     let views = scans_in.iter().map(|s| ScanView {
@@ -118,7 +121,8 @@ pub fn write(dir: &Path, model: &Path, scans_in: &[BoardScan]) -> Result<BoardDa
     let len = scans::encoded_len(scans_in.iter().map(|s| s.points.len()), d)
         .context("scan set too large")?;
     let mut bytes = vec![0u8; len];
-    scans::encode(d as u16, views, &mut bytes).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    scans::encode(d as u16, views, &mut bytes)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.join(SCANS).display()))?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let blob = file.bytes();
     let mut text = expected.join("\n");

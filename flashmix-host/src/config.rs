@@ -7,7 +7,7 @@
 //! simulator's spacing and sensor: the world's own); an unknown key is an error, so a
 //! typo never goes unnoticed. `flashmix config <preset>` prints a preset to start from.
 
-use crate::preprocess::PreprocessConfig;
+use crate::preprocess::{GroundCut, PreprocessConfig};
 use crate::sim::{SimConfig, lidar::LidarModel, world::WorldKind};
 use flashmix_core::model::ModelConfig;
 use flashmix_train::regularise::Regulariser;
@@ -65,6 +65,25 @@ pub enum ConfigError {
     /// The name is neither a file nor a preset.
     #[error("'{0}' is neither a file nor a preset ({names})", names = preset_names())]
     Unknown(String),
+}
+
+/// One range check of [`Config::validate`].
+struct Check {
+    key: &'static str,
+    value: String,
+    ok: bool,
+    why: &'static str,
+}
+
+impl Check {
+    fn new(key: &'static str, value: impl ToString, ok: bool, why: &'static str) -> Check {
+        Check {
+            key,
+            value: value.to_string(),
+            ok,
+            why,
+        }
+    }
 }
 
 /// The world to simulate.
@@ -336,81 +355,230 @@ impl Config {
 
     /// Checks the values a stage would otherwise refuse later or misuse.
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
-        let bad = |key, value: String, why| ConfigError::Invalid {
-            origin: origin.to_string(),
-            key,
-            value,
-            why,
-        };
-        let p = &self.preprocess;
-        if !(p.min_range >= 0.0 && p.max_range > p.min_range) {
-            return Err(bad(
-                "preprocess.max_range",
-                p.max_range.to_string(),
-                "must exceed min_range >= 0",
-            ));
-        }
-        if !(p.voxel > 0.0 && p.voxel.is_finite()) {
-            return Err(bad("preprocess.voxel", p.voxel.to_string(), "must be > 0"));
-        }
-        if self.buffer.points == 0 || self.buffer.points > u16::MAX as usize {
-            return Err(bad(
-                "buffer.points",
-                self.buffer.points.to_string(),
-                "must be 1..=65535",
-            ));
-        }
-        if let Some(s) = self
-            .simulate
-            .spacing
-            .filter(|s| !(*s > 0.0 && s.is_finite()))
-        {
-            return Err(bad("simulate.spacing", s.to_string(), "must be > 0"));
-        }
-        let m = &self.model;
-        if m.descriptor == 0 || m.predictor_width == 0 || m.predictor_depth == 0 {
-            return Err(bad(
-                "model.descriptor",
-                format!("{} / {}", m.descriptor, m.predictor_width),
-                "descriptor, predictor_width and predictor_depth must be positive",
-            ));
-        }
-        let t = &self.train;
-        if t.epochs == 0 || t.batch == 0 {
-            return Err(bad(
-                "train.epochs",
-                format!("{} (batch {})", t.epochs, t.batch),
-                "epochs and batch must be positive",
-            ));
-        }
-        if !(t.max_lr > 0.0 && t.final_lr >= 0.0 && (0.0..1.0).contains(&t.warmup)) {
-            return Err(bad(
-                "train.max_lr",
-                t.max_lr.to_string(),
-                "max_lr > 0, final_lr >= 0 and 0 <= warmup < 1",
-            ));
-        }
-        if t.clusters == 0
-            || t.passes == 0
-            || t.projector_hidden == 0
-            || t.projector_out == 0
-            || t.temperature.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
-            || t.reg_weight < 0.0
-        {
-            return Err(bad(
-                "train.clusters",
-                t.clusters.to_string(),
-                "clusters, passes, projector widths and temperature > 0, reg_weight >= 0",
-            ));
-        }
-        if !(0.0..1.0).contains(&t.dropout) || t.clip < 0.0 || t.rot_weight < 0.0 {
-            return Err(bad(
-                "train.dropout",
-                t.dropout.to_string(),
-                "0 <= dropout < 1, clip >= 0, rot_weight >= 0",
-            ));
+        for c in self.checks() {
+            if !c.ok {
+                return Err(ConfigError::Invalid {
+                    origin: origin.to_string(),
+                    key: c.key,
+                    value: c.value,
+                    why: c.why,
+                });
+            }
         }
         Ok(())
+    }
+
+    /// Every range check, one per key.
+    fn checks(&self) -> Vec<Check> {
+        use flashmix_core::model::{MAX_DIM, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH};
+        let (p, m, t, e) = (&self.preprocess, &self.model, &self.train, &self.eval);
+        let pos = |v: f32| v.is_finite() && v > 0.0;
+        let nonneg = |v: f32| v.is_finite() && v >= 0.0;
+        let unit = |v: f32| (0.0..1.0).contains(&v);
+        let dim = |v: usize| (1..=MAX_DIM as usize).contains(&v);
+        let ground_ok = match p.ground {
+            GroundCut::None => true,
+            GroundCut::Height(z) => z.is_finite(),
+            GroundCut::Ransac {
+                threshold,
+                iterations,
+            } => pos(threshold) && iterations > 0,
+        };
+        let sim = &self.simulate;
+        vec![
+            Check::new(
+                "preprocess.min_range",
+                p.min_range,
+                nonneg(p.min_range),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "preprocess.max_range",
+                p.max_range,
+                p.max_range.is_finite() && p.max_range > p.min_range,
+                "must be finite and exceed min_range",
+            ),
+            Check::new(
+                "preprocess.voxel",
+                p.voxel,
+                pos(p.voxel),
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "preprocess.ground",
+                format!("{:?}", p.ground),
+                ground_ok,
+                "a height must be finite; a RANSAC threshold > 0 with iterations > 0",
+            ),
+            Check::new(
+                "buffer.points",
+                self.buffer.points,
+                dim(self.buffer.points),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "simulate.spacing",
+                sim.spacing.map_or("unset".to_string(), |v| v.to_string()),
+                sim.spacing.is_none_or(pos),
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "simulate.traversals",
+                sim.traversals,
+                (1..=1000).contains(&sim.traversals),
+                "must be 1..=1000",
+            ),
+            Check::new(
+                "model.mixer_layers",
+                m.mixer_layers,
+                m.mixer_layers as usize <= MAX_MIXER_LAYERS,
+                "must be 0..=4",
+            ),
+            Check::new(
+                "model.descriptor",
+                m.descriptor,
+                dim(m.descriptor as usize),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "model.predictor_depth",
+                m.predictor_depth,
+                (1..=MAX_PREDICTOR_DEPTH).contains(&(m.predictor_depth as usize)),
+                "must be 1..=8",
+            ),
+            Check::new(
+                "model.predictor_width",
+                m.predictor_width,
+                dim(m.predictor_width as usize),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "train.epochs",
+                t.epochs,
+                (1..=100_000).contains(&t.epochs),
+                "must be 1..=100000",
+            ),
+            Check::new(
+                "train.batch",
+                t.batch,
+                (1..=65_536).contains(&t.batch),
+                "must be 1..=65536",
+            ),
+            Check::new(
+                "train.max_lr",
+                t.max_lr,
+                pos(t.max_lr),
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "train.final_lr",
+                t.final_lr,
+                nonneg(t.final_lr),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.warmup",
+                t.warmup,
+                unit(t.warmup),
+                "must be in [0, 1)",
+            ),
+            Check::new(
+                "train.rot_weight",
+                t.rot_weight,
+                nonneg(t.rot_weight),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.clip",
+                t.clip,
+                nonneg(t.clip),
+                "must be a finite number >= 0 (0: no clipping)",
+            ),
+            Check::new(
+                "train.dropout",
+                t.dropout,
+                unit(t.dropout),
+                "must be in [0, 1)",
+            ),
+            Check::new(
+                "train.reg_weight",
+                t.reg_weight,
+                nonneg(t.reg_weight),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.margin",
+                t.margin,
+                nonneg(t.margin),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.off_diagonal",
+                t.off_diagonal,
+                nonneg(t.off_diagonal),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.temperature",
+                t.temperature,
+                pos(t.temperature),
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "train.clusters",
+                t.clusters,
+                (1..=100_000).contains(&t.clusters),
+                "must be 1..=100000",
+            ),
+            Check::new(
+                "train.projector_hidden",
+                t.projector_hidden,
+                dim(t.projector_hidden),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "train.projector_out",
+                t.projector_out,
+                dim(t.projector_out),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "train.passes",
+                t.passes,
+                (1..=64).contains(&t.passes),
+                "must be 1..=64",
+            ),
+            Check::new(
+                "train.augment_scale",
+                t.augment_scale,
+                nonneg(t.augment_scale),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.augment_shift",
+                t.augment_shift,
+                nonneg(t.augment_shift),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.augment_jitter",
+                t.augment_jitter,
+                nonneg(t.augment_jitter),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "eval.reloc_m",
+                e.reloc_m,
+                e.reloc_m.is_finite() && e.reloc_m > 0.0,
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "eval.reloc_deg",
+                e.reloc_deg,
+                e.reloc_deg.is_finite() && e.reloc_deg > 0.0,
+                "must be a finite number > 0",
+            ),
+        ]
     }
 
     /// The simulator's settings.
@@ -546,6 +714,68 @@ mod tests {
             c.model_config(c.buffer.points as u16, 32),
             flashmix_core::model::ModelConfig::COMPACT
         );
+    }
+
+    #[test]
+    fn every_bad_value_names_its_own_key() {
+        let cases = [
+            ("[preprocess]\nmin_range = -1.0", "preprocess.min_range"),
+            ("[preprocess]\nmax_range = nan", "preprocess.max_range"),
+            ("[preprocess]\nvoxel = 0.0", "preprocess.voxel"),
+            (
+                "[preprocess]\nground = { height = nan }",
+                "preprocess.ground",
+            ),
+            (
+                "[preprocess]\nground = { ransac = { threshold = -1.0, iterations = 10 } }",
+                "preprocess.ground",
+            ),
+            ("[buffer]\npoints = 0", "buffer.points"),
+            ("[simulate]\nspacing = -1.0", "simulate.spacing"),
+            ("[simulate]\ntraversals = 0", "simulate.traversals"),
+            ("[model]\nmixer_layers = 5", "model.mixer_layers"),
+            ("[model]\ndescriptor = 0", "model.descriptor"),
+            ("[model]\npredictor_depth = 9", "model.predictor_depth"),
+            ("[model]\npredictor_width = 65535", "model.predictor_width"),
+            ("[train]\nepochs = 9223372036854775807", "train.epochs"),
+            ("[train]\nbatch = 0", "train.batch"),
+            ("[train]\nmax_lr = 0.0", "train.max_lr"),
+            ("[train]\nfinal_lr = -1.0", "train.final_lr"),
+            ("[train]\nwarmup = 1.0", "train.warmup"),
+            ("[train]\nrot_weight = nan", "train.rot_weight"),
+            ("[train]\nclip = -1.0", "train.clip"),
+            ("[train]\ndropout = 1.0", "train.dropout"),
+            ("[train]\nreg_weight = -1.0", "train.reg_weight"),
+            ("[train]\nmargin = nan", "train.margin"),
+            ("[train]\noff_diagonal = inf", "train.off_diagonal"),
+            ("[train]\ntemperature = 0.0", "train.temperature"),
+            ("[train]\nclusters = 0", "train.clusters"),
+            (
+                "[train]\nprojector_hidden = 1099511627776",
+                "train.projector_hidden",
+            ),
+            ("[train]\nprojector_out = 0", "train.projector_out"),
+            ("[train]\npasses = 0", "train.passes"),
+            ("[train]\naugment_scale = -1.0", "train.augment_scale"),
+            ("[train]\naugment_shift = nan", "train.augment_shift"),
+            ("[train]\naugment_jitter = -0.5", "train.augment_jitter"),
+            ("[eval]\nreloc_m = nan", "eval.reloc_m"),
+            ("[eval]\nreloc_deg = -1.0", "eval.reloc_deg"),
+        ];
+        for (text, key) in cases {
+            match Config::parse(text, "test.toml") {
+                Err(ConfigError::Invalid { key: k, origin, .. }) => {
+                    assert_eq!(k, key, "{text}");
+                    assert_eq!(origin, "test.toml");
+                }
+                other => panic!("{text}: expected an error naming {key}, got {other:?}"),
+            }
+        }
+        // Every key checked is covered above.
+        let checked: Vec<&str> = Config::default().checks().iter().map(|c| c.key).collect();
+        for k in checked {
+            assert!(cases.iter().any(|(_, key)| *key == k), "{k} has no test");
+        }
     }
 
     #[test]

@@ -13,6 +13,7 @@
 //! - [`sim`]: the built-in LiDAR world behind `flashmix simulate`;
 //! - [`backbone`]: the frozen per-point descriptor (`geometric` by default);
 //! - [`buffer`]: the descriptor buffer file, its resumable parallel build and its reader;
+//! - [`frontend`]: one scan through preprocessing, FPS and the backbone, for every caller;
 //! - [`dataset`]: what `--input` points at, opened as named sequences.
 //!
 //! Every reader error is a [`ReadError`] that names the file and the problem; nothing
@@ -25,6 +26,10 @@ pub mod buffer;
 pub mod config;
 pub mod dataset;
 pub mod error;
+pub mod evaluate;
+pub mod frontend;
+pub mod localize;
+pub mod model;
 pub mod pipeline;
 pub mod plot;
 pub mod poses;

@@ -8,7 +8,8 @@
 //! 1 m or 1 degree) of f32.
 
 use flashmix_core::pose::Quat;
-use flashmix_host::buffer::Buffer;
+use flashmix_host::backbone::{Geometric, GeometricConfig};
+use flashmix_host::buffer::{Buffer, BuildConfig};
 use flashmix_host::config::Config;
 use flashmix_host::pipeline;
 use flashmix_train::eval::evaluate;
@@ -19,7 +20,10 @@ use indicatif::ProgressBar;
 fn quick_demo_localises_the_held_out_traversal() {
     let d = tempfile::tempdir().unwrap();
     let cfg = Config::preset("demo-quick").unwrap().unwrap();
-    let (report, f32m, int8m) = pipeline::demo(d.path(), &cfg, |_| ProgressBar::hidden()).unwrap();
+    let report = pipeline::demo(d.path(), &cfg, |_| ProgressBar::hidden()).unwrap();
+    let (f32m, int8m) = (report.float.clone(), report.int8.clone());
+    // The report as `report.json` holds it.
+    let report = serde_json::to_value(&report).unwrap();
 
     // The mean training pose for every test scan.
     let train = Buffer::open(&d.path().join("train.fmb")).unwrap();
@@ -168,10 +172,17 @@ fn quick_demo_localises_the_held_out_traversal() {
     )
     .unwrap();
     let model = d.path().join("model").join(pipeline::INT8_BLOB);
+    let geometric = Geometric::default();
+    let build = BuildConfig {
+        preprocess: cfg.preprocess,
+        points: cfg.buffer.points,
+        seed: cfg.buffer.seed,
+        ..BuildConfig::default()
+    };
     let n = pipeline::localize(
         &model,
         inputs,
-        &Default::default(),
+        &build.front_end(&geometric),
         &poses,
         pipeline::PoseFormat::Tum,
         &ProgressBar::hidden(),
@@ -197,6 +208,44 @@ fn quick_demo_localises_the_held_out_traversal() {
         "localize median {median} m"
     );
     assert!(read.windows(2).all(|w| w[1].timestamp > w[0].timestamp));
+
+    // A front end with another backbone setting, or other preprocessing, is refused
+    // before any scan is read, naming the model and both sides.
+    let other = Geometric::new(GeometricConfig {
+        scales: vec![8, 16],
+    });
+    let mut coarse = build.clone();
+    coarse.preprocess.voxel = 0.7;
+    for (front, want) in [
+        (build.front_end(&other), "backbone"),
+        (coarse.front_end(&geometric), "preprocessed"),
+    ] {
+        let inputs = flashmix_host::dataset::open(
+            &d.path().join("world/outdoor-2"),
+            &flashmix_host::dataset::Format::Auto,
+        )
+        .unwrap();
+        let e = pipeline::localize(
+            &model,
+            inputs,
+            &front,
+            &poses,
+            pipeline::PoseFormat::Tum,
+            &ProgressBar::hidden(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("model.int8.fmx") && e.contains(want), "{e}");
+    }
+    let e = flashmix_host::board::write(
+        &d.path().join("board"),
+        &model,
+        &build.front_end(&other),
+        &[],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("geometric backbone"), "{e}");
 }
 
 #[test]

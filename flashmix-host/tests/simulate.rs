@@ -125,5 +125,8 @@ fn cli_simulate_writes_a_readable_world() {
         .output()
         .unwrap();
     assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("--spacing must be positive"));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr)
+            .contains("simulate.spacing = 0: must be a finite number > 0")
+    );
 }

@@ -3,6 +3,56 @@
 
 use flashmix_core::pose::{Pose, Quat};
 
+/// Positions (f64, metres) and rotations of a set of scans.
+pub type Poses = Vec<([f64; 3], Quat)>;
+
+/// How far one model's poses are from another's on the same scans.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct PoseDiff {
+    /// Scans compared.
+    #[serde(skip)]
+    pub scans: usize,
+    /// Mean translation difference (m).
+    pub t_mean_m: f64,
+    /// Largest translation difference (m).
+    pub t_max_m: f64,
+    /// Mean rotation difference (deg).
+    pub r_mean_deg: f64,
+    /// Largest rotation difference (deg).
+    pub r_max_deg: f64,
+}
+
+impl PoseDiff {
+    /// Compares `a` and `b` scan by scan.
+    pub fn between(a: &[([f64; 3], Quat)], b: &[([f64; 3], Quat)]) -> PoseDiff {
+        let n = a.len().min(b.len());
+        let mut d = PoseDiff {
+            scans: n,
+            t_mean_m: 0.0,
+            t_max_m: 0.0,
+            r_mean_deg: 0.0,
+            r_max_deg: 0.0,
+        };
+        for (x, y) in a.iter().zip(b) {
+            let t = translation_error(x, y);
+            let r = x.1.angle_deg(&y.1) as f64;
+            d.t_mean_m += t / n as f64;
+            d.r_mean_deg += r / n as f64;
+            d.t_max_m = d.t_max_m.max(t);
+            d.r_max_deg = d.r_max_deg.max(r);
+        }
+        d
+    }
+}
+
+/// 3-D distance between two poses' positions, in f64.
+pub fn translation_error(p: &([f64; 3], Quat), t: &([f64; 3], Quat)) -> f64 {
+    (0..3)
+        .map(|k| (p.0[k] - t.0[k]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
 /// Errors over a test set.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Metrics {
@@ -45,12 +95,7 @@ pub fn evaluate(
     let mut te: Vec<f64> = predicted
         .iter()
         .zip(truth)
-        .map(|(p, t)| {
-            (0..3)
-                .map(|k| (p.0[k] - t.0[k]).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
+        .map(|(p, t)| translation_error(p, t))
         .collect();
     let mut re: Vec<f64> = predicted
         .iter()

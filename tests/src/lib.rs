@@ -1,54 +1,38 @@
 //! Shared helpers for the cross-crate tests: random models in the flat parameter layout
 //! of [`ModelConfig::for_each_tensor`], blob building and calibration through the public
-//! core API, an independent naive f64 implementation of the regressor to check the core
-//! against, and stage recorders.
+//! core API, an independent naive f64 implementation of the regressor (it shares only
+//! the tensor names with the core) to check the core against, and stage recorders.
 
 use flashmix_core::blob;
+use flashmix_core::blob::InputSource;
 use flashmix_core::infer::{InputRanges, Observer, Stage};
-use flashmix_core::model::{ModelConfig, Precision, TensorSpec};
+use flashmix_core::model::{ModelConfig, NormPart, Precision, TensorId, TensorSpec};
 use flashmix_core::{Blob, Regressor, quant};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-/// What a random tensor is for, so its initialisation keeps activations O(1).
-fn tensor_roles(cfg: &ModelConfig) -> Vec<TensorSpec> {
-    let mut v = Vec::new();
-    cfg.for_each_tensor::<()>(|t| {
-        v.push(t);
-        Ok(())
-    })
-    .unwrap();
-    v
-}
-
 /// A random model: LayerNorm gains near 1, linears uniform with variance `gain / cols`
 /// (2 for the ReLU predictor, 1 elsewhere), biases small, standardisation statistics and
-/// the translation offset arbitrary.
+/// the translation offset arbitrary (standard deviations and the scale positive).
 pub fn random_params(cfg: &ModelConfig, seed: u64) -> Vec<f32> {
     let mut rng = StdRng::seed_from_u64(seed);
-    let specs = tensor_roles(cfg);
-    let n_linear = cfg.linear_count();
-    let predictor = (n_linear - 1 - cfg.predictor_depth as usize)..(n_linear - 1);
-    let (mut vectors, mut linears) = (0usize, 0usize);
-    let n_vectors = specs.len() - n_linear;
     let mut out = Vec::with_capacity(cfg.param_count());
-    for t in &specs {
-        match *t {
+    cfg.for_each_tensor::<()>(|id, spec| {
+        match spec {
             TensorSpec::Vector { len } => {
-                // Pairs (input mean, std), (gamma, beta)...; then translation mean, scale.
-                let range = match (vectors, vectors % 2) {
-                    (v, _) if v == n_vectors - 2 => -3.0f32..3.0,
-                    (v, _) if v == n_vectors - 1 => 0.5..2.0,
-                    (0, _) => -1.0..3.0,
-                    (1, _) => 0.5..2.0,
-                    (_, 0) => 0.8..1.2,
+                let range = match id {
+                    TensorId::InputMean => -1.0f32..3.0,
+                    TensorId::InputStd | TensorId::TranslationScale => 0.5..2.0,
+                    TensorId::TranslationMean => -3.0..3.0,
+                    TensorId::TokenNorm(_, NormPart::Gain)
+                    | TensorId::ChannelNorm(_, NormPart::Gain)
+                    | TensorId::AggregateNorm(NormPart::Gain) => 0.8..1.2,
                     _ => -0.1..0.1,
                 };
                 out.extend((0..len).map(|_| rng.random_range(range.clone())));
-                vectors += 1;
             }
             TensorSpec::Linear { rows, cols } => {
-                let gain = if predictor.contains(&linears) {
+                let gain = if matches!(id, TensorId::Predictor(_)) {
                     2.0
                 } else {
                     1.0
@@ -56,10 +40,11 @@ pub fn random_params(cfg: &ModelConfig, seed: u64) -> Vec<f32> {
                 let a = (3.0 * gain / cols as f32).sqrt();
                 out.extend((0..rows * cols).map(|_| rng.random_range(-a..a)));
                 out.extend((0..rows).map(|_| rng.random_range(-0.05f32..0.05)));
-                linears += 1;
             }
         }
-    }
+        Ok(())
+    })
+    .unwrap();
     assert_eq!(out.len(), cfg.param_count());
     out
 }
@@ -75,8 +60,9 @@ pub fn random_tokens(cfg: &ModelConfig, n: usize, seed: u64) -> Vec<f32> {
 
 /// The blob of `params` at `precision` (with `scales` for int8).
 pub fn encode(cfg: &ModelConfig, precision: Precision, params: &[f32], scales: &[f32]) -> Vec<u8> {
-    let mut out = vec![0u8; blob::encoded_len(cfg, precision).unwrap()];
-    let n = blob::encode(cfg, precision, params, scales, &mut out).unwrap();
+    let src = InputSource::default();
+    let mut out = vec![0u8; blob::encoded_len(cfg, precision, &src).unwrap()];
+    let n = blob::encode(cfg, precision, &src, params, scales, &mut out).unwrap();
     assert_eq!(n, out.len());
     out
 }
@@ -112,17 +98,39 @@ pub fn rel_l2(a: &[f32], b: &[f32]) -> f32 {
     (num.sqrt() / den.sqrt().max(1e-12)) as f32
 }
 
-/// Walks the flat parameter vector in storage order.
-struct Params<'a>(&'a [f32]);
+/// The flat parameter vector's tensors, looked up by name.
+struct Params<'a> {
+    cfg: &'a ModelConfig,
+    values: &'a [f32],
+}
 
-impl<'a> Params<'a> {
-    fn take(&mut self, n: usize) -> Vec<f64> {
-        let (a, b) = self.0.split_at(n);
-        self.0 = b;
-        a.iter().map(|&v| v as f64).collect()
+impl Params<'_> {
+    fn len_of(&self, want: TensorId) -> usize {
+        let mut n = 0;
+        self.cfg
+            .for_each_tensor::<()>(|id, spec| {
+                if id == want {
+                    n = spec.param_len();
+                }
+                Ok(())
+            })
+            .unwrap();
+        n
     }
-    fn linear(&mut self, rows: usize, cols: usize) -> (Vec<f64>, Vec<f64>) {
-        (self.take(rows * cols), self.take(rows))
+    fn get(&self, id: TensorId) -> Vec<f64> {
+        let at = self.cfg.param_offset(id).unwrap();
+        self.values[at..at + self.len_of(id)]
+            .iter()
+            .map(|&v| v as f64)
+            .collect()
+    }
+    fn linear(&self, id: TensorId, rows: usize) -> (Vec<f64>, Vec<f64>) {
+        let mut w = self.get(id);
+        let b = w.split_off(w.len() - rows);
+        (w, b)
+    }
+    fn norm(&self, id: impl Fn(NormPart) -> TensorId) -> (Vec<f64>, Vec<f64>) {
+        (self.get(id(NormPart::Gain)), self.get(id(NormPart::Bias)))
     }
 }
 
@@ -150,7 +158,7 @@ fn gelu(x: f64) -> f64 {
     0.5 * x * (1.0 + libm::erf(x / std::f64::consts::SQRT_2))
 }
 
-/// The regressor written the plain way in f64, straight from DESIGN.md and the flat
+/// The regressor written the plain way in f64, straight from the network drawn in
 /// parameter layout, with no code shared with the core. Returns the 6 raw head outputs
 /// and the pooled global descriptor.
 pub fn reference_forward(
@@ -160,9 +168,12 @@ pub fn reference_forward(
 ) -> (Vec<f64>, Vec<f64>) {
     let (m, d, l) = (cfg.m(), cfg.d(), cfg.l());
     let (th, ch) = (cfg.token_hidden as usize, cfg.channel_hidden as usize);
-    let mut p = Params(params);
-    let mean = p.take(d);
-    let std = p.take(d);
+    let p = Params {
+        cfg,
+        values: params,
+    };
+    let mean = p.get(TensorId::InputMean);
+    let std = p.get(TensorId::InputStd);
     let mut x: Vec<Vec<f64>> = (0..m)
         .map(|t| {
             (0..d)
@@ -170,10 +181,10 @@ pub fn reference_forward(
                 .collect()
         })
         .collect();
-    for _ in 0..cfg.mixer_layers {
-        let (g, b) = (p.take(d), p.take(d));
-        let l1 = p.linear(th, m);
-        let l2 = p.linear(m, th);
+    for k in 0..cfg.mixer_layers {
+        let (g, b) = p.norm(|n| TensorId::TokenNorm(k, n));
+        let l1 = p.linear(TensorId::TokenIn(k), th);
+        let l2 = p.linear(TensorId::TokenOut(k), m);
         let normed: Vec<Vec<f64>> = x.iter().map(|r| ln(r, &g, &b)).collect();
         for c in 0..d {
             let col: Vec<f64> = (0..m).map(|t| normed[t][c]).collect();
@@ -183,9 +194,9 @@ pub fn reference_forward(
                 x[t][c] += o[t];
             }
         }
-        let (g, b) = (p.take(d), p.take(d));
-        let c1 = p.linear(ch, d);
-        let c2 = p.linear(d, ch);
+        let (g, b) = p.norm(|n| TensorId::ChannelNorm(k, n));
+        let c1 = p.linear(TensorId::ChannelIn(k), ch);
+        let c2 = p.linear(TensorId::ChannelOut(k), d);
         for row in x.iter_mut() {
             let h: Vec<f64> = lin(&c1, &ln(row, &g, &b)).into_iter().map(gelu).collect();
             let o = lin(&c2, &h);
@@ -194,8 +205,8 @@ pub fn reference_forward(
             }
         }
     }
-    let (g, b) = (p.take(d), p.take(d));
-    let agg = p.linear(l, d);
+    let (g, b) = p.norm(TensorId::AggregateNorm);
+    let agg = p.linear(TensorId::Aggregate, l);
     let mut pooled = vec![0.0; l];
     for row in &x {
         for (pv, o) in pooled.iter_mut().zip(lin(&agg, &ln(row, &g, &b))) {
@@ -203,15 +214,12 @@ pub fn reference_forward(
         }
     }
     let mut v = pooled.clone();
-    for _ in 0..cfg.predictor_depth {
-        let layer = p.linear(cfg.predictor_width as usize, v.len());
+    for k in 0..cfg.predictor_depth {
+        let layer = p.linear(TensorId::Predictor(k), cfg.predictor_width as usize);
         v = lin(&layer, &v).into_iter().map(|a| a.max(0.0)).collect();
     }
-    let head = p.linear(6, v.len());
+    let head = p.linear(TensorId::Head, 6);
     let out = lin(&head, &v);
-    let _t_mean = p.take(3);
-    let _t_scale = p.take(1);
-    assert!(p.0.is_empty());
     (out, pooled)
 }
 

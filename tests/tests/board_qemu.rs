@@ -108,9 +108,16 @@ fn model() -> &'static Path {
 /// Board data of the first `scans` nuScenes scans in `dir`.
 fn board_data(dir: &Path, scans: usize) -> board::BoardData {
     let inputs = dataset::open(&nuscenes(), &Format::Auto).unwrap();
-    let pre = Config::preset("compact").unwrap().unwrap().preprocess;
-    let prepared = board::prepare(inputs, &pre, &Geometric::default(), scans, 2048).unwrap();
-    board::write(dir, model(), &prepared).unwrap()
+    let cfg = Config::preset("compact").unwrap().unwrap();
+    let bc = BuildConfig {
+        preprocess: cfg.preprocess,
+        points: cfg.buffer.points,
+        ..BuildConfig::default()
+    };
+    let geometric = Geometric::default();
+    let front = bc.front_end(&geometric);
+    let prepared = board::prepare(inputs, &front, scans, 2048).unwrap();
+    board::write(dir, model(), &front, &prepared).unwrap()
 }
 
 /// `cargo <args>` in `boards/` with the board data folder `data`.

@@ -1,6 +1,7 @@
-//! Building a buffer: for each scan, preprocess, farthest point sampling to M, the
-//! backbone on the M sampled points (neighbourhoods from all voxel points), f16
-//! descriptors; per-channel statistics over the whole buffer at the end.
+//! Building a buffer: each scan through the [`crate::frontend`] (preprocess, farthest
+//! point sampling to M from a seeded start, the backbone on the M sampled points with
+//! neighbourhoods from all voxel points), f16 descriptors; per-channel statistics over
+//! the whole buffer at the end.
 //!
 //! Scans are processed in parallel in batches and their records streamed, in order, to
 //! `<out>.partial`, so memory stays bounded by one batch. An interrupted build (killed,
@@ -11,10 +12,10 @@
 use super::BufferError;
 use super::format::{self, Footer, Record, VERSION, crc_ok, record_size};
 use crate::backbone::{Backbone, hash64};
-use crate::preprocess::{PreprocessConfig, preprocess};
+use crate::frontend::{FrontEnd, StartRule, preprocess_hash};
+use crate::preprocess::PreprocessConfig;
 use crate::read::ScanIter;
 use crate::scan::PosedScan;
-use flashmix_core::fps::farthest_point_sample;
 use half::f16;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
@@ -55,6 +56,16 @@ impl Default for BuildConfig {
 }
 
 impl BuildConfig {
+    /// The front end this build runs on every scan: FPS starts seeded per scan.
+    pub fn front_end<'b>(&self, backbone: &'b dyn Backbone) -> FrontEnd<'b> {
+        FrontEnd {
+            preprocess: self.preprocess,
+            points: self.points,
+            start: StartRule::Seeded(self.seed),
+            backbone,
+        }
+    }
+
     /// Hash of everything in the pipeline that changes a record (not `batch` or
     /// `stop_after`).
     pub fn pipeline_hash(&self) -> u64 {
@@ -87,6 +98,7 @@ struct BuildMeta {
     backbone_id: String,
     backbone_hash: u64,
     pipeline_hash: u64,
+    preprocess_hash: u64,
     sequences: Vec<String>,
 }
 
@@ -98,47 +110,22 @@ fn partial_paths(out: &Path) -> (PathBuf, PathBuf) {
     (PathBuf::from(p), PathBuf::from(m))
 }
 
-/// SplitMix64, for per-scan sampling starts.
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// One scan to its record bytes.
+/// One scan to its record bytes, through the one front end.
 fn process(
     scan: &PosedScan,
     sequence: u32,
     index: u64,
-    backbone: &dyn Backbone,
-    cfg: &BuildConfig,
+    front: &FrontEnd<'_>,
 ) -> Result<Vec<u8>, BufferError> {
-    let (pts, _) = preprocess(&scan.scan.points, &cfg.preprocess);
-    if pts.is_empty() {
-        return Err(BufferError::EmptyScan {
-            source_name: scan.source.clone(),
-            input: scan.scan.points.len(),
-        });
-    }
-    let m = cfg.points;
-    let d = backbone.channels();
-    let start = (mix(cfg.seed ^ index) % pts.len() as u64) as usize;
-    let mut idx = vec![0u32; m];
-    let mut md = vec![0f32; pts.len()];
-    farthest_point_sample(&pts, start, &mut idx, &mut md).map_err(|e| BufferError::EmptyScan {
-        source_name: format!("{}: sampling failed: {e:?}", scan.source),
-        input: pts.len(),
-    })?;
-    let mut desc = vec![0f32; m * d];
-    backbone.describe(&pts, &idx, &mut desc);
+    let s = front.process(scan, index)?;
+    let (m, d) = (front.points, front.backbone.channels());
     let rec = Record {
         sequence,
-        voxel_points: pts.len() as u32,
+        voxel_points: s.voxels.len() as u32,
         timestamp: scan.scan.timestamp,
         pose: scan.pose,
-        xyz: idx.iter().map(|&i| pts[i as usize]).collect(),
-        descriptors: desc.iter().map(|&v| f16::from_f32(v)).collect(),
+        xyz: s.points(),
+        descriptors: s.descriptors.iter().map(|&v| f16::from_f32(v)).collect(),
     };
     let mut out = Vec::with_capacity(record_size(m, d));
     rec.encode(&mut out);
@@ -180,6 +167,7 @@ pub fn build(
 ) -> Result<BuildSummary, BufferError> {
     let (m, d) = (cfg.points, backbone.channels());
     let rs = record_size(m, d);
+    let front = cfg.front_end(backbone);
     let meta = BuildMeta {
         version: VERSION,
         points: m as u32,
@@ -187,6 +175,7 @@ pub fn build(
         backbone_id: backbone.id().to_string(),
         backbone_hash: backbone.config_hash(),
         pipeline_hash: cfg.pipeline_hash(),
+        preprocess_hash: preprocess_hash(&cfg.preprocess),
         sequences: inputs.iter().map(|(n, _)| n.clone()).collect(),
     };
     let (partial, meta_path) = partial_paths(out);
@@ -257,7 +246,7 @@ pub fn build(
             pending = Some(scope.spawn(move || {
                 batch
                     .par_iter()
-                    .map(|(s, q, g)| process(s, *q, *g, backbone, cfg))
+                    .map(|(s, q, g)| process(s, *q, *g, &front))
                     .collect()
             }));
         }
@@ -280,7 +269,7 @@ pub fn build(
         count: written as u64,
         backbone_id: meta.backbone_id,
         backbone_hash: meta.backbone_hash,
-        pipeline_hash: meta.pipeline_hash,
+        preprocess_hash: meta.preprocess_hash,
         sequences: meta.sequences,
         mean,
         std,

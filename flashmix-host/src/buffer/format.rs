@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 /// Last four bytes of every buffer.
 pub const MAGIC: [u8; 4] = *b"FMBF";
 /// The format version written and read.
-pub const VERSION: u16 = 1;
+pub const VERSION: u16 = 2;
 /// Bytes of the trailer (footer length, footer CRC, magic).
 pub const TRAILER: usize = 12;
 const FIXED: usize = 4 + 4 + 8 + 7 * 8;
@@ -53,8 +53,8 @@ pub struct Footer {
     pub backbone_id: String,
     /// Backbone config hash.
     pub backbone_hash: u64,
-    /// Hash of the preprocessing and sampling settings.
-    pub pipeline_hash: u64,
+    /// Hash of the preprocessing settings ([`crate::frontend::preprocess_hash`]).
+    pub preprocess_hash: u64,
     /// Names of the sequences, indexed by a record's `sequence`.
     pub sequences: Vec<String>,
     /// Per-channel mean of the descriptors over the whole buffer.

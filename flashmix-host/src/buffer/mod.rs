@@ -29,7 +29,9 @@ pub enum BufferError {
         path: PathBuf,
     },
     /// Another format version.
-    #[error("{path}: buffer format version {found}, this build reads {supported}")]
+    #[error(
+        "{path}: buffer format version {found}, this build reads {supported} (build the buffer again with `flashmix buffer`)"
+    )]
     Version {
         /// The file.
         path: PathBuf,
@@ -64,14 +66,9 @@ pub enum BufferError {
         /// Backbone id and hash expected.
         expected: String,
     },
-    /// A scan has no points left after preprocessing.
-    #[error("{source_name}: no points left after preprocessing ({input} points read)")]
-    EmptyScan {
-        /// The scan.
-        source_name: String,
-        /// Points read.
-        input: usize,
-    },
+    /// A scan could not go through the front end (nothing left after preprocessing).
+    #[error(transparent)]
+    FrontEnd(#[from] crate::frontend::FrontEndError),
     /// Reading the input failed.
     #[error(transparent)]
     Read(#[from] ReadError),

@@ -24,7 +24,7 @@ pub(crate) struct MixerCache {
 pub(crate) fn forward(
     mx: &MixerParams,
     p: &[f32],
-    x: &mut Vec<f32>,
+    x: &mut [f32],
     batch: usize,
     m: usize,
     d: usize,

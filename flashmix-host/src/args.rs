@@ -1,0 +1,319 @@
+//! The command line's arguments: one struct per subcommand, the groups several share
+//! (`--config`, the input, the backbone) flattened into them.
+
+use clap::{Args, Subcommand, ValueEnum};
+use flashmix_host::config::{Lidar, World};
+use std::path::PathBuf;
+
+/// `--config`: a TOML file or a preset name.
+#[derive(Args, Clone, Debug)]
+pub struct ConfigArg {
+    /// Settings: a TOML file, or a preset (`flashmix config --list` names them; `flashmix
+    /// config <preset>` prints one). Flags given here override it. Default: the demo
+    /// preset.
+    #[arg(long)]
+    pub config: Option<String>,
+}
+
+/// Where scans come from.
+#[derive(Args, Clone, Debug)]
+pub struct InputArgs {
+    /// Input layout.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub format: FormatArg,
+    /// PointCloud2 topic (MCAP inputs).
+    #[arg(long)]
+    pub cloud_topic: Option<String>,
+    /// Odometry or PoseStamped topic (MCAP inputs).
+    #[arg(long)]
+    pub pose_topic: Option<String>,
+}
+
+/// Which frozen backbone describes the points.
+#[derive(Args, Clone, Debug)]
+pub struct BackboneArgs {
+    /// Use the learned point-network backbone with these safetensors weights (needs the
+    /// `learned` feature); the default is the geometric backbone.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum FormatArg {
+    /// Detect KITTI, PCD or PLY folders, or a folder of those.
+    Auto,
+    /// Oxford Radar RobotCar sequence folder.
+    Oxford,
+    /// Mulran sequence folder.
+    Mulran,
+    /// NCLT session folder.
+    Nclt,
+    /// vReLoc seq-XX folder, or a folder of them.
+    Vreloc,
+    /// ROS 2 bag (.mcap): needs --cloud-topic and --pose-topic.
+    Mcap,
+}
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Full training steps of the paper architecture (one Mixer layer, l = 1024,
+    /// 6 x 1024 predictor, the 2048 x 2048 projector) on random data: forward, pose L1
+    /// plus Barlow Twins, backward, Adam. Prints `train_step samples_per_s=<float>`.
+    Train {
+        /// M, tokens per scan.
+        #[arg(long, default_value_t = 1024)]
+        points: u16,
+        /// Scans per batch.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Timed steps (after one warm-up step).
+        #[arg(long, default_value_t = 3)]
+        steps: usize,
+    },
+}
+
+/// `flashmix simulate`.
+#[derive(Args)]
+pub struct SimulateArgs {
+    /// Output folder; one sub-folder per traversal.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// Which world [simulate.world]; choosing another world than the config's drops the
+    /// config's spacing and sensor (the world's own apply).
+    #[arg(long, value_enum)]
+    pub world: Option<World>,
+    /// Sensor model [simulate.lidar] (default: hdl32 outdoors, vlp16 capped at 20 m
+    /// indoors).
+    #[arg(long, value_enum)]
+    pub lidar: Option<Lidar>,
+    /// World seed: the same seed gives the same world [simulate.seed].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Number of traversals [simulate.traversals].
+    #[arg(long)]
+    pub traversals: Option<usize>,
+    /// Mean distance between scans in metres [simulate.spacing].
+    #[arg(long)]
+    pub spacing: Option<f32>,
+    /// At most this many scans per traversal [simulate.max_scans].
+    #[arg(long)]
+    pub max_scans: Option<usize>,
+}
+
+/// `flashmix buffer`.
+#[derive(Args)]
+pub struct BufferArgs {
+    /// Dataset folder or bag; may be given several times (one or more sequences each).
+    #[arg(long, required = true)]
+    pub input: Vec<PathBuf>,
+    /// Output buffer file (.fmb).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    #[command(flatten)]
+    pub source: InputArgs,
+    #[command(flatten)]
+    pub backbone: BackboneArgs,
+    /// Points kept per scan, M [buffer.points].
+    #[arg(long)]
+    pub points: Option<usize>,
+    /// Seed of the sampling start points [buffer.seed].
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+/// `flashmix train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Training buffer (.fmb).
+    #[arg(long)]
+    pub buffer: PathBuf,
+    /// Output model folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// Passes over the buffer [train.epochs].
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Scans per batch [train.batch].
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Peak learning rate of the one-cycle schedule [train.max_lr].
+    #[arg(long)]
+    pub lr: Option<f32>,
+    /// Weight of the rotation loss [train.rot_weight].
+    #[arg(long)]
+    pub rot_weight: Option<f32>,
+    /// Mixer layers; 0 is the MLP+GAP aggregator [model.mixer_layers].
+    #[arg(long)]
+    pub mixers: Option<u8>,
+    /// Seed of initialisation, batching and dropout [train.seed].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Continue from <out>/checkpoint.fmc instead of starting over; the result equals an
+    /// uninterrupted run's.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// `flashmix export`.
+#[derive(Args)]
+pub struct ExportArgs {
+    /// Model folder with checkpoint.fmc (written by `flashmix train`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Training buffer (.fmb): its standardisation goes into the blob and its scans
+    /// calibrate the int8 activation ranges.
+    #[arg(long)]
+    pub buffer: PathBuf,
+    /// Test buffer (.fmb) to compare int8 with f32 on.
+    #[arg(long)]
+    pub test: Option<PathBuf>,
+}
+
+/// `flashmix eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Model folder written by `flashmix train`.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Test buffer (.fmb).
+    #[arg(long)]
+    pub buffer: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// Where to write the JSON report (default: <model>/report.json).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Relocalisation threshold in metres [eval.reloc_m].
+    #[arg(long)]
+    pub reloc_m: Option<f64>,
+    /// Relocalisation threshold in degrees [eval.reloc_deg].
+    #[arg(long)]
+    pub reloc_deg: Option<f64>,
+}
+
+/// `flashmix demo`.
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Output folder.
+    #[arg(long, default_value = "flashmix-demo")]
+    pub out: PathBuf,
+    /// A sparser route and fewer epochs (the demo-quick preset).
+    #[arg(long, conflicts_with = "config")]
+    pub quick: bool,
+    #[command(flatten)]
+    pub config: ConfigArg,
+}
+
+/// `flashmix localize`.
+#[derive(Args)]
+pub struct LocalizeArgs {
+    /// Model blob (.fmx), f32 or int8.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Dataset folder (as for `buffer`; poses in it are not used).
+    #[arg(long)]
+    pub input: PathBuf,
+    #[command(flatten)]
+    pub source: InputArgs,
+    #[command(flatten)]
+    pub backbone: BackboneArgs,
+    /// Output pose file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Write KITTI 3x4 lines instead of TUM lines.
+    #[arg(long)]
+    pub kitti: bool,
+    /// Settings ([preprocess] and [buffer.seed] are used).
+    #[command(flatten)]
+    pub config: ConfigArg,
+}
+
+/// `flashmix board-data`.
+#[derive(Args)]
+pub struct BoardDataArgs {
+    /// Model blob (.fmx); int8 for a microcontroller.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Dataset folder (as for `buffer`).
+    #[arg(long)]
+    pub input: PathBuf,
+    #[command(flatten)]
+    pub source: InputArgs,
+    #[command(flatten)]
+    pub backbone: BackboneArgs,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// How many scans, from the first.
+    #[arg(long, default_value_t = 4)]
+    pub scans: usize,
+    /// At most this many voxel points per scan (evenly spaced), to fit the board's flash.
+    #[arg(long, default_value_t = 2048)]
+    pub max_points: usize,
+    /// Settings ([preprocess] is used).
+    #[command(flatten)]
+    pub config: ConfigArg,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Simulate a LiDAR world ([simulate] of the config): several traversals of one
+    /// route, each written as a KITTI-layout sequence (velodyne/*.bin, poses.txt,
+    /// times.txt, calib.txt).
+    Simulate(SimulateArgs),
+    /// Build the descriptor buffer of recorded (or simulated) scans ([preprocess] and
+    /// [buffer] of the config): preprocess, sample M points by FPS, describe them with
+    /// the frozen backbone, store f16 descriptors, sampled points and poses. An
+    /// interrupted build resumes when run again.
+    Buffer(BufferArgs),
+    /// Train the scene regressor on a buffer ([model] and [train] of the config), with a
+    /// checkpoint after every epoch, then export it (as `flashmix export` does) into the
+    /// output folder.
+    Train(TrainArgs),
+    /// Export a trained model folder's checkpoint as core blobs: BatchNorm folded,
+    /// model.f32.fmx, model.int8.fmx (per-row input scales) and
+    /// model.int8-calibrated.fmx (input scales calibrated on the training buffer). With
+    /// --test, reports how far int8 poses are from f32 poses on that buffer.
+    Export(ExportArgs),
+    /// Evaluate a trained model folder on a test buffer: mean and median translation and
+    /// rotation errors and the relocalisation rate, f32 and int8, as a JSON report, and
+    /// a trajectory PNG per test sequence.
+    Eval(EvalArgs),
+    /// The whole pipeline on the built-in world: simulate the traversals, build the
+    /// buffers, train on all but the last, evaluate f32 and int8 on the last, export,
+    /// write report.json and trajectory PNGs.
+    Demo(DemoArgs),
+    /// Localise scans with a model blob: one pose per scan, as TUM or KITTI lines.
+    Localize(LocalizeArgs),
+    /// Write what a board is flashed with besides its firmware (see boards/README.md):
+    /// <out>/model.fmx (a copy of the blob), <out>/scans.fms (the voxel points of the
+    /// first scans with their descriptors) and <out>/expected.txt (this host's poses of
+    /// them with the blob, as bit patterns, for a bit-exact check of the board).
+    BoardData(BoardDataArgs),
+    /// Print a preset's TOML (to save, edit and pass as --config); `--list` names them.
+    Config {
+        /// The preset.
+        #[arg(default_value = "demo")]
+        preset: String,
+        /// Name the presets instead.
+        #[arg(long)]
+        list: bool,
+    },
+    /// Benchmarks that print one line of figures.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+    /// Describe a buffer (.fmb), a model blob (.fmx) or a scan set (.fms): shape, sizes,
+    /// checksums.
+    Inspect {
+        /// The file.
+        file: PathBuf,
+    },
+}

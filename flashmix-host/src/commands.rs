@@ -1,0 +1,434 @@
+//! One function per subcommand: resolve the settings (the config, then the flags), call
+//! the library, print one summary line.
+
+use crate::args::*;
+use anyhow::{Context, Result, bail};
+use flashmix_host::backbone::{Backbone, Geometric};
+use flashmix_host::buffer::{self, Buffer, BuildConfig};
+use flashmix_host::config::{self, Config};
+use flashmix_host::dataset::{self, Format};
+use flashmix_host::evaluate::{ModelMetrics, evaluate_dir, int8_vs_f32};
+use flashmix_host::frontend::FrontEnd;
+use flashmix_host::localize::PoseFormat;
+use flashmix_host::{model, pipeline, read::ScanIter, sim};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+
+fn progress(what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(0);
+    let style =
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scans ({per_sec}, eta {eta})")
+            .map(|s| s.progress_chars("=> "))
+            .unwrap_or_else(|_| ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar.set_message(what.to_string());
+    bar
+}
+
+impl ConfigArg {
+    /// `--config` resolved, with the file or preset named in the error.
+    fn resolve(&self) -> Result<Config> {
+        Ok(Config::resolve(self.config.as_deref())?)
+    }
+}
+
+impl InputArgs {
+    fn format(&self) -> Result<Format> {
+        Ok(match self.format {
+            FormatArg::Auto => Format::Auto,
+            FormatArg::Oxford => Format::Oxford,
+            FormatArg::Mulran => Format::Mulran,
+            FormatArg::Nclt => Format::Nclt,
+            FormatArg::Vreloc => Format::Vreloc,
+            FormatArg::Mcap => match (&self.cloud_topic, &self.pose_topic) {
+                (Some(clouds), Some(poses)) => Format::Mcap {
+                    clouds: clouds.clone(),
+                    poses: poses.clone(),
+                },
+                _ => bail!("--format mcap needs --cloud-topic and --pose-topic"),
+            },
+        })
+    }
+
+    /// The named sequences of every input.
+    fn open(&self, inputs: &[PathBuf]) -> Result<Vec<(String, ScanIter)>> {
+        let format = self.format()?;
+        let mut out = Vec::new();
+        for i in inputs {
+            out.extend(
+                dataset::open(i, &format).with_context(|| format!("opening {}", i.display()))?,
+            );
+        }
+        Ok(out)
+    }
+}
+
+impl BackboneArgs {
+    /// The geometric backbone, or the learned one from `--weights`.
+    fn load(&self) -> Result<Box<dyn Backbone>> {
+        match &self.weights {
+            None => Ok(Box::new(Geometric::default())),
+            #[cfg(feature = "learned")]
+            Some(w) => Ok(Box::new(flashmix_host::backbone::Learned::load(w)?)),
+            #[cfg(not(feature = "learned"))]
+            Some(w) => bail!(
+                "--weights {}: this flashmix was built without the `learned` feature (cargo build --features learned)",
+                w.display()
+            ),
+        }
+    }
+}
+
+/// The buffer build's settings from a config.
+fn build_config(cfg: &Config) -> BuildConfig {
+    BuildConfig {
+        preprocess: cfg.preprocess,
+        points: cfg.buffer.points,
+        seed: cfg.buffer.seed,
+        ..BuildConfig::default()
+    }
+}
+
+pub fn simulate(a: SimulateArgs) -> Result<()> {
+    let mut cfg = a.config.resolve()?;
+    let s = &mut cfg.simulate;
+    if let Some(w) = a.world.filter(|w| *w != s.world) {
+        s.world = w;
+        s.spacing = None;
+        s.lidar = None;
+    }
+    s.spacing = a.spacing.or(s.spacing);
+    s.lidar = a.lidar.or(s.lidar);
+    s.seed = a.seed.unwrap_or(s.seed);
+    s.traversals = a.traversals.unwrap_or(s.traversals);
+    s.max_scans = a.max_scans.or(s.max_scans);
+    cfg.validate("the command line")?;
+    let t = std::time::Instant::now();
+    let s = sim::simulate(&cfg.sim_config(), &a.out, &progress("simulate"))
+        .with_context(|| format!("simulating into {}", a.out.display()))?;
+    let secs = t.elapsed().as_secs_f64();
+    println!(
+        "simulate scans={} points={} seconds={secs:.1} scans_per_s={:.1}",
+        s.scans,
+        s.points,
+        s.scans as f64 / secs
+    );
+    for seq in &s.sequences {
+        println!("  {}", seq.display());
+    }
+    Ok(())
+}
+
+pub fn buffer(a: BufferArgs) -> Result<()> {
+    let mut cfg = a.config.resolve()?;
+    cfg.buffer.points = a.points.unwrap_or(cfg.buffer.points);
+    cfg.buffer.seed = a.seed.unwrap_or(cfg.buffer.seed);
+    cfg.validate("the command line")?;
+    let inputs = a.source.open(&a.input)?;
+    let backbone = a.backbone.load()?;
+    let t = std::time::Instant::now();
+    let s = buffer::build(
+        inputs,
+        backbone.as_ref(),
+        &build_config(&cfg),
+        &a.out,
+        &progress("buffer"),
+    )
+    .with_context(|| format!("building {}", a.out.display()))?;
+    let secs = t.elapsed().as_secs_f64();
+    let done = s.scans - s.resumed_from;
+    println!(
+        "buffer scans={} resumed_from={} seconds={secs:.1} scans_per_s={:.1} file={}",
+        s.scans,
+        s.resumed_from,
+        done as f64 / secs.max(1e-9),
+        s.path.display()
+    );
+    Ok(())
+}
+
+pub fn train(a: TrainArgs) -> Result<()> {
+    let mut cfg = a.config.resolve()?;
+    let t = &mut cfg.train;
+    t.epochs = a.epochs.unwrap_or(t.epochs);
+    t.batch = a.batch.unwrap_or(t.batch);
+    t.max_lr = a.lr.unwrap_or(t.max_lr);
+    t.rot_weight = a.rot_weight.unwrap_or(t.rot_weight);
+    t.seed = a.seed.unwrap_or(t.seed);
+    cfg.model.mixer_layers = a.mixers.unwrap_or(cfg.model.mixer_layers);
+    cfg.validate("the command line")?;
+    let f = Buffer::open(&a.buffer)?.footer().clone();
+    let model = cfg.model_config(f.points as u16, f.channels as u16);
+    let bar = progress("train");
+    let t = pipeline::train(
+        &a.buffer,
+        model,
+        &cfg.train_config(),
+        &a.out,
+        a.resume,
+        &bar,
+    )?;
+    println!(
+        "train seconds={:.1} final_loss={:.4} model={}",
+        t.train_seconds,
+        t.epoch_loss.last().copied().unwrap_or(f32::NAN),
+        t.dir.display()
+    );
+    Ok(())
+}
+
+pub fn export(a: ExportArgs) -> Result<()> {
+    let e = model::export(&a.model, &a.buffer)?;
+    println!("export epochs={}", e.epochs);
+    for (path, len) in &e.blobs {
+        println!("  {} ({len} bytes)", path.display());
+    }
+    if let Some(test) = a.test {
+        let d = int8_vs_f32(&a.model, &test)?;
+        println!(
+            "int8 vs f32 on {} scans of {}: translation mean {:.3} m, max {:.3} m; rotation mean {:.3} deg, max {:.3} deg",
+            d.scans,
+            test.display(),
+            d.t_mean_m,
+            d.t_max_m,
+            d.r_mean_deg,
+            d.r_max_deg
+        );
+    }
+    Ok(())
+}
+
+pub fn eval(a: EvalArgs) -> Result<()> {
+    let mut cfg = a.config.resolve()?;
+    cfg.eval.reloc_m = a.reloc_m.unwrap_or(cfg.eval.reloc_m);
+    cfg.eval.reloc_deg = a.reloc_deg.unwrap_or(cfg.eval.reloc_deg);
+    cfg.validate("the command line")?;
+    let th = (cfg.eval.reloc_m, cfg.eval.reloc_deg);
+    let report = evaluate_dir(&a.model, &a.buffer, th)?;
+    print_table(&report.float, &report.int8);
+    let path = a.out.unwrap_or_else(|| a.model.join("report.json"));
+    flashmix_host::atomic::write(&path, report.to_json().as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!("report {}", path.display());
+    Ok(())
+}
+
+pub fn demo(a: DemoArgs) -> Result<()> {
+    let cfg = if a.quick {
+        Config::resolve(Some("demo-quick"))?
+    } else {
+        a.config.resolve()?
+    };
+    let t = std::time::Instant::now();
+    let report = pipeline::demo(&a.out, &cfg, progress)?;
+    print_table(&report.float, &report.int8);
+    let train = report.train.clone();
+    println!(
+        "train_scans={} train_seconds={:.1} total_seconds={:.1} parameters={} int8_blob_bytes={}",
+        train.as_ref().map_or(0, |t| t.train_scans),
+        train.as_ref().map_or(0.0, |t| t.train_seconds),
+        t.elapsed().as_secs_f64(),
+        report.parameters,
+        report.blob_bytes.int8
+    );
+    println!("report {}", a.out.join("report.json").display());
+    Ok(())
+}
+
+pub fn localize(a: LocalizeArgs) -> Result<()> {
+    let cfg = a.config.resolve()?;
+    let inputs = a.source.open(std::slice::from_ref(&a.input))?;
+    let backbone = a.backbone.load()?;
+    let front = build_config(&cfg).front_end(backbone.as_ref());
+    let pf = if a.kitti {
+        PoseFormat::Kitti
+    } else {
+        PoseFormat::Tum
+    };
+    let n = flashmix_host::localize::localize(
+        &a.model,
+        inputs,
+        &front,
+        &a.out,
+        pf,
+        &progress("localize"),
+    )?;
+    println!("localize scans={n} poses={}", a.out.display());
+    Ok(())
+}
+
+pub fn board_data(a: BoardDataArgs) -> Result<()> {
+    let cfg = a.config.resolve()?;
+    let inputs = a.source.open(std::slice::from_ref(&a.input))?;
+    let backbone = a.backbone.load()?;
+    let front: FrontEnd<'_> = build_config(&cfg).front_end(backbone.as_ref());
+    let prepared = flashmix_host::board::prepare(inputs, &front, a.scans, a.max_points)?;
+    let b = flashmix_host::board::write(&a.out, &a.model, &front, &prepared)?;
+    println!(
+        "board-data scans={} model_bytes={} scan_bytes={} dir={}",
+        b.expected.len(),
+        b.model_bytes,
+        b.scan_bytes,
+        b.dir.display()
+    );
+    Ok(())
+}
+
+pub fn config(preset: &str, list: bool) -> Result<()> {
+    if list {
+        println!("{}", config::preset_names());
+        return Ok(());
+    }
+    let (_, text) = config::PRESETS
+        .iter()
+        .find(|(n, _)| *n == preset)
+        .with_context(|| format!("unknown preset '{preset}' ({})", config::preset_names()))?;
+    print!("{text}");
+    Ok(())
+}
+
+pub fn bench(what: BenchCommand) -> Result<()> {
+    match what {
+        BenchCommand::Train {
+            points,
+            batch,
+            steps,
+        } => {
+            if points == 0 || batch == 0 {
+                bail!("--points and --batch must be positive");
+            }
+            let cfg = flashmix_core::model::ModelConfig {
+                points,
+                token_hidden: points,
+                ..flashmix_core::model::ModelConfig::PAPER
+            };
+            let sps = flashmix_train::bench::train_step_samples_per_s(cfg, batch, steps);
+            println!(
+                "train_step samples_per_s={sps:.2} points={points} batch={batch} steps={steps} parameters={}",
+                cfg.param_count()
+            );
+            Ok(())
+        }
+    }
+}
+
+fn print_table(f: &ModelMetrics, q: &ModelMetrics) {
+    println!("| model | t mean (m) | t median (m) | r mean (deg) | r median (deg) | reloc |");
+    println!("|---|---|---|---|---|---|");
+    for (name, m) in [("f32", f), ("int8", q)] {
+        println!(
+            "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} % |",
+            m.t_mean_m,
+            m.t_median_m,
+            m.r_mean_deg,
+            m.r_median_deg,
+            100.0 * m.reloc_rate
+        );
+    }
+}
+
+pub fn inspect(file: &Path) -> Result<()> {
+    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+    if bytes.starts_with(&flashmix_core::blob::MAGIC) {
+        return inspect_blob(file, &bytes);
+    }
+    if bytes.starts_with(&flashmix_core::scans::MAGIC) {
+        return inspect_scans(file, &bytes);
+    }
+    drop(bytes);
+    let b = Buffer::open(file)?;
+    let f = b.footer();
+    println!("buffer {}", file.display());
+    println!(
+        "  format version {}, {} scans, M={} d={}, all record checksums ok",
+        f.version, f.count, f.points, f.channels
+    );
+    println!(
+        "  backbone {} (config {:016x}), preprocessing {:016x}",
+        f.backbone_id, f.backbone_hash, f.preprocess_hash
+    );
+    let size = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
+    println!(
+        "  {} bytes, {} per scan",
+        size,
+        buffer::format::record_size(f.points as usize, f.channels as usize)
+    );
+    let mut per_seq = vec![0usize; f.sequences.len()];
+    for i in 0..b.len() {
+        per_seq[b.record(i)?.sequence as usize] += 1;
+    }
+    for (name, n) in f.sequences.iter().zip(per_seq) {
+        println!("  sequence {name}: {n} scans");
+    }
+    let fmt = |v: &[f32]| {
+        v.iter()
+            .map(|x| format!("{x:.3}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    println!("  mean {}", fmt(&f.mean));
+    println!("  std  {}", fmt(&f.std));
+    Ok(())
+}
+
+fn inspect_blob(file: &Path, bytes: &[u8]) -> Result<()> {
+    let b = flashmix_core::Blob::new_checked(bytes)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    let c = b.config;
+    println!("model blob {}", file.display());
+    println!(
+        "  format version {}, precision {:?}, {} bytes, crc32 {:08x} (ok)",
+        flashmix_core::blob::VERSION,
+        b.precision,
+        bytes.len(),
+        b.checksum
+    );
+    println!(
+        "  M={} d={} mixer_layers={} token_hidden={} channel_hidden={} l={} predictor={}x{}",
+        c.points,
+        c.channels,
+        c.mixer_layers,
+        c.token_hidden,
+        c.channel_hidden,
+        c.descriptor,
+        c.predictor_depth,
+        c.predictor_width
+    );
+    let s = b.source;
+    println!(
+        "  inputs: backbone {} (config {:016x}), preprocessing {:016x}",
+        match s.backbone_id() {
+            "" => "unknown",
+            id => id,
+        },
+        s.backbone_hash,
+        s.preprocess_hash
+    );
+    println!(
+        "  parameters={} multiply_adds={} scratch_f32={}",
+        c.param_count(),
+        c.multiply_adds(),
+        c.forward_scratch_len()
+    );
+    Ok(())
+}
+
+fn inspect_scans(file: &Path, bytes: &[u8]) -> Result<()> {
+    // The scan set is read in place as f32s: copy it into aligned memory first.
+    let mut aligned = vec![0u32; bytes.len().div_ceil(4)];
+    bytemuck::cast_slice_mut::<u32, u8>(&mut aligned)[..bytes.len()].copy_from_slice(bytes);
+    let view = &bytemuck::cast_slice::<u32, u8>(&aligned)[..bytes.len()];
+    let set = flashmix_core::scans::ScanSet::new_checked(view)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    println!("scan set {}", file.display());
+    println!(
+        "  {} scans, d={}, {} bytes (checksum ok)",
+        set.count,
+        set.channels,
+        bytes.len()
+    );
+    for (i, s) in set.iter().enumerate() {
+        println!("  scan {i}: {} points", s.points.len());
+    }
+    Ok(())
+}

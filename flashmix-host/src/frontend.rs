@@ -1,0 +1,198 @@
+//! The per-scan front end, written once for every caller (the buffer build,
+//! `localize`, `board-data`, the benchmarks): a scan is preprocessed (range filter,
+//! ground cut, voxel grid), M of its voxel points are picked by farthest point sampling
+//! from a start point that [`StartRule`] gives, and the frozen backbone describes them.
+//!
+//! [`FrontEnd::source`] is what a model blob records of its inputs
+//! ([`flashmix_core::blob::InputSource`]); [`check_source`] refuses a model whose inputs
+//! came from another backbone or another preprocessing than the ones about to feed it.
+
+use crate::backbone::{Backbone, hash64};
+use crate::preprocess::{PreprocessConfig, preprocess};
+use crate::scan::PosedScan;
+use flashmix_core::blob::InputSource;
+use flashmix_core::fps::farthest_point_sample;
+use std::path::Path;
+
+/// Where farthest point sampling starts on each scan.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StartRule {
+    /// At the first voxel point (what a board does).
+    First,
+    /// At a voxel point drawn from the seed and the scan's index in its input, so every
+    /// scan gets its own start and a rebuild gives the same one.
+    Seeded(u64),
+}
+
+impl StartRule {
+    /// The start point of scan `index` with `n` voxel points (`n > 0`).
+    pub fn start(&self, index: u64, n: usize) -> usize {
+        match *self {
+            StartRule::First => 0,
+            StartRule::Seeded(seed) => (mix(seed ^ index) % n as u64) as usize,
+        }
+    }
+}
+
+/// SplitMix64, for per-scan sampling starts.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Hash of the preprocessing settings: the part of the front end a model's inputs
+/// depend on besides the backbone.
+pub fn preprocess_hash(p: &PreprocessConfig) -> u64 {
+    let key = format!(
+        "preprocess v2 {} {} {:?} {}",
+        p.min_range, p.max_range, p.ground, p.voxel
+    );
+    hash64(key.as_bytes())
+}
+
+/// Why a scan could not go through the front end.
+#[derive(Debug, thiserror::Error)]
+pub enum FrontEndError {
+    /// Nothing is left after preprocessing.
+    #[error("{source_name}: no points left after preprocessing ({input} points read)")]
+    EmptyScan {
+        /// The scan.
+        source_name: String,
+        /// Points read.
+        input: usize,
+    },
+    /// Farthest point sampling refused the points.
+    #[error("{source_name}: sampling failed: {error}")]
+    Sampling {
+        /// The scan.
+        source_name: String,
+        /// Why.
+        error: flashmix_core::FpsError,
+    },
+}
+
+/// One scan through the front end.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sampled {
+    /// Voxel points after preprocessing (sensor frame).
+    pub voxels: Vec<[f32; 3]>,
+    /// The M sampled voxel indices, in sampling order.
+    pub idx: Vec<u32>,
+    /// The backbone's descriptors of the sampled points, `M x d`.
+    pub descriptors: Vec<f32>,
+}
+
+impl Sampled {
+    /// The sampled points.
+    pub fn points(&self) -> Vec<[f32; 3]> {
+        self.idx.iter().map(|&i| self.voxels[i as usize]).collect()
+    }
+}
+
+/// Preprocessing, sampling and the frozen backbone.
+#[derive(Clone, Copy)]
+pub struct FrontEnd<'b> {
+    /// Scan cleaning.
+    pub preprocess: PreprocessConfig,
+    /// M, points kept per scan.
+    pub points: usize,
+    /// Where sampling starts.
+    pub start: StartRule,
+    /// The per-point descriptor.
+    pub backbone: &'b dyn Backbone,
+}
+
+impl std::fmt::Debug for FrontEnd<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrontEnd")
+            .field("preprocess", &self.preprocess)
+            .field("points", &self.points)
+            .field("start", &self.start)
+            .field("backbone", &self.backbone.id())
+            .finish()
+    }
+}
+
+impl FrontEnd<'_> {
+    /// The scan's voxel points; an error if none are left.
+    pub fn voxels(&self, scan: &PosedScan) -> Result<Vec<[f32; 3]>, FrontEndError> {
+        let (pts, _) = preprocess(&scan.scan.points, &self.preprocess);
+        if pts.is_empty() {
+            return Err(FrontEndError::EmptyScan {
+                source_name: scan.source.clone(),
+                input: scan.scan.points.len(),
+            });
+        }
+        Ok(pts)
+    }
+
+    /// The whole front end on scan `index` of its input.
+    pub fn process(&self, scan: &PosedScan, index: u64) -> Result<Sampled, FrontEndError> {
+        let voxels = self.voxels(scan)?;
+        let start = self.start.start(index, voxels.len());
+        let mut idx = vec![0u32; self.points];
+        let mut md = vec![0f32; voxels.len()];
+        farthest_point_sample(&voxels, start, &mut idx, &mut md).map_err(|error| {
+            FrontEndError::Sampling {
+                source_name: scan.source.clone(),
+                error,
+            }
+        })?;
+        let descriptors = self.describe(&voxels, &idx);
+        Ok(Sampled {
+            voxels,
+            idx,
+            descriptors,
+        })
+    }
+
+    /// The backbone's descriptors of `points[q]` for each `q` in `queries`.
+    pub fn describe(&self, points: &[[f32; 3]], queries: &[u32]) -> Vec<f32> {
+        let mut out = vec![0f32; queries.len() * self.backbone.channels()];
+        self.backbone.describe(points, queries, &mut out);
+        out
+    }
+
+    /// What a model trained on this front end's descriptors records of them.
+    pub fn source(&self) -> InputSource {
+        InputSource::new(
+            self.backbone.id(),
+            self.backbone.config_hash(),
+            preprocess_hash(&self.preprocess),
+        )
+    }
+}
+
+/// Fails unless the model at `model` (whose blob records `recorded`) reads descriptors
+/// from the source `here` is about to feed it (`what`: "this front end", "the buffer
+/// x.fmb").
+pub fn check_source(
+    model: &Path,
+    recorded: &InputSource,
+    here: &InputSource,
+    what: &str,
+) -> anyhow::Result<()> {
+    let name = |s: &InputSource| match s.backbone_id() {
+        "" => "an unknown backbone".to_string(),
+        id => format!("the {id} backbone (settings {:016x})", s.backbone_hash),
+    };
+    if recorded.backbone != here.backbone || recorded.backbone_hash != here.backbone_hash {
+        anyhow::bail!(
+            "{}: the model was trained on descriptors of {}, {what} gives descriptors of {}; use the backbone the model was trained with (--backbone / --weights)",
+            model.display(),
+            name(recorded),
+            name(here)
+        );
+    }
+    if recorded.preprocess_hash != here.preprocess_hash {
+        anyhow::bail!(
+            "{}: the model was trained on scans preprocessed with other settings (preprocessing {:016x}) than {what} uses ({:016x}); pass the [preprocess] settings it was trained with (--config)",
+            model.display(),
+            recorded.preprocess_hash,
+            here.preprocess_hash
+        );
+    }
+    Ok(())
+}

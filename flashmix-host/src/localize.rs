@@ -1,0 +1,71 @@
+//! Localisation of recorded scans with a model blob: every scan through the one front
+//! end (the model's backbone and preprocessing, checked against what the blob records),
+//! then the regressor; one pose line per scan.
+
+use crate::frontend::{FrontEnd, check_source};
+use crate::model::ModelFile;
+use crate::read::ScanIter;
+use anyhow::{Context, Result};
+use indicatif::ProgressBar;
+use std::path::Path;
+
+/// How `localize` writes poses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PoseFormat {
+    /// `t x y z qx qy qz qw` (TUM; evo and Foxglove read it).
+    Tum,
+    /// The top 3x4 of each pose matrix, row-major (KITTI).
+    Kitti,
+}
+
+/// Localises every scan of `inputs` with the blob at `model_path` through `front`
+/// (whose M is the model's). Writes one pose line per scan to `out` (atomically) and
+/// returns the number of scans. A model trained on another backbone or preprocessing is
+/// refused before any scan is read.
+pub fn localize(
+    model_path: &Path,
+    inputs: Vec<(String, ScanIter)>,
+    front: &FrontEnd<'_>,
+    out: &Path,
+    format: PoseFormat,
+    progress: &ProgressBar,
+) -> Result<usize> {
+    let file = ModelFile::open(model_path)?;
+    check_source(model_path, file.source(), &front.source(), "this front end")?;
+    let model = file.regressor()?;
+    let front = FrontEnd {
+        points: file.config().m(),
+        ..*front
+    };
+    let mut scratch = vec![0.0; file.config().forward_scratch_len()];
+    let mut text = String::new();
+    let mut n = 0u64;
+    for (_, scans) in inputs {
+        for scan in scans {
+            let scan = scan?;
+            let s = front.process(&scan, n)?;
+            let e = model
+                .forward(&s.descriptors, &mut scratch, &mut ())
+                .map_err(|e| anyhow::anyhow!("{}: {e}", scan.source))?;
+            let t = e.pose.translation;
+            let q = e.pose.rotation;
+            let iso = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(t[0] as f64, t[1] as f64, t[2] as f64),
+                nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
+                    q.w as f64, q.x as f64, q.y as f64, q.z as f64,
+                )),
+            );
+            text.push_str(&match format {
+                PoseFormat::Tum => crate::poses::write_tum_line(scan.scan.timestamp, &iso),
+                PoseFormat::Kitti => crate::poses::write_kitti_line(&iso),
+            });
+            text.push('\n');
+            n += 1;
+            progress.inc(1);
+        }
+    }
+    progress.finish_and_clear();
+    crate::atomic::write(out, text.as_bytes())
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(n as usize)
+}
