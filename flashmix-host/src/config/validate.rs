@@ -1,0 +1,239 @@
+//! The range check of every key: one [`Check`] per key, so a bad value is reported
+//! under its own name.
+
+use super::Config;
+use crate::preprocess::GroundCut;
+
+/// One range check of [`Config::validate`].
+pub(super) struct Check {
+    pub key: &'static str,
+    pub value: String,
+    pub ok: bool,
+    pub why: &'static str,
+}
+
+impl Check {
+    fn new(key: &'static str, value: impl ToString, ok: bool, why: &'static str) -> Check {
+        Check {
+            key,
+            value: value.to_string(),
+            ok,
+            why,
+        }
+    }
+}
+
+impl Config {
+    /// Every range check, one per key.
+    pub(super) fn checks(&self) -> Vec<Check> {
+        use flashmix_core::model::{MAX_DIM, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH};
+        let (p, m, t, e) = (&self.preprocess, &self.model, &self.train, &self.eval);
+        let pos = |v: f32| v.is_finite() && v > 0.0;
+        let nonneg = |v: f32| v.is_finite() && v >= 0.0;
+        let unit = |v: f32| (0.0..1.0).contains(&v);
+        let dim = |v: usize| (1..=MAX_DIM as usize).contains(&v);
+        let ground_ok = match p.ground {
+            GroundCut::None => true,
+            GroundCut::Height(z) => z.is_finite(),
+            GroundCut::Ransac {
+                threshold,
+                iterations,
+            } => pos(threshold) && iterations > 0,
+        };
+        let sim = &self.simulate;
+        vec![
+            Check::new(
+                "preprocess.min_range",
+                p.min_range,
+                nonneg(p.min_range),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "preprocess.max_range",
+                p.max_range,
+                p.max_range.is_finite() && p.max_range > p.min_range,
+                "must be finite and exceed min_range",
+            ),
+            Check::new(
+                "preprocess.voxel",
+                p.voxel,
+                pos(p.voxel),
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "preprocess.ground",
+                format!("{:?}", p.ground),
+                ground_ok,
+                "a height must be finite; a RANSAC threshold > 0 with iterations > 0",
+            ),
+            Check::new(
+                "buffer.points",
+                self.buffer.points,
+                dim(self.buffer.points),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "simulate.spacing",
+                sim.spacing.map_or("unset".to_string(), |v| v.to_string()),
+                sim.spacing.is_none_or(pos),
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "simulate.traversals",
+                sim.traversals,
+                (1..=1000).contains(&sim.traversals),
+                "must be 1..=1000",
+            ),
+            Check::new(
+                "model.mixer_layers",
+                m.mixer_layers,
+                m.mixer_layers as usize <= MAX_MIXER_LAYERS,
+                "must be 0..=4",
+            ),
+            Check::new(
+                "model.descriptor",
+                m.descriptor,
+                dim(m.descriptor as usize),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "model.predictor_depth",
+                m.predictor_depth,
+                (1..=MAX_PREDICTOR_DEPTH).contains(&(m.predictor_depth as usize)),
+                "must be 1..=8",
+            ),
+            Check::new(
+                "model.predictor_width",
+                m.predictor_width,
+                dim(m.predictor_width as usize),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "train.epochs",
+                t.epochs,
+                (1..=100_000).contains(&t.epochs),
+                "must be 1..=100000",
+            ),
+            Check::new(
+                "train.batch",
+                t.batch,
+                (1..=65_536).contains(&t.batch),
+                "must be 1..=65536",
+            ),
+            Check::new(
+                "train.max_lr",
+                t.max_lr,
+                pos(t.max_lr),
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "train.final_lr",
+                t.final_lr,
+                nonneg(t.final_lr),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.warmup",
+                t.warmup,
+                unit(t.warmup),
+                "must be in [0, 1)",
+            ),
+            Check::new(
+                "train.rot_weight",
+                t.rot_weight,
+                nonneg(t.rot_weight),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.clip",
+                t.clip,
+                nonneg(t.clip),
+                "must be a finite number >= 0 (0: no clipping)",
+            ),
+            Check::new(
+                "train.dropout",
+                t.dropout,
+                unit(t.dropout),
+                "must be in [0, 1)",
+            ),
+            Check::new(
+                "train.reg_weight",
+                t.reg_weight,
+                nonneg(t.reg_weight),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.margin",
+                t.margin,
+                nonneg(t.margin),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.off_diagonal",
+                t.off_diagonal,
+                nonneg(t.off_diagonal),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.temperature",
+                t.temperature,
+                pos(t.temperature),
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "train.clusters",
+                t.clusters,
+                (1..=100_000).contains(&t.clusters),
+                "must be 1..=100000",
+            ),
+            Check::new(
+                "train.projector_hidden",
+                t.projector_hidden,
+                dim(t.projector_hidden),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "train.projector_out",
+                t.projector_out,
+                dim(t.projector_out),
+                "must be 1..=8192",
+            ),
+            Check::new(
+                "train.passes",
+                t.passes,
+                (1..=64).contains(&t.passes),
+                "must be 1..=64",
+            ),
+            Check::new(
+                "train.augment_scale",
+                t.augment_scale,
+                nonneg(t.augment_scale),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.augment_shift",
+                t.augment_shift,
+                nonneg(t.augment_shift),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.augment_jitter",
+                t.augment_jitter,
+                nonneg(t.augment_jitter),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "eval.reloc_m",
+                e.reloc_m,
+                e.reloc_m.is_finite() && e.reloc_m > 0.0,
+                "must be a finite number > 0",
+            ),
+            Check::new(
+                "eval.reloc_deg",
+                e.reloc_deg,
+                e.reloc_deg.is_finite() && e.reloc_deg > 0.0,
+                "must be a finite number > 0",
+            ),
+        ]
+    }
+}
