@@ -369,7 +369,8 @@ impl<'a> Regressor<'a> {
     }
 
     /// The network after standardisation: `x` holds M x d tokens, `rest` the other
-    /// working memory (sized by `forward_scratch_len`).
+    /// working memory (sized by `forward_scratch_len`). The stages: Mixer layers,
+    /// aggregation, pose head.
     fn run(&self, x: &mut [f32], rest: &mut [f32], obs: &mut impl Observer) -> PoseEstimate {
         let cfg = &self.config;
         let (m, d) = (cfg.m(), cfg.d());
@@ -385,40 +386,29 @@ impl<'a> Regressor<'a> {
             scales,
         };
         obs.stage(Stage::Standardized, x);
-
+        let mut work = Work { a, h, q };
         for (k, layer) in self.mixers.iter().enumerate() {
-            // Token mixing on the transposed LayerNorm output: d rows of M values.
-            layer_norm(x, d, layer.token_norm, a, true);
-            let th = layer.token_in.rows();
-            apply(&layer.token_in, &a[..d * m], &mut h[..d * th], q, obs);
-            gelu(&mut h[..d * th]);
-            apply(&layer.token_out, &h[..d * th], &mut a[..d * m], q, obs);
-            for (t, xr) in x.chunks_exact_mut(d).enumerate() {
-                for (c, xv) in xr.iter_mut().enumerate() {
-                    *xv += a[c * m + t];
-                }
-            }
-            obs.stage(Stage::TokenMixed(k as u8), x);
-            // Channel mixing: M rows of d values.
-            layer_norm(x, d, layer.channel_norm, a, false);
-            let ch = layer.channel_in.rows();
-            apply(&layer.channel_in, a, &mut h[..m * ch], q, obs);
-            gelu(&mut h[..m * ch]);
-            apply(&layer.channel_out, &h[..m * ch], a, q, obs);
-            for (xv, av) in x.iter_mut().zip(a.iter()) {
-                *xv += av;
-            }
-            obs.stage(Stage::ChannelMixed(k as u8), x);
+            layer.run(k as u8, x, d, &mut work, obs);
         }
+        self.aggregate(x, &mut work, &mut v0[..cfg.l()], obs);
+        self.pose_head(v0, v1, work.q, obs)
+    }
 
-        // Aggregation: LN -> Linear(d -> l) -> ReLU, averaged over points, block by block.
-        let l = cfg.l();
-        layer_norm(x, d, self.agg_norm, a, false);
-        let pooled = &mut v0[..l];
+    /// Aggregation: LN -> Linear(d -> l) -> ReLU, averaged over points, block by block,
+    /// into `pooled` (l).
+    fn aggregate(
+        &self,
+        x: &[f32],
+        w: &mut Work<'_, '_>,
+        pooled: &mut [f32],
+        obs: &mut impl Observer,
+    ) {
+        let (m, d, l) = (self.config.m(), self.config.d(), self.config.l());
+        layer_norm(x, d, self.agg_norm, w.a, false);
         pooled.fill(0.0);
-        for block in a.chunks(AGG_BLOCK * d) {
-            let out = &mut h[..block.len() / d * l];
-            apply(&self.agg, block, out, q, obs);
+        for block in w.a.chunks(AGG_BLOCK * d) {
+            let out = &mut w.h[..block.len() / d * l];
+            apply(&self.agg, block, out, w.q, obs);
             for row in out.chunks_exact(l) {
                 for (pv, &o) in pooled.iter_mut().zip(row) {
                     *pv += o.max(0.0);
@@ -428,10 +418,20 @@ impl<'a> Regressor<'a> {
         let inv_m = 1.0 / m as f32;
         pooled.iter_mut().for_each(|v| *v *= inv_m);
         obs.stage(Stage::Pooled, pooled);
+    }
 
-        // Pose predictor (BatchNorm folded into each linear), ping-ponging two vectors.
+    /// Pose head: the predictor (BatchNorm folded into each linear), ping-ponging the
+    /// two vectors (`v0` holds the global descriptor), the fused head, un-centring and
+    /// the log-quaternion's exponential.
+    fn pose_head(
+        &self,
+        v0: &mut [f32],
+        v1: &mut [f32],
+        q: &mut QuantBuf<'_>,
+        obs: &mut impl Observer,
+    ) -> PoseEstimate {
         let (mut cur, mut next) = (v0, v1);
-        let mut width = l;
+        let mut width = self.config.l();
         for (k, lin) in self.predictor.iter().enumerate() {
             apply(lin, &cur[..width], &mut next[..lin.rows()], q, obs);
             next[..lin.rows()].iter_mut().for_each(|v| *v = v.max(0.0));
@@ -453,6 +453,44 @@ impl<'a> Regressor<'a> {
             },
             log_q,
         }
+    }
+}
+
+/// The forward pass's working memory besides the residual stream: the LayerNorm output
+/// `a` (M x d), hidden activations `h`, and the int8 inputs.
+struct Work<'s, 'q> {
+    a: &'s mut [f32],
+    h: &'s mut [f32],
+    q: &'s mut QuantBuf<'q>,
+}
+
+impl MixerLayer<'_> {
+    /// Mixer layer `k` on the residual stream `x` (M x d), in place.
+    fn run(&self, k: u8, x: &mut [f32], d: usize, w: &mut Work<'_, '_>, obs: &mut impl Observer) {
+        let m = x.len() / d;
+        let (a, h) = (&mut *w.a, &mut *w.h);
+        // Token mixing on the transposed LayerNorm output: d rows of M values.
+        layer_norm(x, d, self.token_norm, a, true);
+        let th = self.token_in.rows();
+        apply(&self.token_in, &a[..d * m], &mut h[..d * th], w.q, obs);
+        gelu(&mut h[..d * th]);
+        apply(&self.token_out, &h[..d * th], &mut a[..d * m], w.q, obs);
+        for (t, xr) in x.chunks_exact_mut(d).enumerate() {
+            for (c, xv) in xr.iter_mut().enumerate() {
+                *xv += a[c * m + t];
+            }
+        }
+        obs.stage(Stage::TokenMixed(k), x);
+        // Channel mixing: M rows of d values.
+        layer_norm(x, d, self.channel_norm, a, false);
+        let ch = self.channel_in.rows();
+        apply(&self.channel_in, a, &mut h[..m * ch], w.q, obs);
+        gelu(&mut h[..m * ch]);
+        apply(&self.channel_out, &h[..m * ch], a, w.q, obs);
+        for (xv, av) in x.iter_mut().zip(a.iter()) {
+            *xv += av;
+        }
+        obs.stage(Stage::ChannelMixed(k), x);
     }
 }
 

@@ -56,6 +56,27 @@ pub enum FormatArg {
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
+    /// The accuracy protocol: fixed, seeded splits of simulated and real places, the
+    /// regressor trained with the given settings, f32 and int8, beside the mean-pose,
+    /// oracle and retrieval baselines. One `accuracy set=... model=...` line per set and
+    /// model.
+    Accuracy {
+        /// Sets to run (comma-separated; default: all): town, town-b, room,
+        /// nuscenes-39, hilti-30.
+        #[arg(long, value_delimiter = ',')]
+        sets: Vec<String>,
+        /// The smaller version (sparser worlds, fewer epochs), a few minutes in all.
+        #[arg(long)]
+        quick: bool,
+        /// Folder holding the real samples nuscenes-39/ and hilti-30/.
+        #[arg(long, default_value = "../shared/data")]
+        data: PathBuf,
+        /// Work folder: worlds, buffers and models.
+        #[arg(long, default_value = "flashmix-accuracy")]
+        work: PathBuf,
+        #[command(flatten)]
+        config: ConfigArg,
+    },
     /// Full training steps of the paper architecture (one Mixer layer, l = 1024,
     /// 6 x 1024 predictor, the 2048 x 2048 projector) on random data: forward, pose L1
     /// plus Barlow Twins, backward, Adam. Prints `train_step samples_per_s=<float>`.
@@ -123,6 +144,11 @@ pub struct BufferArgs {
     /// Seed of the sampling start points [buffer.seed].
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Records per scan, for a training buffer: the first as recorded, the others with
+    /// their own sampling start, turned and shifted as [buffer.augment_*] say
+    /// [buffer.passes]. Build test buffers with 1.
+    #[arg(long)]
+    pub passes: Option<usize>,
 }
 
 /// `flashmix train`.
@@ -210,43 +236,43 @@ pub struct DemoArgs {
     pub config: ConfigArg,
 }
 
-/// `flashmix localize`.
+/// A model blob and the recorded scans to run it on, through the front end the model
+/// was trained with (`localize`, `board-data`).
 #[derive(Args)]
-pub struct LocalizeArgs {
-    /// Model blob (.fmx), f32 or int8.
+pub struct ModelOnScans {
+    /// Model blob (.fmx), f32 or int8 (int8 for a microcontroller).
     #[arg(long)]
     pub model: PathBuf,
-    /// Dataset folder (as for `buffer`; poses in it are not used).
+    /// Dataset folder or bag (as for `buffer`; poses in it are not used).
     #[arg(long)]
     pub input: PathBuf,
     #[command(flatten)]
     pub source: InputArgs,
     #[command(flatten)]
     pub backbone: BackboneArgs,
+    /// Settings ([preprocess] and [buffer] are used).
+    #[command(flatten)]
+    pub config: ConfigArg,
+}
+
+/// `flashmix localize`.
+#[derive(Args)]
+pub struct LocalizeArgs {
+    #[command(flatten)]
+    pub run: ModelOnScans,
     /// Output pose file.
     #[arg(long)]
     pub out: PathBuf,
     /// Write KITTI 3x4 lines instead of TUM lines.
     #[arg(long)]
     pub kitti: bool,
-    /// Settings ([preprocess] and [buffer.seed] are used).
-    #[command(flatten)]
-    pub config: ConfigArg,
 }
 
 /// `flashmix board-data`.
 #[derive(Args)]
 pub struct BoardDataArgs {
-    /// Model blob (.fmx); int8 for a microcontroller.
-    #[arg(long)]
-    pub model: PathBuf,
-    /// Dataset folder (as for `buffer`).
-    #[arg(long)]
-    pub input: PathBuf,
     #[command(flatten)]
-    pub source: InputArgs,
-    #[command(flatten)]
-    pub backbone: BackboneArgs,
+    pub run: ModelOnScans,
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -256,9 +282,6 @@ pub struct BoardDataArgs {
     /// At most this many voxel points per scan (evenly spaced), to fit the board's flash.
     #[arg(long, default_value_t = 2048)]
     pub max_points: usize,
-    /// Settings ([preprocess] is used).
-    #[command(flatten)]
-    pub config: ConfigArg,
 }
 
 #[derive(Subcommand)]

@@ -4,7 +4,7 @@
 use crate::args::*;
 use anyhow::{Context, Result, bail};
 use flashmix_host::backbone::{Backbone, Geometric};
-use flashmix_host::buffer::{self, Buffer, BuildConfig};
+use flashmix_host::buffer::{self, Buffer};
 use flashmix_host::config::{self, Config};
 use flashmix_host::dataset::{self, Format};
 use flashmix_host::evaluate::{ModelMetrics, evaluate_dir, int8_vs_f32};
@@ -79,16 +79,6 @@ impl BackboneArgs {
     }
 }
 
-/// The buffer build's settings from a config.
-fn build_config(cfg: &Config) -> BuildConfig {
-    BuildConfig {
-        preprocess: cfg.preprocess,
-        points: cfg.buffer.points,
-        seed: cfg.buffer.seed,
-        ..BuildConfig::default()
-    }
-}
-
 pub fn simulate(a: SimulateArgs) -> Result<()> {
     let mut cfg = a.config.resolve()?;
     let s = &mut cfg.simulate;
@@ -123,6 +113,7 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
     let mut cfg = a.config.resolve()?;
     cfg.buffer.points = a.points.unwrap_or(cfg.buffer.points);
     cfg.buffer.seed = a.seed.unwrap_or(cfg.buffer.seed);
+    cfg.buffer.passes = a.passes.unwrap_or(cfg.buffer.passes);
     cfg.validate("the command line")?;
     let inputs = a.source.open(&a.input)?;
     let backbone = a.backbone.load()?;
@@ -130,7 +121,7 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
     let s = buffer::build(
         inputs,
         backbone.as_ref(),
-        &build_config(&cfg),
+        &cfg.build_config(true),
         &a.out,
         &progress("buffer"),
     )
@@ -235,35 +226,34 @@ pub fn demo(a: DemoArgs) -> Result<()> {
     Ok(())
 }
 
+impl ModelOnScans {
+    /// The settings, the inputs and the backbone.
+    fn open(&self) -> Result<(Config, Vec<(String, ScanIter)>, Box<dyn Backbone>)> {
+        let cfg = self.config.resolve()?;
+        let inputs = self.source.open(std::slice::from_ref(&self.input))?;
+        Ok((cfg, inputs, self.backbone.load()?))
+    }
+}
+
 pub fn localize(a: LocalizeArgs) -> Result<()> {
-    let cfg = a.config.resolve()?;
-    let inputs = a.source.open(std::slice::from_ref(&a.input))?;
-    let backbone = a.backbone.load()?;
-    let front = build_config(&cfg).front_end(backbone.as_ref());
+    let (cfg, inputs, backbone) = a.run.open()?;
+    let front = cfg.build_config(false).front_end(backbone.as_ref());
     let pf = if a.kitti {
         PoseFormat::Kitti
     } else {
         PoseFormat::Tum
     };
-    let n = flashmix_host::localize::localize(
-        &a.model,
-        inputs,
-        &front,
-        &a.out,
-        pf,
-        &progress("localize"),
-    )?;
+    let bar = progress("localize");
+    let n = flashmix_host::localize::localize(&a.run.model, inputs, &front, &a.out, pf, &bar)?;
     println!("localize scans={n} poses={}", a.out.display());
     Ok(())
 }
 
 pub fn board_data(a: BoardDataArgs) -> Result<()> {
-    let cfg = a.config.resolve()?;
-    let inputs = a.source.open(std::slice::from_ref(&a.input))?;
-    let backbone = a.backbone.load()?;
-    let front: FrontEnd<'_> = build_config(&cfg).front_end(backbone.as_ref());
+    let (cfg, inputs, backbone) = a.run.open()?;
+    let front: FrontEnd<'_> = cfg.build_config(false).front_end(backbone.as_ref());
     let prepared = flashmix_host::board::prepare(inputs, &front, a.scans, a.max_points)?;
-    let b = flashmix_host::board::write(&a.out, &a.model, &front, &prepared)?;
+    let b = flashmix_host::board::write(&a.out, &a.run.model, &front, &prepared)?;
     println!(
         "board-data scans={} model_bytes={} scan_bytes={} dir={}",
         b.expected.len(),
@@ -289,6 +279,27 @@ pub fn config(preset: &str, list: bool) -> Result<()> {
 
 pub fn bench(what: BenchCommand) -> Result<()> {
     match what {
+        BenchCommand::Accuracy {
+            sets,
+            quick,
+            data,
+            work,
+            config,
+        } => {
+            let protocol = flashmix_host::accuracy::Protocol {
+                base: config.resolve()?,
+                quick,
+                data,
+                work,
+            };
+            let sets = if sets.is_empty() {
+                flashmix_host::accuracy::SETS.map(String::from).to_vec()
+            } else {
+                sets
+            };
+            protocol.run(&sets, progress, |line| println!("{line}"))?;
+            Ok(())
+        }
         BenchCommand::Train {
             points,
             batch,

@@ -73,6 +73,60 @@ pub enum FrontEndError {
     },
 }
 
+/// A rigid, pose-consistent change of a scan for an extra training pass: the points are
+/// turned by a yaw `delta` about the sensor and shifted by `shift` (sensor frame), and the
+/// pose changes with them (`pose' = pose * (Rz(delta), shift)^-1`), so the label stays
+/// true. A spinning LiDAR turned about its axis sees the same returns; a small shift is an
+/// approximation (occlusions do not move).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PointAugment {
+    /// Largest yaw change (degrees), uniform in +-this.
+    pub yaw_deg: f32,
+    /// Largest horizontal shift (metres), uniform in +-this per axis.
+    pub shift_m: f32,
+}
+
+impl Default for PointAugment {
+    fn default() -> Self {
+        PointAugment {
+            yaw_deg: 0.0,
+            shift_m: 0.0,
+        }
+    }
+}
+
+impl PointAugment {
+    /// The change of pass `pass` of scan `index`, drawn from `seed`.
+    fn draw(&self, seed: u64, index: u64, pass: u64) -> (f32, [f32; 2]) {
+        let r = mix(seed ^ mix(index.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ pass));
+        let u =
+            |k: u32| ((mix(r ^ k as u64) >> 11) as f64 / (1u64 << 53) as f64) as f32 * 2.0 - 1.0;
+        let delta = self.yaw_deg.to_radians() * u(1);
+        (delta, [self.shift_m * u(2), self.shift_m * u(3)])
+    }
+
+    /// `scan` changed as pass `pass` of scan `index` draws it (pass 0: unchanged).
+    pub fn apply(&self, scan: &PosedScan, seed: u64, index: u64, pass: u64) -> PosedScan {
+        let mut out = scan.clone();
+        if pass == 0 {
+            return out;
+        }
+        let (delta, [sx, sy]) = self.draw(seed, index, pass);
+        let (sn, cs) = delta.sin_cos();
+        for p in &mut out.scan.points {
+            let (x, y) = (p[0], p[1]);
+            p[0] = cs * x - sn * y + sx;
+            p[1] = sn * x + cs * y + sy;
+        }
+        let change = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(sx as f64, sy as f64, 0.0),
+            nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), delta as f64),
+        );
+        out.pose = scan.pose * change.inverse();
+        out
+    }
+}
+
 /// One scan through the front end.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sampled {
@@ -195,4 +249,67 @@ pub fn check_source(
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scan::Scan;
+    use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+
+    #[test]
+    fn an_augmented_pass_keeps_every_point_where_it_is_in_the_world() {
+        let pose = Isometry3::from_parts(
+            Translation3::new(10.0, -4.0, 1.5),
+            UnitQuaternion::from_euler_angles(0.02, -0.03, 1.1),
+        );
+        let points: Vec<[f32; 3]> = (0..50)
+            .map(|i| {
+                let a = i as f32 * 0.7;
+                [20.0 * a.cos(), 15.0 * a.sin(), (i % 7) as f32 - 2.0]
+            })
+            .collect();
+        let scan = PosedScan {
+            source: "test".into(),
+            scan: Scan::from_points(points.clone(), None),
+            pose,
+        };
+        let aug = PointAugment {
+            yaw_deg: 40.0,
+            shift_m: 1.0,
+        };
+        assert_eq!(aug.apply(&scan, 3, 5, 0).scan.points, points);
+        for pass in 1..6 {
+            let out = aug.apply(&scan, 3, 5, pass);
+            assert_ne!(out.scan.points, points);
+            let turn = out.pose.rotation.angle_to(&pose.rotation).to_degrees();
+            assert!(turn <= 40.0 + 1e-3, "{turn}");
+            for (p, q) in points.iter().zip(&out.scan.points) {
+                let w0 = pose * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                let w1 = out.pose * Point3::new(q[0] as f64, q[1] as f64, q[2] as f64);
+                assert!((w0 - w1).norm() < 1e-4, "{w0} vs {w1}");
+            }
+            // The turn is about the sensor's vertical axis: z is untouched.
+            assert!(
+                points
+                    .iter()
+                    .zip(&out.scan.points)
+                    .all(|(p, q)| p[2] == q[2])
+            );
+        }
+    }
+
+    #[test]
+    fn seeded_starts_differ_per_scan_and_repeat() {
+        let r = StartRule::Seeded(9);
+        assert_eq!(r.start(4, 1000), r.start(4, 1000));
+        assert!(
+            (0..20)
+                .map(|i| r.start(i, 1000))
+                .collect::<std::collections::HashSet<_>>()
+                .len()
+                > 15
+        );
+        assert_eq!(StartRule::First.start(7, 10), 0);
+    }
 }

@@ -19,6 +19,7 @@
 //! Every reader error is a [`ReadError`] that names the file and the problem; nothing
 //! panics on input.
 
+pub mod accuracy;
 pub mod atomic;
 pub mod backbone;
 pub mod board;

@@ -3,7 +3,7 @@
 //! CLI only parses arguments and calls it.
 
 use crate::backbone::Geometric;
-use crate::buffer::{self, Buffer, BuildConfig};
+use crate::buffer::{self, Buffer};
 use crate::config::Config;
 use crate::dataset::{self, Format};
 use crate::evaluate::{Report, TrainInfo, evaluate_dir};
@@ -55,7 +55,7 @@ pub fn train(
     }
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut net = Network::new(model, tc.seed);
-    progress.set_length(tc.epochs as u64);
+    progress.set_length(tc.schedule(buf.len()).epochs as u64);
     let t0 = std::time::Instant::now();
     let ck = dir.join(CHECKPOINT);
     if !resume && ck.exists() {
@@ -75,43 +75,64 @@ pub fn train(
     })
 }
 
-/// Simulates the configured world (at least three traversals), builds the train (all
-/// but the last) and test (the last) buffers, trains, exports, evaluates f32 and int8,
-/// and writes `report.json` into `out`. `cfg` is the `demo` preset unless the user
-/// gave another.
-pub fn demo(out: &Path, cfg: &Config, bar: impl Fn(&str) -> ProgressBar) -> Result<Report> {
-    use crate::backbone::Backbone;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let world = out.join("world");
+/// Named scan sequences to build a buffer from.
+pub type Inputs = Vec<(String, crate::read::ScanIter)>;
+
+/// The configured world simulated into `dir/world`: all traversals but the last to train
+/// on, the last to test on.
+pub fn sim_split(
+    cfg: &Config,
+    dir: &Path,
+    bar: &impl Fn(&str) -> ProgressBar,
+) -> Result<(Inputs, Inputs)> {
+    let world = dir.join("world");
     let sim = sim::simulate(&cfg.sim_config(), &world, &bar("simulate"))?;
     let Some((test_seq, train_seqs)) = sim.sequences.split_last().filter(|(_, t)| !t.is_empty())
     else {
         bail!(
-            "the demo needs at least two traversals (simulate.traversals = {})",
+            "a train / test split needs at least two traversals (simulate.traversals = {})",
             cfg.simulate.traversals
         );
-    };
-    let bcfg = BuildConfig {
-        preprocess: cfg.preprocess,
-        points: cfg.buffer.points,
-        seed: cfg.buffer.seed,
-        ..BuildConfig::default()
     };
     let mut train_in = Vec::new();
     for seq in train_seqs {
         train_in.extend(dataset::open(seq, &Format::Auto)?);
     }
-    let (train_path, test_path) = (out.join("train.fmb"), out.join("test.fmb"));
+    Ok((train_in, dataset::open(test_seq, &Format::Auto)?))
+}
+
+/// Builds `dir/train.fmb` (with the configured extra passes) and `dir/test.fmb` with the
+/// geometric backbone; returns their paths.
+pub fn build_split(
+    cfg: &Config,
+    (train_in, test_in): (Inputs, Inputs),
+    dir: &Path,
+    bar: &impl Fn(&str) -> ProgressBar,
+) -> Result<(PathBuf, PathBuf)> {
     let gb = Geometric::default();
-    buffer::build(train_in, &gb, &bcfg, &train_path, &bar("buffer (train)"))?;
-    buffer::build(
-        dataset::open(test_seq, &Format::Auto)?,
-        &gb,
-        &bcfg,
-        &test_path,
-        &bar("buffer (test)"),
-    )?;
-    let model = cfg.model_config(cfg.buffer.points as u16, gb.channels() as u16);
+    let (train_path, test_path) = (dir.join("train.fmb"), dir.join("test.fmb"));
+    for (inputs, path, training) in [(train_in, &train_path, true), (test_in, &test_path, false)] {
+        let what = if training {
+            "buffer (train)"
+        } else {
+            "buffer (test)"
+        };
+        buffer::build(inputs, &gb, &cfg.build_config(training), path, &bar(what))
+            .with_context(|| format!("building {}", path.display()))?;
+    }
+    Ok((train_path, test_path))
+}
+
+/// Simulates the configured world (at least two traversals), builds the train (all
+/// but the last) and test (the last) buffers, trains, exports, evaluates f32 and int8,
+/// and writes `report.json` into `out`. `cfg` is the `demo` preset unless the user
+/// gave another.
+pub fn demo(out: &Path, cfg: &Config, bar: impl Fn(&str) -> ProgressBar) -> Result<Report> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let split = sim_split(cfg, out, &bar)?;
+    let (train_path, test_path) = build_split(cfg, split, out, &bar)?;
+    let channels = Buffer::open(&train_path)?.footer().channels as u16;
+    let model = cfg.model_config(cfg.buffer.points as u16, channels);
     let trained = train(
         &train_path,
         model,

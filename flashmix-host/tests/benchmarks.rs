@@ -154,7 +154,7 @@ fn vreloc_frames_with_pose_files() {
     for k in 0..2 {
         fs::write(
             seq.join(format!("frame-{k:06}.bin")),
-            encode(&scan(k), BinLayout::XyziInterleaved),
+            encode(&scan(k), BinLayout::XyziPlanar),
         )
         .unwrap();
         fs::write(
@@ -166,6 +166,8 @@ fn vreloc_frames_with_pose_files() {
     let s = all(benchmarks::vreloc(&seq).unwrap());
     assert_eq!(s.len(), 2);
     assert_eq!(s[1].pose.translation.x, 1.0);
+    // Planar, as the reference's `reshape((4, -1))`: the points come back as written.
+    assert_eq!(s[1].scan.points, scan(1).points);
     fs::remove_file(seq.join("frame-000001.pose.txt")).unwrap();
     let e = first_error(benchmarks::vreloc(&seq));
     assert!(

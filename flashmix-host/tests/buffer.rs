@@ -281,3 +281,58 @@ fn cli_buffer_and_inspect() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("not a FlashMix buffer"));
 }
+
+#[test]
+fn extra_passes_turn_the_scan_and_its_pose_together_and_resume() {
+    use flashmix_host::frontend::PointAugment;
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 4);
+    let one = d.path().join("one.fmb");
+    build(&world, &one, &cfg(64, 3)).unwrap();
+    let passes = BuildConfig {
+        passes: 3,
+        augment: PointAugment {
+            yaw_deg: 30.0,
+            shift_m: 0.5,
+        },
+        ..cfg(64, 3)
+    };
+    let three = d.path().join("three.fmb");
+    let s = build(&world, &three, &passes).unwrap();
+    assert_eq!(s.scans, 24);
+    let (a, b) = (Buffer::open(&one).unwrap(), Buffer::open(&three).unwrap());
+    assert_eq!((a.len(), b.len()), (8, 24));
+    for i in 0..a.len() {
+        // Pass 0 is the scan as recorded.
+        let (r1, r3) = (a.record(i).unwrap(), b.record(3 * i).unwrap());
+        assert_eq!(r1.xyz, r3.xyz);
+        assert_eq!(r1.pose, r3.pose);
+        // The other passes: other poses, within the drawn turn and shift.
+        for p in 1..3 {
+            let r = b.record(3 * i + p).unwrap();
+            assert_ne!(r.pose, r1.pose);
+            let dt = (r.pose.translation.vector - r1.pose.translation.vector).norm();
+            assert!(dt <= 0.5 * 2f64.sqrt() + 1e-6, "shift {dt}");
+            let yaw = r.pose.rotation.angle_to(&r1.pose.rotation).to_degrees();
+            assert!(yaw <= 30.0 + 1e-3, "yaw {yaw}");
+        }
+    }
+    // Interrupted and resumed with passes: the same bytes.
+    let step = d.path().join("step.fmb");
+    let e = build(
+        &world,
+        &step,
+        &BuildConfig {
+            stop_after: Some(3),
+            ..passes.clone()
+        },
+    )
+    .unwrap_err();
+    assert!(matches!(e, BufferError::Interrupted { .. }), "{e}");
+    let s = build(&world, &step, &passes).unwrap();
+    assert_eq!(s.resumed_from, 3);
+    assert_eq!(
+        std::fs::read(&step).unwrap(),
+        std::fs::read(&three).unwrap()
+    );
+}

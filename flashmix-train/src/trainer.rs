@@ -35,7 +35,11 @@ pub trait Samples: Sync {
 pub struct TrainConfig {
     /// Passes over the data [300-400 outdoor].
     pub epochs: usize,
-    /// Scans per batch [1024].
+    /// At least this many optimiser steps, however few the scans: a short recording
+    /// runs more epochs (0: `epochs` alone decides). See [`TrainConfig::schedule`].
+    pub min_steps: usize,
+    /// Scans per batch [1024]; at most a quarter of the scans (see
+    /// [`TrainConfig::schedule`]).
     pub batch: usize,
     /// Peak learning rate [0.01].
     pub max_lr: f32,
@@ -111,6 +115,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         TrainConfig {
             epochs: 300,
+            min_steps: 0,
             batch: 1024,
             max_lr: 0.01,
             warmup: 0.1,
@@ -125,6 +130,41 @@ impl Default for TrainConfig {
             projector: (2048, 2048),
             passes: 1,
             augment: Augment::default(),
+        }
+    }
+}
+
+/// How a run of a config over `n` scans is counted: the batch, the steps per epoch and
+/// the epochs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Schedule {
+    /// Scans per batch.
+    pub batch: usize,
+    /// Optimiser steps per epoch (the last partial batch is dropped).
+    pub steps_per_epoch: usize,
+    /// Epochs.
+    pub epochs: usize,
+}
+
+impl Schedule {
+    /// Optimiser steps in all.
+    pub fn steps(&self) -> usize {
+        self.steps_per_epoch * self.epochs
+    }
+}
+
+impl TrainConfig {
+    /// The schedule over `n` scans: the batch is at most a quarter of the scans (so an
+    /// epoch is at least four steps of different samples), and the epochs at least those
+    /// that reach [`TrainConfig::min_steps`].
+    pub fn schedule(&self, n: usize) -> Schedule {
+        let batch = self.batch.min((n / 4).max(1)).max(1);
+        let steps_per_epoch = (n * self.passes.max(1) / batch).max(1);
+        let epochs = self.epochs.max(self.min_steps.div_ceil(steps_per_epoch));
+        Schedule {
+            batch,
+            steps_per_epoch,
+            epochs,
         }
     }
 }
@@ -164,8 +204,9 @@ pub fn train(
 /// Hash of what makes two runs the same: the settings and the data size.
 fn run_hash(cfg: &TrainConfig, n: usize) -> u64 {
     let key = format!(
-        "{} {} {} {} {} {} {:?} {} {} {:?} {} {} {:?} {} {:?} {n}",
+        "{} {} {} {} {} {} {} {:?} {} {} {:?} {} {} {:?} {} {:?} {n}",
         cfg.epochs,
+        cfg.min_steps,
         cfg.batch,
         cfg.max_lr,
         cfg.warmup,
@@ -219,12 +260,12 @@ pub fn train_resumable(
         Vec::new()
     };
     let (m, d) = (net.config.m(), net.config.d());
-    let batch = cfg.batch.min(n).max(1);
+    let plan = cfg.schedule(n);
+    let (batch, per_epoch) = (plan.batch, plan.steps_per_epoch);
     let passes = cfg.passes.max(1);
-    let per_epoch = n * passes / batch;
     let sched = OneCycle {
         max_lr: cfg.max_lr,
-        total_steps: (per_epoch * cfg.epochs).max(1) as u64,
+        total_steps: plan.steps().max(1) as u64,
         warmup: cfg.warmup,
         div: 25.0,
         final_lr: cfg.final_lr,
@@ -262,7 +303,7 @@ pub fn train_resumable(
     let mut tgt = vec![0f32; batch * 6];
     let mut batch_labels = vec![0u32; batch];
     let mut grad = vec![0f32; net.param_count()];
-    let last = stop_after.map_or(cfg.epochs, |s| (first + s).min(cfg.epochs));
+    let last = stop_after.map_or(plan.epochs, |s| (first + s).min(plan.epochs));
     for epoch in first..last {
         let mut order: Vec<usize> = (0..n * passes).collect();
         order.shuffle(&mut SmallRng::seed_from_u64(

@@ -12,7 +12,7 @@
 use super::BufferError;
 use super::format::{self, Footer, Record, VERSION, crc_ok, record_size};
 use crate::backbone::{Backbone, hash64};
-use crate::frontend::{FrontEnd, StartRule, preprocess_hash};
+use crate::frontend::{FrontEnd, PointAugment, StartRule, preprocess_hash};
 use crate::preprocess::PreprocessConfig;
 use crate::read::ScanIter;
 use crate::scan::PosedScan;
@@ -36,6 +36,12 @@ pub struct BuildConfig {
     pub points: usize,
     /// Seed of each scan's sampling start point.
     pub seed: u64,
+    /// Records per scan: the first as recorded, each other one with its own sampling
+    /// start and the scan changed by `augment` (a training buffer's extra passes; a test
+    /// buffer keeps 1).
+    pub passes: usize,
+    /// The change of the extra passes.
+    pub augment: PointAugment,
     /// Scans processed in parallel between writes (bounds memory).
     pub batch: usize,
     /// Stop (as if interrupted) once this many records are on disk: for tests and for
@@ -49,6 +55,8 @@ impl Default for BuildConfig {
             preprocess: PreprocessConfig::default(),
             points: 1024,
             seed: 0,
+            passes: 1,
+            augment: PointAugment::default(),
             batch: 64,
             stop_after: None,
         }
@@ -71,8 +79,15 @@ impl BuildConfig {
     pub fn pipeline_hash(&self) -> u64 {
         let p = &self.preprocess;
         let key = format!(
-            "v1 {} {} {:?} {} {} {}",
-            p.min_range, p.max_range, p.ground, p.voxel, self.points, self.seed
+            "v2 {} {} {:?} {} {} {} {} {:?}",
+            p.min_range,
+            p.max_range,
+            p.ground,
+            p.voxel,
+            self.points,
+            self.seed,
+            self.passes,
+            self.augment
         );
         hash64(key.as_bytes())
     }
@@ -81,7 +96,7 @@ impl BuildConfig {
 /// What a build did.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BuildSummary {
-    /// Scans in the finished buffer.
+    /// Records in the finished buffer (scans times passes).
     pub scans: usize,
     /// Scans found already done in a partial build.
     pub resumed_from: usize,
@@ -110,30 +125,43 @@ fn partial_paths(out: &Path) -> (PathBuf, PathBuf) {
     (PathBuf::from(p), PathBuf::from(m))
 }
 
-/// One scan to its record bytes, through the one front end.
+/// One scan to the bytes of its records (one per pass), through the one front end.
 fn process(
     scan: &PosedScan,
     sequence: u32,
     index: u64,
     front: &FrontEnd<'_>,
+    cfg: &BuildConfig,
 ) -> Result<Vec<u8>, BufferError> {
-    let s = front.process(scan, index)?;
     let (m, d) = (front.points, front.backbone.channels());
-    let rec = Record {
-        sequence,
-        voxel_points: s.voxels.len() as u32,
-        timestamp: scan.scan.timestamp,
-        pose: scan.pose,
-        xyz: s.points(),
-        descriptors: s.descriptors.iter().map(|&v| f16::from_f32(v)).collect(),
-    };
-    let mut out = Vec::with_capacity(record_size(m, d));
-    rec.encode(&mut out);
+    let passes = cfg.passes.max(1) as u64;
+    let mut out = Vec::with_capacity(passes as usize * record_size(m, d));
+    for pass in 0..passes {
+        let changed;
+        let scan = if pass == 0 {
+            scan
+        } else {
+            changed = cfg.augment.apply(scan, cfg.seed, index, pass);
+            &changed
+        };
+        // Pass 0 samples as a one-pass build does; the others from starts of their own.
+        let s = front.process(scan, index ^ (pass << 40))?;
+        Record {
+            sequence,
+            voxel_points: s.voxels.len() as u32,
+            timestamp: scan.scan.timestamp,
+            pose: scan.pose,
+            xyz: s.points(),
+            descriptors: s.descriptors.iter().map(|&v| f16::from_f32(v)).collect(),
+        }
+        .encode(&mut out);
+    }
     Ok(out)
 }
 
-/// Records already complete in a partial file; the file is cut back to them.
-fn resume_point(partial: &Path, rs: usize) -> Result<usize, BufferError> {
+/// Scans already complete in a partial file (`per_scan` records of `rs` bytes each);
+/// the file is cut back to them.
+fn resume_point(partial: &Path, rs: usize, per_scan: usize) -> Result<usize, BufferError> {
     let mut f = OpenOptions::new()
         .read(true)
         .write(true)
@@ -152,9 +180,10 @@ fn resume_point(partial: &Path, rs: usize) -> Result<usize, BufferError> {
         done += 1;
     }
     drop(r);
-    f.set_len((done * rs) as u64)
+    let scans = done / per_scan;
+    f.set_len((scans * per_scan * rs) as u64)
         .map_err(|e| BufferError::io(partial, e))?;
-    Ok(done)
+    Ok(scans)
 }
 
 /// Builds the buffer of `inputs` (named sequences, in order) at `out`.
@@ -184,7 +213,7 @@ pub fn build(
         .and_then(|b| postcard::from_bytes::<BuildMeta>(&b).ok())
         .is_some_and(|old| old == meta);
     let resumed_from = if same && partial.is_file() {
-        resume_point(&partial, rs)?
+        resume_point(&partial, rs, cfg.passes.max(1))?
     } else {
         File::create(&partial).map_err(|e| BufferError::io(&partial, e))?;
         let bytes = postcard::to_stdvec(&meta).map_err(|e| BufferError::Damaged {
@@ -246,7 +275,7 @@ pub fn build(
             pending = Some(scope.spawn(move || {
                 batch
                     .par_iter()
-                    .map(|(s, q, g)| process(s, *q, *g, &front))
+                    .map(|(s, q, g)| process(s, *q, *g, &front, cfg))
                     .collect()
             }));
         }
@@ -261,12 +290,13 @@ pub fn build(
         });
     }
 
-    let (mean, std) = statistics(&partial, written, m, d)?;
+    let records = written * cfg.passes.max(1);
+    let (mean, std) = statistics(&partial, records, m, d)?;
     let footer = Footer {
         version: VERSION,
         points: m as u32,
         channels: d as u32,
-        count: written as u64,
+        count: records as u64,
         backbone_id: meta.backbone_id,
         backbone_hash: meta.backbone_hash,
         preprocess_hash: meta.preprocess_hash,
@@ -289,7 +319,7 @@ pub fn build(
     let _ = std::fs::remove_file(&meta_path);
     progress.finish_and_clear();
     Ok(BuildSummary {
-        scans: written,
+        scans: records,
         resumed_from,
         path: out.to_path_buf(),
     })

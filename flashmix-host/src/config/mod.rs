@@ -7,6 +7,8 @@
 //! simulator's spacing and sensor: the world's own); an unknown key is an error, so a
 //! typo never goes unnoticed. `flashmix config <preset>` prints a preset to start from.
 
+use crate::buffer::BuildConfig;
+use crate::frontend::PointAugment;
 use crate::preprocess::PreprocessConfig;
 use crate::sim::{SimConfig, lidar::LidarModel, world::WorldKind};
 use flashmix_core::model::ModelConfig;
@@ -128,6 +130,13 @@ pub struct BufferSection {
     pub points: usize,
     /// Seed of the sampling start points.
     pub seed: u64,
+    /// Records per scan of a training buffer: the first as recorded, the others with
+    /// their own sampling start and a pose-consistent turn and shift (test buffers: 1).
+    pub passes: usize,
+    /// Largest yaw turn of an extra pass (degrees).
+    pub augment_yaw_deg: f32,
+    /// Largest horizontal shift of an extra pass (metres).
+    pub augment_shift_m: f32,
 }
 
 impl Default for BufferSection {
@@ -135,6 +144,9 @@ impl Default for BufferSection {
         BufferSection {
             points: 128,
             seed: 0,
+            passes: 4,
+            augment_yaw_deg: 0.0,
+            augment_shift_m: 0.0,
         }
     }
 }
@@ -187,6 +199,8 @@ pub enum RegulariserKind {
 pub struct TrainSection {
     /// Passes over the buffer.
     pub epochs: usize,
+    /// At least this many optimiser steps: a short recording runs more epochs (0: none).
+    pub min_steps: usize,
     /// Scans per batch.
     pub batch: usize,
     /// Peak learning rate.
@@ -232,7 +246,8 @@ pub struct TrainSection {
 impl Default for TrainSection {
     fn default() -> Self {
         TrainSection {
-            epochs: 60,
+            epochs: 15,
+            min_steps: 2000,
             batch: 32,
             max_lr: 0.01,
             warmup: 0.1,
@@ -349,6 +364,23 @@ impl Config {
         Ok(())
     }
 
+    /// The buffer build's settings: a training buffer's with the extra passes, a test
+    /// buffer's with one.
+    pub fn build_config(&self, training: bool) -> BuildConfig {
+        let b = &self.buffer;
+        BuildConfig {
+            preprocess: self.preprocess,
+            points: b.points,
+            seed: b.seed,
+            passes: if training { b.passes } else { 1 },
+            augment: PointAugment {
+                yaw_deg: b.augment_yaw_deg,
+                shift_m: b.augment_shift_m,
+            },
+            ..BuildConfig::default()
+        }
+    }
+
     /// The simulator's settings.
     pub fn sim_config(&self) -> SimConfig {
         let s = &self.simulate;
@@ -396,6 +428,7 @@ impl Config {
         let t = &self.train;
         TrainConfig {
             epochs: t.epochs,
+            min_steps: t.min_steps,
             batch: t.batch,
             max_lr: t.max_lr,
             warmup: t.warmup,

@@ -37,6 +37,11 @@ fn presets_carry_the_reference_settings() {
     );
     let vr = Config::preset("vreloc").unwrap().unwrap();
     assert_eq!(vr.buffer.points, 512);
+    assert_eq!((vr.buffer.passes, vr.train.passes), (6, 1));
+    for name in ["oxford", "dcc", "compact"] {
+        let c = Config::preset(name).unwrap().unwrap();
+        assert_eq!((c.buffer.passes, c.train.min_steps), (1, 0), "{name}");
+    }
     assert_eq!(vr.eval.reloc_m, 0.25);
     assert_eq!(vr.train.batch, 1280);
     assert_eq!(vr.train.regulariser, RegulariserKind::BarlowTwins);
@@ -63,6 +68,9 @@ fn every_bad_value_names_its_own_key() {
             "preprocess.ground",
         ),
         ("[buffer]\npoints = 0", "buffer.points"),
+        ("[buffer]\npasses = 0", "buffer.passes"),
+        ("[buffer]\naugment_yaw_deg = nan", "buffer.augment_yaw_deg"),
+        ("[buffer]\naugment_shift_m = -1.0", "buffer.augment_shift_m"),
         ("[simulate]\nspacing = -1.0", "simulate.spacing"),
         ("[simulate]\ntraversals = 0", "simulate.traversals"),
         ("[model]\nmixer_layers = 5", "model.mixer_layers"),
@@ -71,6 +79,7 @@ fn every_bad_value_names_its_own_key() {
         ("[model]\npredictor_width = 65535", "model.predictor_width"),
         ("[train]\nepochs = 9223372036854775807", "train.epochs"),
         ("[train]\nbatch = 0", "train.batch"),
+        ("[train]\nmin_steps = 100000000", "train.min_steps"),
         ("[train]\nmax_lr = 0.0", "train.max_lr"),
         ("[train]\nfinal_lr = -1.0", "train.final_lr"),
         ("[train]\nwarmup = 1.0", "train.warmup"),

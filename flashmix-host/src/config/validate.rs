@@ -73,6 +73,24 @@ impl Config {
                 "must be 1..=8192",
             ),
             Check::new(
+                "buffer.passes",
+                self.buffer.passes,
+                (1..=64).contains(&self.buffer.passes),
+                "must be 1..=64",
+            ),
+            Check::new(
+                "buffer.augment_yaw_deg",
+                self.buffer.augment_yaw_deg,
+                (0.0..=180.0).contains(&self.buffer.augment_yaw_deg),
+                "must be in [0, 180]",
+            ),
+            Check::new(
+                "buffer.augment_shift_m",
+                self.buffer.augment_shift_m,
+                nonneg(self.buffer.augment_shift_m) && self.buffer.augment_shift_m <= 10.0,
+                "must be in [0, 10]",
+            ),
+            Check::new(
                 "simulate.spacing",
                 sim.spacing.map_or("unset".to_string(), |v| v.to_string()),
                 sim.spacing.is_none_or(pos),
@@ -113,6 +131,12 @@ impl Config {
                 t.epochs,
                 (1..=100_000).contains(&t.epochs),
                 "must be 1..=100000",
+            ),
+            Check::new(
+                "train.min_steps",
+                t.min_steps,
+                t.min_steps <= 10_000_000,
+                "must be 0..=10000000",
             ),
             Check::new(
                 "train.batch",

@@ -6,7 +6,7 @@
 //! | Oxford Radar RobotCar | `velodyne_left/<µs>.bin`, planar f32 x, y, z, i | `gps/ins.csv`: northing, easting, down, roll, pitch, yaw (by column name), µs |
 //! | Mulran | `sensor_data/Ouster/<ns>.bin`, f32 x, y, z, i | `global_pose.csv`: ns, then the top 3x4 of the pose, row-major |
 //! | NCLT | `velodyne_sync/<µs>.bin`, packed u16 (see [`BinLayout::Nclt`]) | `groundtruth_*.csv`: µs, x, y, z, roll, pitch, yaw (NaN rows skipped) |
-//! | vReLoc | `seq-XX/frame-NNNNNN.bin`, f32 x, y, z, i | `frame-NNNNNN.pose.txt`: 4x4 |
+//! | vReLoc | `seq-XX/frame-NNNNNN.bin`, planar f32 (all x, all y, all z, all i), as the reference reads them | `frame-NNNNNN.pose.txt`: 4x4 |
 //!
 //! Poses are those of the dataset's pose source at the scan time (INS or ground truth);
 //! the LiDAR-to-pose-source extrinsic is not applied (a fixed offset, the same in
@@ -161,7 +161,8 @@ pub fn vreloc(seq: &Path) -> Result<ScanIter, ReadError> {
     }
     Ok(Box::new(items.into_iter().enumerate().map(
         |(i, (path, pose))| {
-            let mut scan = binary::read(&path, BinLayout::XyziInterleaved)?;
+            // The reference reads these files as `reshape((4, -1))`: planar.
+            let mut scan = binary::read(&path, BinLayout::XyziPlanar)?;
             scan.timestamp = i as f64;
             Ok(PosedScan {
                 scan,

@@ -7,10 +7,10 @@ use std::path::Path;
 /// How points are packed in a binary scan file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BinLayout {
-    /// Interleaved little-endian f32 `x y z i` per point (KITTI, Mulran Ouster, vReLoc).
+    /// Interleaved little-endian f32 `x y z i` per point (KITTI, Mulran Ouster).
     XyziInterleaved,
     /// Planar little-endian f32: all x, then all y, all z, all intensities (Oxford Radar
-    /// RobotCar `velodyne_left/*.bin`).
+    /// RobotCar `velodyne_left/*.bin`, and vReLoc frames as the reference reads them).
     XyziPlanar,
     /// NCLT `velodyne_sync`: u16 x, y, z (`value * 0.005 - 100` metres), u8 intensity,
     /// u8 laser id, 8 bytes per point.

@@ -1,0 +1,59 @@
+//! The accuracy protocol's quick version end to end, with the built-in default settings:
+//! on the simulated town the regressor must land far closer than the mean training pose,
+//! and on the real nuScenes sample (train on even scans, test on odd ones) closer than
+//! descriptor retrieval and the mean pose. An untrained or broken model passes neither.
+
+use flashmix_host::accuracy::{AccuracyLine, Protocol};
+use flashmix_host::config::Config;
+use indicatif::ProgressBar;
+use std::path::Path;
+
+#[test]
+fn quick_protocol_beats_its_baselines() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    let work = tempfile::tempdir().unwrap();
+    let protocol = Protocol {
+        base: Config::resolve(None).unwrap(),
+        quick: true,
+        data,
+        work: work.path().to_path_buf(),
+    };
+    let sets = ["town".to_string(), "nuscenes-39".to_string()];
+    let lines = protocol
+        .run(&sets, |_| ProgressBar::hidden(), |l| eprintln!("{l}"))
+        .unwrap();
+    assert_eq!(lines.len(), 4);
+    let get = |set: &str, model: &str| -> &AccuracyLine {
+        lines
+            .iter()
+            .find(|l| l.set == set && l.model == model)
+            .unwrap()
+    };
+    for model in ["f32", "int8"] {
+        let town = get("town", model);
+        assert!(town.t_median_m < 0.1 * town.mean_pose_t_median_m, "{town}");
+        assert!(town.oracle_t_median_m < town.retrieval_t_median_m, "{town}");
+        let real = get("nuscenes-39", model);
+        assert!(real.t_median_m < real.retrieval_t_median_m, "{real}");
+        assert!(real.t_median_m < 0.2 * real.mean_pose_t_median_m, "{real}");
+    }
+    // int8 stays near f32.
+    let (f, q) = (get("town", "f32"), get("town", "int8"));
+    assert!((q.t_median_m - f.t_median_m).abs() < 0.2 * f.t_median_m + 0.5);
+    // The printed line carries every field.
+    let text = f.to_string();
+    for key in [
+        "set=town",
+        "model=f32",
+        "t_median_m=",
+        "r_median_deg=",
+        "t_mean_m=",
+        "reloc_5m5deg=",
+        "oracle_t_median_m=",
+        "retrieval_t_median_m=",
+        "mean_pose_t_median_m=",
+        "train_seconds=",
+    ] {
+        assert!(text.contains(key), "{text}");
+    }
+}
