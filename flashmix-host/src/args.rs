@@ -144,11 +144,14 @@ pub struct BufferArgs {
     /// Seed of the sampling start points [buffer.seed].
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Records per scan, for a training buffer: the first as recorded, the others with
+    /// Records per scan of a training buffer: the first as recorded, the others with
     /// their own sampling start, turned and shifted as [buffer.augment_*] say
-    /// [buffer.passes]. Build test buffers with 1.
-    #[arg(long)]
+    /// [buffer.passes].
+    #[arg(long, conflicts_with = "test")]
     pub passes: Option<usize>,
+    /// A test buffer: one record per scan, as recorded.
+    #[arg(long)]
+    pub test: bool,
 }
 
 /// `flashmix train`.

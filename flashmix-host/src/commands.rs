@@ -10,7 +10,8 @@ use flashmix_host::dataset::{self, Format};
 use flashmix_host::evaluate::{ModelMetrics, evaluate_dir, int8_vs_f32};
 use flashmix_host::frontend::FrontEnd;
 use flashmix_host::localize::PoseFormat;
-use flashmix_host::{model, pipeline, read::ScanIter, sim};
+use flashmix_host::pipeline::Inputs;
+use flashmix_host::{model, pipeline, sim};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
@@ -51,7 +52,7 @@ impl InputArgs {
     }
 
     /// The named sequences of every input.
-    fn open(&self, inputs: &[PathBuf]) -> Result<Vec<(String, ScanIter)>> {
+    fn open(&self, inputs: &[PathBuf]) -> Result<Inputs> {
         let format = self.format()?;
         let mut out = Vec::new();
         for i in inputs {
@@ -121,18 +122,18 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
     let s = buffer::build(
         inputs,
         backbone.as_ref(),
-        &cfg.build_config(true),
+        &cfg.build_config(!a.test),
         &a.out,
         &progress("buffer"),
     )
     .with_context(|| format!("building {}", a.out.display()))?;
     let secs = t.elapsed().as_secs_f64();
-    let done = s.scans - s.resumed_from;
+    let passes = cfg.build_config(!a.test).passes.max(1);
+    let scans = s.scans / passes;
     println!(
-        "buffer scans={} resumed_from={} seconds={secs:.1} scans_per_s={:.1} file={}",
-        s.scans,
+        "buffer scans={scans} records_per_scan={passes} resumed_from={} seconds={secs:.1} scans_per_s={:.1} file={}",
         s.resumed_from,
-        done as f64 / secs.max(1e-9),
+        (scans - s.resumed_from) as f64 / secs.max(1e-9),
         s.path.display()
     );
     Ok(())
@@ -228,7 +229,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
 
 impl ModelOnScans {
     /// The settings, the inputs and the backbone.
-    fn open(&self) -> Result<(Config, Vec<(String, ScanIter)>, Box<dyn Backbone>)> {
+    fn open(&self) -> Result<(Config, Inputs, Box<dyn Backbone>)> {
         let cfg = self.config.resolve()?;
         let inputs = self.source.open(std::slice::from_ref(&self.input))?;
         Ok((cfg, inputs, self.backbone.load()?))

@@ -263,9 +263,10 @@ fn cli_buffer_and_inspect() {
         out.to_str().unwrap(),
         "--points",
         "128",
+        "--test",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("buffer scans=6"));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("buffer scans=6 records_per_scan=1"));
     let o = run(&["inspect", out.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(

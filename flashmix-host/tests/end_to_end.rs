@@ -2,7 +2,7 @@
 //! f32 and int8 blobs, and localise the held-out third through the core, far better than
 //! predicting the mean pose.
 //!
-//! Measured (deterministic): held-out median 8.5 m / 5.9 deg in f32, 8.8 m / 6.0 deg in
+//! Measured (deterministic): held-out median 5.7 m / 4.2 deg in f32, 5.8 m / 4.3 deg in
 //! int8, against about 120 m / 90 deg for the mean pose. The test asserts a fifth of the
 //! baseline, which an untrained or broken model cannot reach, and int8 within 20 % (plus
 //! 1 m or 1 degree) of f32.
@@ -145,8 +145,10 @@ fn quick_demo_localises_the_held_out_traversal() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // The epochs the schedule ran: the configured ones, or more to reach the step floor.
+    let epochs = cfg.train_config().schedule(train.len()).epochs;
     assert!(
-        text.contains("export epochs=40") && text.contains("int8 vs f32 on"),
+        text.contains(&format!("export epochs={epochs}")) && text.contains("int8 vs f32 on"),
         "{text}"
     );
     for (b, old) in [pipeline::F32_BLOB, pipeline::INT8_CALIBRATED_BLOB]
