@@ -212,7 +212,7 @@ fn qemu_cortex_m7_poses_match_the_host_bit_for_bit() {
     let o = cargo_boards(&["build", "--release", "-p", "qemu-mps2-an500"], &bad);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !o.status.success() && err.contains("model.fmx") && err.contains("Checksum"),
+        !o.status.success() && err.contains("model.fmx") && err.contains("damaged"),
         "{err}"
     );
 }

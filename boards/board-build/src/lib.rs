@@ -33,13 +33,9 @@ pub fn embed() -> Result<(), String> {
         std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))
     };
     let (model, scans) = (read("model.fmx")?, read("scans.fms")?);
-    let blob = Blob::new_checked(&model).map_err(|e| {
-        format!(
-            "{}: not a model blob: {e:?}",
-            dir.join("model.fmx").display()
-        )
-    })?;
-    Regressor::new(&blob).map_err(|e| format!("model.fmx: {e:?}"))?;
+    let blob = Blob::new_checked(&model)
+        .map_err(|e| format!("{}: not a model blob: {e}", dir.join("model.fmx").display()))?;
+    Regressor::new(&blob).map_err(|e| format!("model.fmx: {e}"))?;
     // Check the scan set from an aligned copy (the firmware embeds it aligned).
     let mut words = vec![0u32; scans.len().div_ceil(4)];
     for (w, c) in words.iter_mut().zip(scans.chunks(4)) {
@@ -49,7 +45,7 @@ pub fn embed() -> Result<(), String> {
     }
     let aligned: Vec<u8> = words.iter().flat_map(|w| w.to_ne_bytes()).collect();
     let set = ScanSet::new_checked(&aligned[..scans.len()])
-        .map_err(|e| format!("{}: not a scan set: {e:?}", dir.join("scans.fms").display()))?;
+        .map_err(|e| format!("{}: not a scan set: {e}", dir.join("scans.fms").display()))?;
     if set.channels != blob.config.d() {
         return Err(format!(
             "{}: scans have d={}, the model wants d={}",

@@ -62,6 +62,20 @@ pub enum FirmwareError {
     },
 }
 
+impl core::fmt::Display for FirmwareError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            FirmwareError::Model(e) => write!(f, "model.fmx: {e}"),
+            FirmwareError::Scans(e) => write!(f, "scans.fms: {e}"),
+            FirmwareError::Channels { model, scans } => write!(
+                f,
+                "the scan set's descriptors have {scans} channels, the model reads {model}"
+            ),
+            FirmwareError::Infer { scan, error } => write!(f, "scan {scan}: {error}"),
+        }
+    }
+}
+
 /// One localised scan, as a board reports it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Localized {

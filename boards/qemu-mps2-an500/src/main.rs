@@ -123,7 +123,7 @@ fn run() -> Result<(), ()> {
             Ok(())
         }
         Err(e) => {
-            hprintln!("error: {:?}", e);
+            hprintln!("error: {}", e);
             Err(())
         }
     }
