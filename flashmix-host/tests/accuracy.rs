@@ -6,11 +6,15 @@
 use flashmix_host::accuracy::{AccuracyLine, Protocol};
 use flashmix_host::config::Config;
 use indicatif::ProgressBar;
-use std::path::Path;
+
+mod common;
 
 #[test]
 fn quick_protocol_beats_its_baselines() {
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    let data = common::real_data("nuscenes-39")
+        .parent()
+        .unwrap()
+        .to_path_buf();
     let work = tempfile::tempdir().unwrap();
     let protocol = Protocol {
         base: Config::resolve(None).unwrap(),

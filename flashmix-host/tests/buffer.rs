@@ -8,6 +8,8 @@ use flashmix_host::sim::{self, SimConfig};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
+mod common;
+
 fn sim_world(dir: &Path, scans: usize) -> PathBuf {
     let mut cfg = SimConfig::outdoor();
     cfg.traversals = 2;
@@ -141,12 +143,7 @@ fn a_torn_partial_file_resumes_from_its_complete_records() {
 
 #[test]
 fn nuscenes_sample_builds() {
-    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/nuscenes-39");
-    assert!(
-        data.is_dir(),
-        "real LiDAR samples missing: {}",
-        data.display()
-    );
+    let data = common::real_data("nuscenes-39");
     let d = tempfile::tempdir().unwrap();
     let out = d.path().join("nuscenes.fmb");
     let inputs = dataset::open(&data, &Format::Auto).unwrap();

@@ -239,6 +239,27 @@ fn quick_demo_localises_the_held_out_traversal() {
         .to_string();
         assert!(e.contains("model.int8.fmx") && e.contains(want), "{e}");
     }
+    // `eval` on a buffer of other preprocessing is refused the same way.
+    let other_buf = d.path().join("coarse.fmb");
+    flashmix_host::buffer::build(
+        flashmix_host::dataset::open(
+            &d.path().join("world/outdoor-2"),
+            &flashmix_host::dataset::Format::Auto,
+        )
+        .unwrap(),
+        &geometric,
+        &coarse,
+        &other_buf,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let e = flashmix_host::evaluate::evaluate_dir(&d.path().join("model"), &other_buf, (5.0, 5.0))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("coarse.fmb") && e.contains("preprocessed"),
+        "{e}"
+    );
     let e = flashmix_host::board::write(
         &d.path().join("board"),
         &model,

@@ -4,19 +4,9 @@
 use flashmix_host::PosedScan;
 use flashmix_host::preprocess::{PreprocessConfig, preprocess};
 use flashmix_host::read::pcd;
-use std::path::PathBuf;
 
-fn data(name: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data")
-        .join(name);
-    assert!(
-        p.is_dir(),
-        "real LiDAR samples missing: {} (shared/data beside the repository)",
-        p.display()
-    );
-    p
-}
+mod common;
+use common::real_data as data;
 
 fn read_all(name: &str) -> Vec<PosedScan> {
     pcd::open(&data(name))
