@@ -25,6 +25,14 @@ pub fn from_matrix_numbers(v: &[f64]) -> Result<Isometry3<f64>, String> {
     if v.len() != 12 && v.len() != 16 {
         return Err(format!("expected 12 or 16 numbers, found {}", v.len()));
     }
+    // NaN would pass the tolerance tests below (comparisons with NaN are false) and
+    // then hang the rotation extraction: refuse non-finite entries first.
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(format!(
+            "entry {} of the matrix is not a finite number",
+            i + 1
+        ));
+    }
     if v.len() == 16 {
         let bottom = [v[12], v[13], v[14], v[15]];
         if (bottom[0].abs() + bottom[1].abs() + bottom[2].abs()) > 1e-9
@@ -58,6 +66,9 @@ pub fn from_tum(v: &[f64]) -> Result<Isometry3<f64>, String> {
             "expected x y z qx qy qz qw, found {} numbers",
             v.len()
         ));
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(format!("value {} is not a finite number", i + 1));
     }
     let q = Quaternion::new(v[6], v[3], v[4], v[5]);
     let n = q.norm();
@@ -329,6 +340,26 @@ mod tests {
         let mut f = tempfile::NamedTempFile::new().unwrap();
         f.write_all(text.as_bytes()).unwrap();
         f
+    }
+
+    #[test]
+    fn nan_and_infinite_entries_are_refused_not_hung_on() {
+        // A NaN in a rotation entry once slipped through the tolerance tests and hung the
+        // rotation extraction; every entry of every form is checked first now.
+        for text in [
+            "1 0 0 0 0 nan 0 0 0 0 1 0\n",
+            "1 0 0 0\n0 1 0 0\n0 0 inf 0\n0 0 0 1\n",
+            "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 nan\n",
+            "1 0 0 0 0 1 0 0 0 0 1 -inf\n",
+        ] {
+            let e = read_sequence(file(text).path()).unwrap_err().to_string();
+            assert!(e.contains("not a finite number"), "{text}: {e}");
+        }
+        let e = read_sequence(file("0.0 1 2 3 nan 0 0 1\n").path())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not a finite number"), "{e}");
+        assert!(from_matrix_numbers(&[f64::NAN; 12]).is_err());
     }
 
     #[test]
