@@ -17,13 +17,12 @@
 use crate::buffer::Buffer;
 use crate::config::{Config, Lidar, World};
 use crate::dataset::{self, Format};
-use crate::evaluate::predict;
+use crate::evaluate::{predict, recorded_pose};
 use crate::model::{F32_BLOB, INT8_BLOB};
 use crate::pipeline::{self, Inputs};
 use crate::read::ScanIter;
 use anyhow::{Context, Result, bail};
 use flashmix_train::eval::{Poses, evaluate, translation_error};
-use flashmix_train::trainer::Samples;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
@@ -83,7 +82,8 @@ pub struct Protocol {
     pub quick: bool,
     /// The folder holding `nuscenes-39/` and `hilti-30/`.
     pub data: PathBuf,
-    /// Work folder: worlds, buffers and models (buffers are reused when present).
+    /// Work folder: worlds, buffers and models, one sub-folder per set (rebuilt on every
+    /// run).
     pub work: PathBuf,
 }
 
@@ -162,18 +162,18 @@ impl Protocol {
             Source::Sim => pipeline::sim_split(cfg, &dir, bar)?,
             Source::Real(folder) => real_split(folder)?,
         };
-        let (train_path, test_path) = pipeline::build_split(cfg, split, &dir, bar)?;
-        let (train, test) = (Buffer::open(&train_path)?, Buffer::open(&test_path)?);
-        let model_cfg = cfg.model_config(cfg.buffer.points as u16, train.footer().channels as u16);
+        let bufs = pipeline::build_split(cfg, split, &dir, bar)?;
+        let model_cfg = cfg.model_config(cfg.buffer.points as u16, bufs.channels as u16);
         let model_dir = dir.join("model");
         let trained = pipeline::train(
-            &train_path,
+            &bufs.train,
             model_cfg,
             &cfg.train_config(),
             &model_dir,
             false,
             &bar("train"),
         )?;
+        let (train, test) = (Buffer::open(&bufs.train)?, Buffer::open(&bufs.test)?);
         let base = Baselines::of(&train, &test, cfg.buffer.passes)?;
         let mut out = Vec::new();
         for (name, blob) in [("f32", F32_BLOB), ("int8", INT8_BLOB)] {
@@ -234,18 +234,7 @@ impl Baselines {
         let recorded = |b: &Buffer, k: usize| (0..b.len()).step_by(k.max(1)).collect::<Vec<_>>();
         let (rtr, rte) = (recorded(train, passes), recorded(test, 1));
         let poses = |b: &Buffer, rows: &[usize]| -> Poses {
-            rows.iter()
-                .map(|&i| {
-                    let (t, q) = b.pose(i);
-                    let q = flashmix_core::pose::Quat::new(
-                        q[0] as f32,
-                        q[1] as f32,
-                        q[2] as f32,
-                        q[3] as f32,
-                    );
-                    (t, q)
-                })
-                .collect()
+            rows.iter().map(|&i| recorded_pose(b, i)).collect()
         };
         let (tr, te) = (poses(train, &rtr), poses(test, &rte));
         if tr.is_empty() || te.is_empty() {

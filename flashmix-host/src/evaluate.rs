@@ -32,13 +32,18 @@ pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
             )
         })?;
         pred.push((e.pose.translation.map(|v| v as f64), e.pose.rotation));
-        let (t, q) = buf.pose(i);
-        truth.push((
-            t,
-            Quat::new(q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32),
-        ));
+        truth.push(recorded_pose(buf, i));
     }
     Ok((pred, truth))
+}
+
+/// The pose record `i` of `buf` holds, as the error measures take it.
+pub fn recorded_pose(buf: &Buffer, i: usize) -> ([f64; 3], Quat) {
+    let (t, q) = buf.pose(i);
+    (
+        t,
+        Quat::new(q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32),
+    )
 }
 
 /// The poses of the dynamic int8 blob in `model_dir` against its f32 blob's, on every

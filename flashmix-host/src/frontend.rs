@@ -78,21 +78,12 @@ pub enum FrontEndError {
 /// pose changes with them (`pose' = pose * (Rz(delta), shift)^-1`), so the label stays
 /// true. A spinning LiDAR turned about its axis sees the same returns; a small shift is an
 /// approximation (occlusions do not move).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PointAugment {
     /// Largest yaw change (degrees), uniform in +-this.
     pub yaw_deg: f32,
     /// Largest horizontal shift (metres), uniform in +-this per axis.
     pub shift_m: f32,
-}
-
-impl Default for PointAugment {
-    fn default() -> Self {
-        PointAugment {
-            yaw_deg: 0.0,
-            shift_m: 0.0,
-        }
-    }
 }
 
 impl PointAugment {
@@ -234,7 +225,7 @@ pub fn check_source(
     };
     if recorded.backbone != here.backbone || recorded.backbone_hash != here.backbone_hash {
         anyhow::bail!(
-            "{}: the model was trained on descriptors of {}, {what} gives descriptors of {}; use the backbone the model was trained with (--backbone / --weights)",
+            "{}: the model was trained on descriptors of {}, {what} gives descriptors of {}; use the backbone the model was trained with (--weights)",
             model.display(),
             name(recorded),
             name(here)

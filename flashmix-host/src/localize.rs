@@ -19,7 +19,7 @@ pub enum PoseFormat {
 }
 
 /// Localises every scan of `inputs` with the blob at `model_path` through `front`
-/// (whose M is the model's). Writes one pose line per scan to `out` (atomically) and
+/// (sampling the model's M, whatever `front.points` says). Writes one pose line per scan to `out` (atomically) and
 /// returns the number of scans. A model trained on another backbone or preprocessing is
 /// refused before any scan is read.
 pub fn localize(

@@ -2,7 +2,7 @@
 //! runs everything on the built-in world. This module holds no maths of its own; the
 //! CLI only parses arguments and calls it.
 
-use crate::backbone::Geometric;
+use crate::backbone::{Backbone, Geometric};
 use crate::buffer::{self, Buffer};
 use crate::config::Config;
 use crate::dataset::{self, Format};
@@ -28,6 +28,8 @@ pub struct Trained {
     pub train_seconds: f64,
     /// Mean loss per epoch.
     pub epoch_loss: Vec<f32>,
+    /// Records of the training buffer.
+    pub scans: usize,
     /// Model folder.
     pub dir: PathBuf,
 }
@@ -71,6 +73,7 @@ pub fn train(
     Ok(Trained {
         train_seconds,
         epoch_loss: report.epoch_loss,
+        scans: buf.len(),
         dir: dir.to_path_buf(),
     })
 }
@@ -101,14 +104,25 @@ pub fn sim_split(
     Ok((train_in, dataset::open(test_seq, &Format::Auto)?))
 }
 
+/// The two buffers of a train / test split.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SplitBuffers {
+    /// The training buffer (with the configured extra passes).
+    pub train: PathBuf,
+    /// The test buffer (one record per scan).
+    pub test: PathBuf,
+    /// d, the backbone's descriptor channels.
+    pub channels: usize,
+}
+
 /// Builds `dir/train.fmb` (with the configured extra passes) and `dir/test.fmb` with the
-/// geometric backbone; returns their paths.
+/// geometric backbone.
 pub fn build_split(
     cfg: &Config,
     (train_in, test_in): (Inputs, Inputs),
     dir: &Path,
     bar: &impl Fn(&str) -> ProgressBar,
-) -> Result<(PathBuf, PathBuf)> {
+) -> Result<SplitBuffers> {
     let gb = Geometric::default();
     let (train_path, test_path) = (dir.join("train.fmb"), dir.join("test.fmb"));
     for (inputs, path, training) in [(train_in, &train_path, true), (test_in, &test_path, false)] {
@@ -120,7 +134,11 @@ pub fn build_split(
         buffer::build(inputs, &gb, &cfg.build_config(training), path, &bar(what))
             .with_context(|| format!("building {}", path.display()))?;
     }
-    Ok((train_path, test_path))
+    Ok(SplitBuffers {
+        train: train_path,
+        test: test_path,
+        channels: gb.channels(),
+    })
 }
 
 /// Simulates the configured world (at least two traversals), builds the train (all
@@ -130,11 +148,10 @@ pub fn build_split(
 pub fn demo(out: &Path, cfg: &Config, bar: impl Fn(&str) -> ProgressBar) -> Result<Report> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let split = sim_split(cfg, out, &bar)?;
-    let (train_path, test_path) = build_split(cfg, split, out, &bar)?;
-    let channels = Buffer::open(&train_path)?.footer().channels as u16;
-    let model = cfg.model_config(cfg.buffer.points as u16, channels);
+    let bufs = build_split(cfg, split, out, &bar)?;
+    let model = cfg.model_config(cfg.buffer.points as u16, bufs.channels as u16);
     let trained = train(
-        &train_path,
+        &bufs.train,
         model,
         &cfg.train_config(),
         &out.join("model"),
@@ -143,12 +160,12 @@ pub fn demo(out: &Path, cfg: &Config, bar: impl Fn(&str) -> ProgressBar) -> Resu
     )?;
     let mut report = evaluate_dir(
         &trained.dir,
-        &test_path,
+        &bufs.test,
         (cfg.eval.reloc_m, cfg.eval.reloc_deg),
     )?;
     report.train = Some(TrainInfo {
         train_seconds: trained.train_seconds,
-        train_scans: Buffer::open(&train_path)?.len(),
+        train_scans: trained.scans,
         final_loss: trained.epoch_loss.last().map(|&v| v as f64),
     });
     let path = out.join("report.json");

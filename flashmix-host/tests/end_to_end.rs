@@ -34,13 +34,7 @@ fn quick_demo_localises_the_held_out_traversal() {
         (0..3).for_each(|k| mean[k] += t[k] / train.len() as f64);
     }
     let truth: Vec<_> = (0..test.len())
-        .map(|i| {
-            let (t, q) = test.pose(i);
-            (
-                t,
-                Quat::new(q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32),
-            )
-        })
+        .map(|i| flashmix_host::evaluate::recorded_pose(&test, i))
         .collect();
     let baseline = evaluate(&vec![(mean, Quat::IDENTITY); truth.len()], &truth, 5.0, 5.0);
     eprintln!("f32 {f32m:?}\nint8 {int8m:?}\nmean pose {baseline:?}");

@@ -77,13 +77,9 @@ impl BuildConfig {
     /// Hash of everything in the pipeline that changes a record (not `batch` or
     /// `stop_after`).
     pub fn pipeline_hash(&self) -> u64 {
-        let p = &self.preprocess;
         let key = format!(
-            "v2 {} {} {:?} {} {} {} {} {:?}",
-            p.min_range,
-            p.max_range,
-            p.ground,
-            p.voxel,
+            "v2 {:016x} {} {} {} {:?}",
+            preprocess_hash(&self.preprocess),
             self.points,
             self.seed,
             self.passes,
