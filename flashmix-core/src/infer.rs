@@ -9,7 +9,7 @@ use crate::fps::{self, FpsError};
 use crate::linear::{F32s, Linear, QuantBuf};
 use crate::model::{
     AGG_BLOCK, HEAD_OUT, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH, MAX_TENSORS, ModelConfig, NormPart,
-    Precision, TensorId, TensorSpec,
+    Precision, REGION_POSE, TensorId, TensorSpec,
 };
 use crate::pose::{Pose, Quat};
 use heapless::Vec;
@@ -66,7 +66,7 @@ pub enum Stage {
     Pooled,
     /// Output of predictor layer `k`.
     Predictor(u8),
-    /// Raw head output: translation (before un-centring) then log-quaternion.
+    /// Raw head output: translation (before un-centring), log-quaternion, region logits.
     Head,
 }
 
@@ -103,6 +103,8 @@ pub struct PoseEstimate {
     pub pose: Pose,
     /// The predicted log-quaternion (before `exp`).
     pub log_q: [f32; 3],
+    /// The region the scan was classified into, for a model with regions.
+    pub region: Option<u16>,
 }
 
 impl PoseEstimate {
@@ -160,6 +162,7 @@ pub struct Regressor<'a> {
     agg: Linear<'a>,
     predictor: Vec<Linear<'a>, MAX_PREDICTOR_DEPTH>,
     head: Linear<'a>,
+    region_poses: Option<F32s<'a>>,
     translation_mean: F32s<'a>,
     translation_scale: f32,
 }
@@ -266,6 +269,10 @@ impl<'a> Regressor<'a> {
             agg: t.linear(Aggregate)?,
             predictor,
             head: t.linear(Head)?,
+            region_poses: match cfg.regions {
+                0 => None,
+                _ => Some(t.vector(RegionPoses)?),
+            },
             translation_mean: t.vector(TranslationMean)?,
             translation_scale: t.vector(TranslationScale)?.get(0),
         })
@@ -439,21 +446,42 @@ impl<'a> Regressor<'a> {
             width = lin.rows();
             core::mem::swap(&mut cur, &mut next);
         }
-        let mut out = [0.0f32; HEAD_OUT];
-        apply(&self.head, &cur[..width], &mut out, q, obs);
-        obs.stage(Stage::Head, &out);
+        let out = &mut next[..self.config.head_out()];
+        apply(&self.head, &cur[..width], out, q, obs);
+        obs.stage(Stage::Head, out);
 
+        let region = self.region_poses.map(|a| (argmax(&out[HEAD_OUT..]), a));
+        let anchor = |i: usize| region.map(|(k, a)| a.get(REGION_POSE * k + i));
         let s = self.translation_scale;
-        let translation = core::array::from_fn(|i| out[i] * s + self.translation_mean.get(i));
+        let translation = core::array::from_fn(|i| {
+            (out[i] + anchor(i).unwrap_or(0.0)) * s + self.translation_mean.get(i)
+        });
         let log_q = [out[3], out[4], out[5]];
+        let offset = Quat::exp(log_q);
+        let rotation = match (anchor(3), anchor(4), anchor(5), anchor(6)) {
+            (Some(w), Some(x), Some(y), Some(z)) => Quat::new(w, x, y, z).mul(&offset).normalized(),
+            _ => offset,
+        };
         PoseEstimate {
             pose: Pose {
                 translation,
-                rotation: Quat::exp(log_q),
+                rotation,
             },
             log_q,
+            region: region.map(|(k, _)| k as u16),
         }
     }
+}
+
+/// Index of the largest value (the first of equal ones; 0 for an empty slice).
+fn argmax(v: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if x > v[best] {
+            best = i;
+        }
+    }
+    best
 }
 
 /// The forward pass's working memory besides the residual stream: the LayerNorm output

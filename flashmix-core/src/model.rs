@@ -10,9 +10,19 @@
 //!     x += ChannelMLP(LN(x))      Linear(d -> channel_hidden [d]) -> GELU -> Linear(-> d)
 //! g = mean over points of ReLU(Linear(d -> l [1024])(LN(x)))
 //! repeat predictor_depth [6]:  g = ReLU(Linear(-> predictor_width [1024])(g))  (BatchNorm folded in)
-//! [t, log q] = Linear(-> 6)(g)   rows 0..3 translation head, rows 3..6 log-quaternion head
-//! translation = t * translation_scale + translation_mean
+//! [t, log q, z] = Linear(-> 6 + K)(g)   rows 0..3 translation, 3..6 log-quaternion,
+//!                                        6..6+K region logits (K = regions, 0 in the paper)
+//! k = argmax z; (c_k, r_k) = region k's anchor pose (centre 0 and identity without regions)
+//! translation = (t + c_k) * translation_scale + translation_mean
+//! rotation = r_k * exp(log q)
 //! ```
+//!
+//! With `regions = K > 0` the head also classifies the scan into one of K regions of the
+//! training positions (KMeans clusters; each region's anchor is its scans' mean position
+//! and mean orientation, stored in the model), and the pose rows regress the offset from
+//! the chosen region's anchor (LightLoc's classify-then-regress). The rotation offset is
+//! small, away from the log-quaternion's discontinuity at half turns. `regions = 0` is the
+//! paper's direct regression.
 //!
 //! Sizes (multiply-adds per scan count the linears; `cargo test -p flashmix-core` checks
 //! these figures):
@@ -59,13 +69,18 @@ pub const MAX_MIXER_LAYERS: usize = 4;
 /// Most predictor layers a config may have (the reference uses 6).
 pub const MAX_PREDICTOR_DEPTH: usize = 8;
 /// Most tensors a config may have (see [`ModelConfig::for_each_tensor`]).
-pub const MAX_TENSORS: usize = 2 + 8 * MAX_MIXER_LAYERS + 3 + MAX_PREDICTOR_DEPTH + 3;
+pub const MAX_TENSORS: usize = 2 + 8 * MAX_MIXER_LAYERS + 3 + MAX_PREDICTOR_DEPTH + 4;
 /// Largest width of any dimension.
 pub const MAX_DIM: u16 = 8192;
 /// Tokens per block when the aggregation layer is applied (bounds its scratch).
 pub const AGG_BLOCK: usize = 16;
-/// Outputs of the head: translation (3) then log-quaternion (3).
+/// Pose outputs of the head: translation (3) then log-quaternion (3); region logits
+/// follow them (see [`ModelConfig::head_out`]).
 pub const HEAD_OUT: usize = 6;
+/// Values of one region's anchor pose: centre (x, y, z), orientation (w, x, y, z).
+pub const REGION_POSE: usize = 7;
+/// Most regions a config may classify into.
+pub const MAX_REGIONS: u16 = 1024;
 
 /// The shape of a scene regressor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -87,6 +102,10 @@ pub struct ModelConfig {
     pub predictor_depth: u8,
     /// Width of the predictor layers.
     pub predictor_width: u16,
+    /// K: regions of the training positions the head classifies into, the translation
+    /// rows then regressing the offset from the chosen region's centre; 0: the paper's
+    /// direct regression.
+    pub regions: u16,
 }
 
 /// Why a config is unusable.
@@ -99,6 +118,8 @@ pub enum ConfigError {
     TooManyMixerLayers,
     /// `predictor_depth` is zero or above [`MAX_PREDICTOR_DEPTH`].
     BadPredictorDepth,
+    /// `regions` is above [`MAX_REGIONS`].
+    TooManyRegions,
 }
 
 impl core::fmt::Display for ConfigError {
@@ -114,6 +135,7 @@ impl core::fmt::Display for ConfigError {
             ConfigError::BadPredictorDepth => {
                 write!(f, "the predictor depth is 0 or above {MAX_PREDICTOR_DEPTH}")
             }
+            ConfigError::TooManyRegions => write!(f, "more than {MAX_REGIONS} regions"),
         }
     }
 }
@@ -199,8 +221,13 @@ pub enum TensorId {
     Aggregate,
     /// Pose predictor layer `k` (Linear + ReLU; BatchNorm folded in at export).
     Predictor(u8),
-    /// The fused head: translation rows 0..3, log-quaternion rows 3..6.
+    /// The fused head: translation rows 0..3, log-quaternion rows 3..6, region logits
+    /// rows 6..6+K.
     Head,
+    /// The K region anchor poses, seven values each: the centre (x, y, z, in the head's
+    /// translation units, added to the regressed offset) and the orientation (w, x, y, z,
+    /// composed with the regressed rotation).
+    RegionPoses,
     /// Training translation mean, added back to the head's translation.
     TranslationMean,
     /// Training translation scale, multiplied into the head's translation.
@@ -216,6 +243,7 @@ impl TensorId {
                 | TensorId::InputStd
                 | TensorId::TranslationMean
                 | TensorId::TranslationScale
+                | TensorId::RegionPoses
         )
     }
 }
@@ -239,6 +267,7 @@ impl core::fmt::Display for TensorId {
             TensorId::Aggregate => f.write_str("aggregate.linear"),
             TensorId::Predictor(k) => write!(f, "pred{k}.linear"),
             TensorId::Head => f.write_str("head"),
+            TensorId::RegionPoses => f.write_str("region.poses"),
             TensorId::TranslationMean => f.write_str("translation.mean"),
             TensorId::TranslationScale => f.write_str("translation.scale"),
         }
@@ -256,6 +285,7 @@ impl ModelConfig {
         descriptor: 1024,
         predictor_depth: 6,
         predictor_width: 1024,
+        regions: 0,
     };
 
     /// The reference's indoor variant (M = 512), 6.87 M parameters.
@@ -276,6 +306,7 @@ impl ModelConfig {
         descriptor: 512,
         predictor_depth: 4,
         predictor_width: 512,
+        regions: 0,
     };
 
     /// A preset by name: `paper`, `paper-indoor` or `compact`.
@@ -307,6 +338,9 @@ impl ModelConfig {
         if self.predictor_depth == 0 || self.predictor_depth as usize > MAX_PREDICTOR_DEPTH {
             return Err(ConfigError::BadPredictorDepth);
         }
+        if self.regions > MAX_REGIONS {
+            return Err(ConfigError::TooManyRegions);
+        }
         Ok(())
     }
 
@@ -322,6 +356,14 @@ impl ModelConfig {
     pub const fn l(&self) -> usize {
         self.descriptor as usize
     }
+    /// K as usize.
+    pub const fn k(&self) -> usize {
+        self.regions as usize
+    }
+    /// Rows of the head: the pose's six, then one logit per region.
+    pub const fn head_out(&self) -> usize {
+        HEAD_OUT + self.regions as usize
+    }
 
     /// The tensors in storage order, each with its name; `visit` is called once per
     /// tensor. This is the one place the order is written: the blob, inference, the
@@ -330,8 +372,8 @@ impl ModelConfig {
     ///
     /// Order: input mean, input std; per Mixer layer: token LN gain, bias, token linear 1,
     /// token linear 2, channel LN gain, bias, channel linear 1, channel linear 2; then
-    /// aggregation LN gain, bias, aggregation linear; predictor linears; head; translation
-    /// mean (3); translation scale (1).
+    /// aggregation LN gain, bias, aggregation linear; predictor linears; head; region
+    /// anchor poses (7 K, only with regions); translation mean (3); translation scale (1).
     pub fn for_each_tensor<E>(
         &self,
         mut visit: impl FnMut(TensorId, TensorSpec) -> Result<(), E>,
@@ -363,7 +405,10 @@ impl ModelConfig {
             visit(Predictor(k), lin(w, width))?;
             width = w;
         }
-        visit(Head, lin(HEAD_OUT, width))?;
+        visit(Head, lin(self.head_out(), width))?;
+        if self.regions > 0 {
+            visit(RegionPoses, vec(REGION_POSE * self.k()))?;
+        }
         visit(TranslationMean, vec(3))?;
         visit(TranslationScale, vec(1))
     }
@@ -421,7 +466,7 @@ impl ModelConfig {
             * (2 * d * m * self.token_hidden as usize + 2 * m * d * self.channel_hidden as usize);
         let agg = m * d * self.l();
         let w = self.predictor_width as usize;
-        let pred = self.l() * w + (self.predictor_depth as usize - 1) * w * w + w * HEAD_OUT;
+        let pred = self.l() * w + (self.predictor_depth as usize - 1) * w * w + w * self.head_out();
         per_layer + agg + pred
     }
 
@@ -434,7 +479,7 @@ impl ModelConfig {
     pub(crate) const fn predictor_max(&self) -> usize {
         max(
             max(self.descriptor as usize, self.predictor_width as usize),
-            HEAD_OUT,
+            HEAD_OUT + self.regions as usize,
         )
     }
 
@@ -516,6 +561,39 @@ mod tests {
     }
 
     #[test]
+    fn regions_widen_the_head_and_add_their_anchors() {
+        let plain = ModelConfig {
+            mixer_layers: 0,
+            ..ModelConfig::COMPACT
+        };
+        let c = ModelConfig {
+            regions: 512,
+            ..plain
+        };
+        c.validate().unwrap();
+        assert_eq!(c.head_out(), 518);
+        // 512 more head rows (weights and bias) and 7 anchor values per region.
+        let w = c.predictor_width as usize;
+        assert_eq!(
+            c.param_count(),
+            plain.param_count() + 512 * (w + 1) + 512 * 7
+        );
+        assert_eq!(c.multiply_adds(), plain.multiply_adds() + 512 * w);
+        let (head, anchors) = (
+            c.param_offset(TensorId::Head).unwrap(),
+            c.param_offset(TensorId::RegionPoses).unwrap(),
+        );
+        assert_eq!(anchors, head + 518 * (w + 1));
+        assert_eq!(
+            c.param_offset(TensorId::TranslationMean),
+            Some(anchors + 512 * REGION_POSE)
+        );
+        assert_eq!(plain.param_offset(TensorId::RegionPoses), None);
+        // The head's logits fit the predictor's vectors.
+        assert!(c.predictor_max() >= 518);
+    }
+
+    #[test]
     fn bad_configs_are_rejected() {
         let mut c = ModelConfig::COMPACT;
         c.points = 0;
@@ -526,5 +604,8 @@ mod tests {
         let mut c = ModelConfig::COMPACT;
         c.mixer_layers = 5;
         assert_eq!(c.validate(), Err(ConfigError::TooManyMixerLayers));
+        let mut c = ModelConfig::COMPACT;
+        c.regions = MAX_REGIONS + 1;
+        assert_eq!(c.validate(), Err(ConfigError::TooManyRegions));
     }
 }

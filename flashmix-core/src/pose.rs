@@ -90,6 +90,22 @@ impl Quat {
         Quat::new(libm::cosf(n), u[0] * s, u[1] * s, u[2] * s).normalized()
     }
 
+    /// The inverse rotation of a unit quaternion.
+    pub const fn conjugate(&self) -> Quat {
+        Quat::new(self.w, -self.x, -self.y, -self.z)
+    }
+
+    /// The Hamilton product `self * o`: rotate by `o`, then by `self`.
+    pub fn mul(&self, o: &Quat) -> Quat {
+        let (a, b) = (self, o);
+        Quat::new(
+            a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z,
+            a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
+            a.w * b.y - a.x * b.z + a.y * b.w + a.z * b.x,
+            a.w * b.z + a.x * b.y - a.y * b.x + a.z * b.w,
+        )
+    }
+
     /// Angle between two rotations in degrees: `2 acos |<q1, q2>|` on unit quaternions.
     /// Symmetric, zero for equal rotations and for `q` against `-q`.
     ///

@@ -14,6 +14,7 @@ const TINY: ModelConfig = ModelConfig {
     descriptor: 8,
     predictor_depth: 2,
     predictor_width: 7,
+    regions: 0,
 };
 
 /// Deterministic parameters; standard deviations and the translation scale positive.
@@ -189,9 +190,9 @@ fn f32_payload_holds_the_parameters_in_layout_order() {
 fn known_header_bytes() {
     let bytes = blob_of(&TINY, Precision::Int8);
     assert_eq!(&bytes[..4], &MAGIC);
-    assert_eq!(bytes[4], VERSION as u8); // postcard varint of 2
-    // config as varints: 6, 4, 1, 5, 3, 8, 2, 7; precision Int8 = variant 2
-    assert_eq!(&bytes[5..14], &[6, 4, 1, 5, 3, 8, 2, 7, 2]);
+    assert_eq!(bytes[4], VERSION as u8); // postcard varint of 3
+    // config as varints: 6, 4, 1, 5, 3, 8, 2, 7, regions 0; precision Int8 = variant 2
+    assert_eq!(&bytes[5..15], &[6, 4, 1, 5, 3, 8, 2, 7, 0, 2]);
 }
 
 #[test]

@@ -32,7 +32,7 @@ proptest! {
         // A one-layer "model": token mixing with M = cols, token_hidden = rows.
         let cfg = ModelConfig { points: cols as u16, channels: n as u16, mixer_layers: 1,
             token_hidden: rows as u16, channel_hidden: 1, descriptor: 1, predictor_depth: 1,
-            predictor_width: 1 };
+            predictor_width: 1, regions: 0 };
         let mut params = vec![0.0f32; cfg.param_count()];
         for id in [TensorId::InputStd, TensorId::TranslationScale] {
             let at = cfg.param_offset(id).unwrap();

@@ -396,7 +396,7 @@ fn inspect_blob(file: &Path, bytes: &[u8]) -> Result<()> {
         b.checksum
     );
     println!(
-        "  M={} d={} mixer_layers={} token_hidden={} channel_hidden={} l={} predictor={}x{}",
+        "  M={} d={} mixer_layers={} token_hidden={} channel_hidden={} l={} predictor={}x{} regions={}",
         c.points,
         c.channels,
         c.mixer_layers,
@@ -404,7 +404,8 @@ fn inspect_blob(file: &Path, bytes: &[u8]) -> Result<()> {
         c.channel_hidden,
         c.descriptor,
         c.predictor_depth,
-        c.predictor_width
+        c.predictor_width,
+        c.regions
     );
     let s = b.source;
     println!(

@@ -178,6 +178,7 @@ pub fn export_checkpoint(dir: &Path, ck: Checkpoint, buf: &Buffer) -> Result<Exp
         input_std: &f.std,
         translation_mean: [m[0] as f32, m[1] as f32, m[2] as f32],
         translation_scale: 1.0,
+        region_poses: &ck.region_poses,
     });
     let source = buffer_source(buf);
     let encode = |p: Precision, scales: &[f32]| -> Result<Vec<u8>> {

@@ -13,6 +13,7 @@ use anyhow::{Context, Result, bail};
 use flashmix_core::model::ModelConfig;
 use flashmix_train::checkpoint::Checkpoint;
 use flashmix_train::network::Network;
+use flashmix_train::region::regions_for;
 use flashmix_train::trainer::{TrainConfig, train_resumable};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -56,6 +57,10 @@ pub fn train(
         );
     }
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let model = ModelConfig {
+        regions: regions_for(model.regions, &buf),
+        ..model
+    };
     let mut net = Network::new(model, tc.seed);
     progress.set_length(tc.schedule(buf.len()).epochs as u64);
     let t0 = std::time::Instant::now();

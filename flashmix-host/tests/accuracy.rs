@@ -1,6 +1,6 @@
 //! The accuracy protocol's quick version end to end, with the built-in default settings:
-//! on the simulated town the regressor must land far closer than the mean training pose,
-//! and on the real nuScenes sample (train on even scans, test on odd ones) closer than
+//! on the simulated town the regressor must land far closer than the mean training pose
+//! and closer than descriptor retrieval, and on the real nuScenes sample (train on even scans, test on odd ones) closer than
 //! descriptor retrieval and the mean pose. An untrained or broken model passes neither.
 
 use flashmix_host::accuracy::{AccuracyLine, Protocol};
@@ -37,6 +37,10 @@ fn quick_protocol_beats_its_baselines() {
         let town = get("town", model);
         assert!(town.t_median_m < 0.1 * town.mean_pose_t_median_m, "{town}");
         assert!(town.oracle_t_median_m < town.retrieval_t_median_m, "{town}");
+        // The region classifier and its anchors: closer than the place-recognition
+        // baseline, and most scans within 5 m / 5 deg.
+        assert!(town.t_median_m < town.retrieval_t_median_m, "{town}");
+        assert!(town.reloc_5m5deg > 0.75, "{town}");
         let real = get("nuscenes-39", model);
         assert!(real.t_median_m < real.retrieval_t_median_m, "{real}");
         assert!(real.t_median_m < 0.2 * real.mean_pose_t_median_m, "{real}");

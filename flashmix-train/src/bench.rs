@@ -29,7 +29,7 @@ pub fn train_step_samples_per_s(cfg: ModelConfig, batch: usize, steps: usize) ->
     let mut grad = vec![0f32; net.param_count()];
     let mut step = |net: &mut Network| {
         let cache = net.forward(&x, batch, true, 3);
-        let (_, d_out) = pose_l1(&cache.out, &target, 50.0);
+        let (_, d_out) = pose_l1(&cache.out, &target, cfg.head_out(), 50.0);
         let r = reg.loss(&cache.projection, 2048, &labels, [0.0; 2]);
         let d_proj: Vec<f32> = r.d_embed.iter().map(|g| g * 1e-4).collect();
         grad.iter_mut().for_each(|g| *g = 0.0);

@@ -10,7 +10,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Format version of checkpoints.
-pub const VERSION: u16 = 2;
+pub const VERSION: u16 = 3;
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// A training run's state after some epochs.
@@ -40,6 +40,9 @@ pub struct Checkpoint {
     pub epoch_loss: Vec<f32>,
     /// Mean training translation.
     pub translation_mean: [f64; 3],
+    /// Region anchor poses: centre relative to the translation mean, then orientation
+    /// (w, x, y, z); empty without regions.
+    pub region_poses: Vec<[f64; 7]>,
 }
 
 /// Why a checkpoint cannot be used.
@@ -137,13 +140,14 @@ impl Checkpoint {
         if CRC.checksum(body) != u32::from_le_bytes([c[0], c[1], c[2], c[3]]) {
             return Err(damaged("checksum mismatch".into()));
         }
-        let ck: Checkpoint = postcard::from_bytes(body).map_err(|e| damaged(e.to_string()))?;
-        if ck.version != VERSION {
+        // The version leads, so another version's layout is named before it is decoded.
+        let (version, _) =
+            postcard::take_from_bytes::<u16>(body).map_err(|e| damaged(e.to_string()))?;
+        if version != VERSION {
             return Err(damaged(format!(
-                "version {} (this build reads {VERSION})",
-                ck.version
+                "format version {version}, this build reads version {VERSION} (train again)"
             )));
         }
-        Ok(ck)
+        postcard::from_bytes(body).map_err(|e| damaged(e.to_string()))
     }
 }

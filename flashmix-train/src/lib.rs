@@ -7,7 +7,9 @@
 //! - [`layers`]: LayerNorm, GELU, BatchNorm forward and backward;
 //! - [`network`]: the regressor in f32 with its backward pass, stage by stage (Mixer,
 //!   aggregation, pose head, projector), and BatchNorm folding for export;
-//! - [`loss`]: the pose L1 loss;
+//! - [`loss`]: the pose L1 loss and the region cross-entropy;
+//! - [`region`]: regions of the training positions (KMeans), their anchor poses, how many
+//!   a recording supports, and the soft targets of the region logits;
 //! - [`regularise`]: the regularisers on the projector's output (triplet, Barlow Twins,
 //!   NT-Xent, SigLIP) and [`cluster`]: the KMeans that mines their positives;
 //! - [`optim`]: Adam, the one-cycle schedule, gradient clipping;
@@ -24,5 +26,6 @@ pub mod layers;
 pub mod loss;
 pub mod network;
 pub mod optim;
+pub mod region;
 pub mod regularise;
 pub mod trainer;

@@ -1,14 +1,17 @@
 //! The training loop: epochs over a random permutation of the samples, batches (the last
 //! partial one dropped), pose L1 loss plus an optional regulariser on the projector's
-//! output with positives from KMeans clusters of the training positions, Adam on a
-//! one-cycle schedule with optional gradient clipping. Seeded: the same inputs and
-//! config give the same model.
+//! output with positives from KMeans clusters of the training positions, and for a model
+//! with regions a cross-entropy on the region logits (regions: KMeans of the training
+//! positions; the translation target is then the offset from the scan's region centre).
+//! Adam on a one-cycle schedule with optional gradient clipping. Seeded: the same inputs
+//! and config give the same model.
 
 use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::cluster::kmeans;
-use crate::loss::pose_l1;
+use crate::loss::{pose_l1, region_cross_entropy};
 use crate::network::Network;
 use crate::optim::{Adam, OneCycle, clip_grad_norm};
+use crate::region::{SoftLabels, regions};
 use crate::regularise::Regulariser;
 use flashmix_core::pose::Quat;
 use rand::rngs::SmallRng;
@@ -45,7 +48,8 @@ pub struct TrainConfig {
     pub max_lr: f32,
     /// Warm-up fraction [0.1].
     pub warmup: f32,
-    /// Final learning rate [1e-6 Oxford, 1e-5 others].
+    /// Final learning rate [the reference code: max_lr / 25 / final_div_factor, 4e-9 Oxford,
+    /// 4e-6 DCC, 4e-7 vReLoc; its paper rounds them to 1e-6 and 1e-5].
     pub final_lr: f32,
     /// Weight of the rotation term [100 Oxford, 50 DCC, 20 vReLoc].
     pub rot_weight: f32,
@@ -72,6 +76,12 @@ pub struct TrainConfig {
     /// scan, `s_c` uniform in [-1, 1] per scan and channel, `e` uniform in [-1, 1] per
     /// value.
     pub augment: Augment,
+    /// Weight of the region cross-entropy, for a model with regions.
+    pub region_weight: f32,
+    /// Soft region labels: the target of a scan's region logits is a Gaussian of its
+    /// distance (xy) to each region's centre, with this many times the typical spacing of
+    /// neighbouring centres as its standard deviation; 0: one-hot on the scan's region.
+    pub region_smoothing: f32,
 }
 
 /// Strengths of the descriptor augmentation (see [`TrainConfig::augment`]).
@@ -130,6 +140,8 @@ impl Default for TrainConfig {
             projector: (2048, 2048),
             passes: 1,
             augment: Augment::default(),
+            region_weight: 1.0,
+            region_smoothing: 0.0,
         }
     }
 }
@@ -174,17 +186,24 @@ impl TrainConfig {
 pub struct TrainReport {
     /// Mean training translation, subtracted from the targets (the model adds it back).
     pub translation_mean: [f64; 3],
+    /// Region anchor poses: centre relative to the translation mean, then orientation
+    /// (w, x, y, z); empty without regions.
+    pub region_poses: Vec<[f64; 7]>,
     /// Mean loss of each epoch.
     pub epoch_loss: Vec<f32>,
 }
 
-/// Translation target (centred) and log-quaternion target of a pose.
-fn target(t: [f64; 3], q: [f64; 4], mean: [f64; 3], out: &mut [f32]) {
+/// Translation target (centred on the mean, and for a model with regions on the scan's
+/// region anchor too) and log-quaternion target (of the rotation relative to the anchor's
+/// orientation, `conj(r_k) q`) of a pose.
+fn target(t: [f64; 3], q: [f64; 4], mean: [f64; 3], anchor: Option<[f64; 7]>, out: &mut [f32]) {
+    let a = anchor.unwrap_or([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
     for k in 0..3 {
-        out[k] = (t[k] - mean[k]) as f32;
+        out[k] = (t[k] - mean[k] - a[k]) as f32;
     }
-    let lq = Quat::new(q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32).log();
-    out[3..6].copy_from_slice(&lq);
+    let quat = |v: &[f64]| Quat::new(v[0] as f32, v[1] as f32, v[2] as f32, v[3] as f32);
+    let rel = quat(&a[3..]).conjugate().mul(&quat(&q));
+    out[3..6].copy_from_slice(&rel.log());
 }
 
 /// Trains `net` on `data`; `on_epoch(epoch, mean_loss)` is called after each epoch.
@@ -204,7 +223,7 @@ pub fn train(
 /// Hash of what makes two runs the same: the settings and the data size.
 fn run_hash(cfg: &TrainConfig, n: usize) -> u64 {
     let key = format!(
-        "{} {} {} {} {} {} {} {:?} {} {} {:?} {} {} {:?} {} {:?} {n}",
+        "{} {} {} {} {} {} {} {:?} {} {} {:?} {} {} {:?} {} {:?} {} {} {n}",
         cfg.epochs,
         cfg.min_steps,
         cfg.batch,
@@ -220,7 +239,9 @@ fn run_hash(cfg: &TrainConfig, n: usize) -> u64 {
         cfg.clusters,
         cfg.projector,
         cfg.passes,
-        cfg.augment
+        cfg.augment,
+        cfg.region_weight,
+        cfg.region_smoothing
     );
     crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182).checksum(key.as_bytes())
 }
@@ -259,7 +280,9 @@ pub fn train_resumable(
     } else {
         Vec::new()
     };
+    let (region_of, anchors) = regions(data, net.config.k(), cfg.seed, mean);
     let (m, d) = (net.config.m(), net.config.d());
+    let stride = net.config.head_out();
     let plan = cfg.schedule(n);
     let (batch, per_epoch) = (plan.batch, plan.steps_per_epoch);
     let passes = cfg.passes.max(1);
@@ -273,6 +296,7 @@ pub fn train_resumable(
     let mut adam = Adam::new(net.param_count());
     let mut report = TrainReport {
         translation_mean: mean,
+        region_poses: anchors.clone(),
         epoch_loss: Vec::new(),
     };
     let hash = run_hash(cfg, n);
@@ -302,6 +326,9 @@ pub fn train_resumable(
     let mut x = vec![0f32; batch * m * d];
     let mut tgt = vec![0f32; batch * 6];
     let mut batch_labels = vec![0u32; batch];
+    let k_regions = net.config.k();
+    let soft = SoftLabels::new(&anchors, &region_of, cfg.region_smoothing);
+    let mut region_target = vec![0f32; batch * k_regions];
     let mut grad = vec![0f32; net.param_count()];
     let last = stop_after.map_or(plan.epochs, |s| (first + s).min(plan.epochs));
     for epoch in first..last {
@@ -321,14 +348,28 @@ pub fn train_resumable(
                         .apply(xs, d, cfg.seed ^ key.wrapping_mul(0xD1B5_4A32_D192_ED03));
                 }
                 let (t, q) = data.pose(i);
-                target(t, q, mean, &mut tgt[j * 6..(j + 1) * 6]);
+                let anchor = region_of.get(i).map(|&r| {
+                    let q = &mut region_target[j * k_regions..(j + 1) * k_regions];
+                    soft.fill(r, [t[0] - mean[0], t[1] - mean[1]], q);
+                    anchors[r as usize]
+                });
+                target(t, q, mean, anchor, &mut tgt[j * 6..(j + 1) * 6]);
                 if regularised {
                     batch_labels[j] = labels[i];
                 }
             }
             let step = adam.steps();
             let cache = net.forward(&x, batch, true, cfg.seed ^ step.wrapping_mul(0x9E37_79B9));
-            let (mut loss, d_out) = pose_l1(&cache.out, &tgt, cfg.rot_weight);
+            let (mut loss, mut d_out) = pose_l1(&cache.out, &tgt, stride, cfg.rot_weight);
+            if !anchors.is_empty() {
+                loss += region_cross_entropy(
+                    &cache.out,
+                    &region_target,
+                    stride,
+                    cfg.region_weight,
+                    &mut d_out,
+                );
+            }
             grad.iter_mut().for_each(|g| *g = 0.0);
             if let (true, Some(sc)) = (regularised, net.siglip_scalars()) {
                 let s = cfg.reg_weight;
@@ -370,6 +411,7 @@ pub fn train_resumable(
                 adam_t: at,
                 epoch_loss: report.epoch_loss.clone(),
                 translation_mean: mean,
+                region_poses: anchors.clone(),
             }
             .save(path)?;
         }

@@ -5,6 +5,7 @@
 
 use flashmix_core::blob;
 use flashmix_core::model::{ModelConfig, Precision};
+use flashmix_core::pose::Quat;
 use flashmix_core::{Blob, Regressor};
 use flashmix_train::network::{DataStats, Network};
 use rand::rngs::SmallRng;
@@ -19,7 +20,11 @@ const TINY: ModelConfig = ModelConfig {
     descriptor: 8,
     predictor_depth: 2,
     predictor_width: 7,
+    regions: 0,
 };
+
+/// TINY with a head that also classifies into three regions.
+const TINY_REGIONS: ModelConfig = ModelConfig { regions: 3, ..TINY };
 
 /// A smooth scalar of the outputs: `sum(out * r)`, so `d_out = r`.
 fn loss(net: &mut Network, x: &[f32], batch: usize, r: &[f32]) -> f64 {
@@ -32,19 +37,20 @@ fn loss(net: &mut Network, x: &[f32], batch: usize, r: &[f32]) -> f64 {
 }
 
 fn setup(seed: u64, dropout: f32) -> (Network, Vec<f32>, Vec<f32>, usize) {
-    setup_with(None, 5, seed, seed + 1, dropout)
+    setup_with(TINY, None, 5, seed, seed + 1, dropout)
 }
 
 /// A perturbed TINY network (with `projector` if given), a batch of inputs and a head
 /// weighting `r`; weights from `net_seed`, data from `data_seed`.
 fn setup_with(
+    model: ModelConfig,
     projector: Option<(usize, usize)>,
     batch: usize,
     net_seed: u64,
     data_seed: u64,
     dropout: f32,
 ) -> (Network, Vec<f32>, Vec<f32>, usize) {
-    let mut net = Network::with_projector(TINY, projector, net_seed);
+    let mut net = Network::with_projector(model, projector, net_seed);
     net.dropout = dropout;
     let mut rng = SmallRng::seed_from_u64(data_seed);
     // Larger-than-init weights so every path carries gradient.
@@ -54,7 +60,7 @@ fn setup_with(
     let x: Vec<f32> = (0..batch * 6 * 4)
         .map(|_| rng.random_range(-2.0..2.0))
         .collect();
-    let r: Vec<f32> = (0..batch * 6)
+    let r: Vec<f32> = (0..batch * model.head_out())
         .map(|_| rng.random_range(-1.0..1.0))
         .collect();
     (net, x, r, batch)
@@ -143,7 +149,7 @@ fn projector_and_regulariser_gradients_reach_every_tensor() {
         Regulariser::NtXent { temperature: 0.5 },
         Regulariser::SigLip,
     ] {
-        let (mut net, x, r, _) = setup_with(Some((6, 5)), batch, 3, 4, 0.0);
+        let (mut net, x, r, _) = setup_with(TINY, Some((6, 5)), batch, 3, 4, 0.0);
         let sc = net.siglip_scalars().unwrap();
         let weight = 0.7f32;
         let total = |net: &mut Network| -> f64 {
@@ -221,7 +227,16 @@ fn input_gradient_flows_through_every_layer() {
 
 #[test]
 fn exported_network_equals_core_inference() {
-    let (mut net, x, _, batch) = setup(4, 0.2);
+    let (mut net, x, _, batch) = setup_with(TINY_REGIONS, None, 8, 4, 5, 0.2);
+    // Region logits that vary from scan to scan: larger logit weights, no logit bias.
+    let named = net.tensors();
+    let range = |n: &str| named.iter().find(|t| t.0 == n).unwrap().1.clone();
+    let (w, b) = (range("head.weight"), range("head.bias"));
+    let cols = w.len() / TINY_REGIONS.head_out();
+    for (i, v) in net.params[w.start + 6 * cols..w.end].iter_mut().enumerate() {
+        *v = 3.0 * ((i as f32) * 1.7).sin();
+    }
+    net.params[b.start + 6..b.end].fill(0.0);
     // Train-mode passes move the running statistics away from their initial values.
     for s in 0..5 {
         net.forward(&x, batch, true, s);
@@ -230,31 +245,54 @@ fn exported_network_equals_core_inference() {
     let mean = [0.0f32; 4];
     let std = [1.0f32 - 1e-6; 4]; // (x - 0) / (std + 1e-6) = x: tokens are already standardised
     let t_mean = [10.0, -5.0, 2.0];
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let anchors = [
+        [1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0],
+        [-4.0, 0.0, 1.0, h, 0.0, 0.0, h],
+        [0.0, 5.0, -2.0, h, h, 0.0, 0.0],
+    ];
     let params = net.export_params(&DataStats {
         input_mean: &mean,
         input_std: &std,
         translation_mean: t_mean,
         translation_scale: 1.0,
+        region_poses: &anchors,
     });
-    assert_eq!(params.len(), TINY.param_count());
+    assert_eq!(params.len(), TINY_REGIONS.param_count());
     let src = Default::default();
-    let mut bytes = vec![0u8; blob::encoded_len(&TINY, Precision::F32, &src).unwrap()];
-    blob::encode(&TINY, Precision::F32, &src, &params, &[], &mut bytes).unwrap();
+    let cfg = TINY_REGIONS;
+    let mut bytes = vec![0u8; blob::encoded_len(&cfg, Precision::F32, &src).unwrap()];
+    blob::encode(&cfg, Precision::F32, &src, &params, &[], &mut bytes).unwrap();
     let b = Blob::new_checked(&bytes).unwrap();
     let core = Regressor::new(&b).unwrap();
-    let mut scratch = vec![0.0; TINY.forward_scratch_len()];
+    let mut scratch = vec![0.0; cfg.forward_scratch_len()];
+    let mut regions = std::collections::HashSet::new();
     for s in 0..batch {
         let est = core
             .forward(&x[s * 24..(s + 1) * 24], &mut scratch, &mut ())
             .unwrap();
-        let o = &eval.out[s * 6..(s + 1) * 6];
+        let o = &eval.out[s * 9..(s + 1) * 9];
+        // The region of the largest logit, its anchor added to the translation and
+        // composed with the rotation.
+        let region = (0..3)
+            .max_by(|&a, &b| o[6 + a].total_cmp(&o[6 + b]))
+            .unwrap();
+        assert_eq!(est.region, Some(region as u16));
+        regions.insert(region);
+        let a = anchors[region].map(|v| v as f32);
         for k in 0..3 {
+            let want = o[k] + a[k] + t_mean[k];
             assert!(
-                (est.pose.translation[k] - (o[k] + t_mean[k])).abs() < 1e-4,
-                "{:?} vs {o:?}",
+                (est.pose.translation[k] - want).abs() < 1e-4,
+                "{:?} vs {want}",
                 est.pose.translation
             );
             assert!((est.log_q[k] - o[3 + k]).abs() < 1e-4);
         }
+        let anchor = Quat::new(a[3], a[4], a[5], a[6]);
+        let want = anchor.mul(&Quat::exp([o[3], o[4], o[5]]));
+        assert!(est.pose.rotation.angle_deg(&want) < 1e-2);
     }
+    // More than one region is chosen, so the anchors are told apart.
+    assert!(regions.len() > 1, "{regions:?}");
 }

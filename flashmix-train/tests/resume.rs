@@ -15,6 +15,7 @@ const CFG: ModelConfig = ModelConfig {
     descriptor: 16,
     predictor_depth: 2,
     predictor_width: 16,
+    regions: 0,
 };
 
 /// Scans whose descriptors encode their position along a line.
@@ -95,26 +96,55 @@ fn augmentation_is_seeded_and_zero_strength_is_identity() {
     assert_eq!(c, x);
 }
 
+#[test]
+fn resumed_run_with_regions_equals_uninterrupted_run() {
+    // Regions with soft labels: the anchors come back from the checkpoint, equal to the
+    // uninterrupted run's.
+    let model = ModelConfig { regions: 4, ..CFG };
+    let c = TrainConfig {
+        region_smoothing: 1.0,
+        ..cfg()
+    };
+    let anchors = resumes_bit_identically_with(model, &c);
+    assert_eq!(anchors.len(), 4);
+    // Four stretches of the line, ordered along it, with their scans' mean heading.
+    let mut xs: Vec<f64> = anchors.iter().map(|a| a[0]).collect();
+    xs.sort_by(f64::total_cmp);
+    assert!(xs.windows(2).all(|w| w[1] - w[0] > 5.0), "{xs:?}");
+    for a in &anchors {
+        let norm = a[3..].iter().map(|v| v * v).sum::<f64>();
+        assert!((norm - 1.0).abs() < 1e-9 && a[6] > 0.0, "{a:?}");
+    }
+}
+
 fn resumes_bit_identically(cfg: &TrainConfig) {
+    resumes_bit_identically_with(CFG, cfg);
+}
+
+/// Returns the run's region anchors.
+fn resumes_bit_identically_with(model: ModelConfig, cfg: &TrainConfig) -> Vec<[f64; 7]> {
     let cfg = || cfg.clone();
     let data = Line(40);
-    let mut whole = Network::new(CFG, 3);
+    let mut whole = Network::new(model, 3);
     let full = train(&mut whole, &data, &cfg(), |_, _| {});
     assert!(full.epoch_loss[5] < full.epoch_loss[0]);
 
     let d = tempfile::tempdir().unwrap();
     let ck = d.path().join("run.fmc");
-    let mut part = Network::new(CFG, 3);
+    let mut part = Network::new(model, 3);
     let r = train_resumable(&mut part, &data, &cfg(), Some(&ck), Some(2), |_, _| {}).unwrap();
     assert_eq!(r.epoch_loss.len(), 2);
     // A fresh process: a new network, the state comes from the checkpoint.
-    let mut resumed = Network::new(CFG, 99);
+    let mut resumed = Network::new(model, 99);
     let r = train_resumable(&mut resumed, &data, &cfg(), Some(&ck), Some(1), |_, _| {}).unwrap();
     assert_eq!(r.epoch_loss.len(), 3);
     let r = train_resumable(&mut resumed, &data, &cfg(), Some(&ck), None, |_, _| {}).unwrap();
     assert_eq!(r.epoch_loss, full.epoch_loss);
     assert_eq!(resumed.params, whole.params, "bit-identical weights");
     assert_eq!(resumed.running, whole.running);
+    let saved = flashmix_train::checkpoint::Checkpoint::load(&ck).unwrap();
+    assert_eq!(saved.region_poses, full.region_poses);
+    full.region_poses
 }
 
 #[test]

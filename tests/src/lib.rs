@@ -6,7 +6,9 @@
 use flashmix_core::blob;
 use flashmix_core::blob::InputSource;
 use flashmix_core::infer::{InputRanges, Observer, Stage};
-use flashmix_core::model::{ModelConfig, NormPart, Precision, TensorId, TensorSpec};
+use flashmix_core::model::{
+    HEAD_OUT, ModelConfig, NormPart, Precision, REGION_POSE, TensorId, TensorSpec,
+};
 use flashmix_core::{Blob, Regressor, quant};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -19,6 +21,15 @@ pub fn random_params(cfg: &ModelConfig, seed: u64) -> Vec<f32> {
     let mut out = Vec::with_capacity(cfg.param_count());
     cfg.for_each_tensor::<()>(|id, spec| {
         match spec {
+            TensorSpec::Vector { len } if id == TensorId::RegionPoses => {
+                // Each anchor: a centre, and a unit quaternion of any rotation.
+                for _ in 0..len / REGION_POSE {
+                    out.extend((0..3).map(|_| rng.random_range(-5.0f32..5.0)));
+                    let q: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+                    let n = q.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-3);
+                    out.extend(q.iter().map(|v| v / n));
+                }
+            }
             TensorSpec::Vector { len } => {
                 let range = match id {
                     TensorId::InputMean => -1.0f32..3.0,
@@ -159,8 +170,8 @@ fn gelu(x: f64) -> f64 {
 }
 
 /// The regressor written the plain way in f64, straight from the network drawn in
-/// parameter layout, with no code shared with the core. Returns the 6 raw head outputs
-/// and the pooled global descriptor.
+/// parameter layout, with no code shared with the core. Returns the raw head outputs
+/// (6, then the region logits) and the pooled global descriptor.
 pub fn reference_forward(
     cfg: &ModelConfig,
     params: &[f32],
@@ -218,9 +229,53 @@ pub fn reference_forward(
         let layer = p.linear(TensorId::Predictor(k), cfg.predictor_width as usize);
         v = lin(&layer, &v).into_iter().map(|a| a.max(0.0)).collect();
     }
-    let head = p.linear(TensorId::Head, 6);
+    let head = p.linear(TensorId::Head, cfg.head_out());
     let out = lin(&head, &v);
     (out, pooled)
+}
+
+/// The pose of raw head outputs, the plain way in f64: the region of the largest logit
+/// and its anchor (none without regions), translation `(t + c) * scale + mean`, rotation
+/// `r * exp(log q)` as `(w, x, y, z)`. Also returns the margin of the largest logit over
+/// the next (infinite without regions), so that a test can skip near ties.
+pub fn reference_pose(
+    cfg: &ModelConfig,
+    params: &[f32],
+    head: &[f64],
+) -> ([f64; 3], [f64; 4], f64) {
+    let p = Params {
+        cfg,
+        values: params,
+    };
+    let (mut anchor, mut margin) = ([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], f64::INFINITY);
+    if cfg.regions > 0 {
+        let logits = &head[HEAD_OUT..];
+        let mut order: Vec<usize> = (0..logits.len()).collect();
+        order.sort_by(|&a, &b| logits[b].total_cmp(&logits[a]));
+        if let [best, second, ..] = order[..] {
+            margin = logits[best] - logits[second];
+        }
+        let poses = p.get(TensorId::RegionPoses);
+        anchor.copy_from_slice(&poses[order[0] * REGION_POSE..(order[0] + 1) * REGION_POSE]);
+    }
+    let (mean, scale) = (
+        p.get(TensorId::TranslationMean),
+        p.get(TensorId::TranslationScale)[0],
+    );
+    let t = [0, 1, 2].map(|i| (head[i] + anchor[i]) * scale + mean[i]);
+    let u = [head[3], head[4], head[5]];
+    let n = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+    let s = if n > 0.0 { n.sin() / n } else { 1.0 };
+    let e = [n.cos(), u[0] * s, u[1] * s, u[2] * s];
+    let a = [anchor[3], anchor[4], anchor[5], anchor[6]];
+    let q = [
+        a[0] * e[0] - a[1] * e[1] - a[2] * e[2] - a[3] * e[3],
+        a[0] * e[1] + a[1] * e[0] + a[2] * e[3] - a[3] * e[2],
+        a[0] * e[2] - a[1] * e[3] + a[2] * e[0] + a[3] * e[1],
+        a[0] * e[3] + a[1] * e[2] - a[2] * e[1] + a[3] * e[0],
+    ];
+    let qn = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    (t, q.map(|v| v / qn), margin)
 }
 
 /// Small random configs for property tests (fast in debug builds). Every layer has at least 8
@@ -237,5 +292,10 @@ pub fn small_config(seed: u64) -> ModelConfig {
         descriptor: rng.random_range(16u16..96),
         predictor_depth: rng.random_range(1u8..4),
         predictor_width: rng.random_range(16u16..96),
+        // Half of them classify into regions.
+        regions: match rng.random_range(0u16..40) {
+            k if k < 20 => 0,
+            k => k - 18,
+        },
     }
 }

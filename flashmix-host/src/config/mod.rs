@@ -164,6 +164,11 @@ pub struct ModelSection {
     pub predictor_depth: u8,
     /// Predictor width.
     pub predictor_width: u16,
+    /// Regions of the training positions the head classifies into before regressing the
+    /// offset from the region's anchor pose (0: the paper's direct regression). A short
+    /// recording gets fewer: at most one per 6 training positions, and none under 100
+    /// positions.
+    pub regions: u16,
 }
 
 impl Default for ModelSection {
@@ -173,6 +178,7 @@ impl Default for ModelSection {
             descriptor: 256,
             predictor_depth: 3,
             predictor_width: 256,
+            regions: 512,
         }
     }
 }
@@ -241,6 +247,11 @@ pub struct TrainSection {
     pub augment_shift: f32,
     /// Augmentation: noise per value.
     pub augment_jitter: f32,
+    /// Weight of the region cross-entropy (a model with regions).
+    pub region_weight: f32,
+    /// Soft region labels: a Gaussian of the distance to each region's centre, this many
+    /// times the typical spacing of neighbouring centres wide (0: one-hot).
+    pub region_smoothing: f32,
 }
 
 impl Default for TrainSection {
@@ -268,6 +279,8 @@ impl Default for TrainSection {
             augment_scale: 0.1,
             augment_shift: 0.1,
             augment_jitter: 0.05,
+            region_weight: 1.0,
+            region_smoothing: 4.0,
         }
     }
 }
@@ -420,6 +433,7 @@ impl Config {
             descriptor: m.descriptor,
             predictor_depth: m.predictor_depth,
             predictor_width: m.predictor_width,
+            regions: m.regions,
         }
     }
 
@@ -457,6 +471,8 @@ impl Config {
                 shift: t.augment_shift,
                 jitter: t.augment_jitter,
             },
+            region_weight: t.region_weight,
+            region_smoothing: t.region_smoothing,
         }
     }
 

@@ -46,6 +46,25 @@ fn presets_carry_the_reference_settings() {
     assert_eq!(vr.train.batch, 1280);
     assert_eq!(vr.train.regulariser, RegulariserKind::BarlowTwins);
     assert_eq!((vr.train.reg_weight, vr.train.clusters), (1e-4, 50));
+    // The final learning rate of the reference code: max_lr / 25 / final_div_factor.
+    for (name, final_div) in [("oxford", 1e5f32), ("dcc", 100.0), ("vreloc", 100.0)] {
+        let t = Config::preset(name).unwrap().unwrap().train;
+        let want = t.max_lr / 25.0 / final_div;
+        assert!(
+            (t.final_lr - want).abs() < 1e-3 * want,
+            "{name}: {}",
+            t.final_lr
+        );
+    }
+    // The paper's presets regress the pose directly; the demo classifies into regions.
+    for name in ["oxford", "dcc", "vreloc", "compact"] {
+        assert_eq!(
+            Config::preset(name).unwrap().unwrap().model.regions,
+            0,
+            "{name}"
+        );
+    }
+    assert_eq!(Config::default().model.regions, 512);
     let c = Config::preset("compact").unwrap().unwrap();
     assert_eq!(
         c.model_config(c.buffer.points as u16, 32),
@@ -77,6 +96,7 @@ fn every_bad_value_names_its_own_key() {
         ("[model]\ndescriptor = 0", "model.descriptor"),
         ("[model]\npredictor_depth = 9", "model.predictor_depth"),
         ("[model]\npredictor_width = 65535", "model.predictor_width"),
+        ("[model]\nregions = 1025", "model.regions"),
         ("[train]\nepochs = 9223372036854775807", "train.epochs"),
         ("[train]\nbatch = 0", "train.batch"),
         ("[train]\nmin_steps = 100000000", "train.min_steps"),
@@ -91,6 +111,8 @@ fn every_bad_value_names_its_own_key() {
         ("[train]\noff_diagonal = inf", "train.off_diagonal"),
         ("[train]\ntemperature = 0.0", "train.temperature"),
         ("[train]\nclusters = 0", "train.clusters"),
+        ("[train]\nregion_weight = -1.0", "train.region_weight"),
+        ("[train]\nregion_smoothing = nan", "train.region_smoothing"),
         (
             "[train]\nprojector_hidden = 1099511627776",
             "train.projector_hidden",

@@ -26,7 +26,7 @@ impl Check {
 impl Config {
     /// Every range check, one per key.
     pub(super) fn checks(&self) -> Vec<Check> {
-        use flashmix_core::model::{MAX_DIM, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH};
+        use flashmix_core::model::{MAX_DIM, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH, MAX_REGIONS};
         let (p, m, t, e) = (&self.preprocess, &self.model, &self.train, &self.eval);
         let pos = |v: f32| v.is_finite() && v > 0.0;
         let nonneg = |v: f32| v.is_finite() && v >= 0.0;
@@ -127,6 +127,12 @@ impl Config {
                 "must be 1..=8192",
             ),
             Check::new(
+                "model.regions",
+                m.regions,
+                m.regions <= MAX_REGIONS,
+                "must be 0..=1024",
+            ),
+            Check::new(
                 "train.epochs",
                 t.epochs,
                 (1..=100_000).contains(&t.epochs),
@@ -203,6 +209,18 @@ impl Config {
                 t.temperature,
                 pos(t.temperature),
                 "must be a finite number > 0",
+            ),
+            Check::new(
+                "train.region_weight",
+                t.region_weight,
+                nonneg(t.region_weight),
+                "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.region_smoothing",
+                t.region_smoothing,
+                nonneg(t.region_smoothing),
+                "must be a finite number >= 0",
             ),
             Check::new(
                 "train.clusters",

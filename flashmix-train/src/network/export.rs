@@ -18,6 +18,9 @@ pub struct DataStats<'a> {
     pub translation_mean: [f32; 3],
     /// Translation scale.
     pub translation_scale: f32,
+    /// Region anchor poses: centre relative to the translation mean (x, y, z), then
+    /// orientation (w, x, y, z); one per region of the config.
+    pub region_poses: &'a [[f64; 7]],
 }
 
 impl Network {
@@ -31,6 +34,13 @@ impl Network {
                 TensorId::InputStd => out.extend_from_slice(stats.input_std),
                 TensorId::TranslationMean => out.extend_from_slice(&stats.translation_mean),
                 TensorId::TranslationScale => out.push(stats.translation_scale),
+                TensorId::RegionPoses => {
+                    let s = stats.translation_scale;
+                    for a in stats.region_poses {
+                        out.extend(a[..3].iter().map(|&v| v as f32 / s));
+                        out.extend(a[3..].iter().map(|&v| v as f32));
+                    }
+                }
                 TensorId::Predictor(k) => self.fold_batch_norm(k as usize, &mut out),
                 _ => {
                     let r = self

@@ -38,7 +38,7 @@ pub(crate) struct Mode {
     pub bn_momentum: f32,
 }
 
-/// The head outputs (`B x 6`) of the global descriptors `g` (`B x l`); training mode
+/// The head outputs (`B x (6 + K)`) of the global descriptors `g` (`B x l`); training mode
 /// updates the BatchNorm running statistics in `running`.
 pub(crate) fn forward(
     hp: &HeadParams,
@@ -98,7 +98,7 @@ pub(crate) fn forward(
     (out, HeadCache { layers, head_in: v })
 }
 
-/// Backward from `d_out` (`B x 6`): weight gradients into `grad`; returns the global
+/// Backward from `d_out` (`B x (6 + K)`): weight gradients into `grad`; returns the global
 /// descriptors' gradient (`B x l`).
 pub(crate) fn backward(
     hp: &HeadParams,
@@ -119,7 +119,7 @@ pub(crate) fn backward(
         &mut dv,
         Acc::Overwrite,
     );
-    debug_assert_eq!(h.rows, HEAD_OUT);
+    debug_assert!(h.rows >= HEAD_OUT);
     for ((lin, bn), lc) in hp.predictor.iter().zip(&cache.layers).rev() {
         let w = lin.rows;
         let dy: Vec<f32> = dv.iter().zip(&lc.keep).map(|(a, b)| a * b).collect();

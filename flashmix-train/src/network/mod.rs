@@ -52,7 +52,7 @@ pub struct Cache {
     pooled: Vec<f32>,
     projector: Option<projector::ProjectorCache>,
     head: head::HeadCache,
-    /// `B x 6` head outputs (translation then log-quaternion).
+    /// `B x (6 + K)` head outputs (translation, log-quaternion, region logits).
     pub out: Vec<f32>,
     /// `B x p` projector outputs (empty without a projector), for the regulariser.
     pub projection: Vec<f32>,
@@ -249,7 +249,7 @@ impl Network {
         }
     }
 
-    /// Backward pass from `d_out` (`B x 6`, the loss gradient of the head outputs) into
+    /// Backward pass from `d_out` (`B x (6 + K)`, the loss gradient of the head outputs) into
     /// `grad` (same layout as `params`, accumulated). Needs the cache of a training-mode
     /// forward.
     pub fn backward(&self, cache: &Cache, d_out: &[f32], grad: &mut [f32]) {
