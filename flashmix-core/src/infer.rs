@@ -450,25 +450,30 @@ impl<'a> Regressor<'a> {
         apply(&self.head, &cur[..width], out, q, obs);
         obs.stage(Stage::Head, out);
 
-        let region = self.region_poses.map(|a| (argmax(&out[HEAD_OUT..]), a));
-        let anchor = |i: usize| region.map(|(k, a)| a.get(REGION_POSE * k + i));
-        let s = self.translation_scale;
-        let translation = core::array::from_fn(|i| {
-            (out[i] + anchor(i).unwrap_or(0.0)) * s + self.translation_mean.get(i)
+        // The chosen region's anchor: its centre and orientation.
+        let region = self.region_poses.map(|a| {
+            let k = argmax(&out[HEAD_OUT..]);
+            let at = |i: usize| a.get(REGION_POSE * k + i);
+            (
+                k,
+                [at(0), at(1), at(2)],
+                Quat::new(at(3), at(4), at(5), at(6)),
+            )
         });
+        let centre = region.map_or([0.0; 3], |(_, c, _)| c);
+        let s = self.translation_scale;
+        let translation =
+            core::array::from_fn(|i| (out[i] + centre[i]) * s + self.translation_mean.get(i));
         let log_q = [out[3], out[4], out[5]];
         let offset = Quat::exp(log_q);
-        let rotation = match (anchor(3), anchor(4), anchor(5), anchor(6)) {
-            (Some(w), Some(x), Some(y), Some(z)) => Quat::new(w, x, y, z).mul(&offset).normalized(),
-            _ => offset,
-        };
+        let rotation = region.map_or(offset, |(_, _, r)| r.mul(&offset).normalized());
         PoseEstimate {
             pose: Pose {
                 translation,
                 rotation,
             },
             log_q,
-            region: region.map(|(k, _)| k as u16),
+            region: region.map(|(k, _, _)| k as u16),
         }
     }
 }

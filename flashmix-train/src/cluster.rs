@@ -5,6 +5,11 @@
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
+/// Squared distance of two xy positions.
+pub(crate) fn d2(a: &[f64; 2], b: &[f64; 2]) -> f64 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
+}
+
 /// Cluster label of each of `points`, with at most `k` clusters (fewer when there are
 /// fewer points).
 pub fn kmeans(points: &[[f64; 2]], k: usize, seed: u64, iterations: usize) -> Vec<u32> {
@@ -13,7 +18,6 @@ pub fn kmeans(points: &[[f64; 2]], k: usize, seed: u64, iterations: usize) -> Ve
     if n == 0 {
         return Vec::new();
     }
-    let d2 = |a: &[f64; 2], b: &[f64; 2]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
     let mut rng = SmallRng::seed_from_u64(seed);
     let mut centres = vec![points[rng.random_range(0..n)]];
     let mut near: Vec<f64> = points.iter().map(|p| d2(p, &centres[0])).collect();

@@ -3,8 +3,11 @@
 //! orientation) that the exported model carries; the number of regions a recording can
 //! support; and the soft targets of the region logits.
 
-use crate::cluster::kmeans;
+use crate::cluster::{d2, kmeans};
 use crate::trainer::Samples;
+
+/// The anchor of no region: the mean position, no rotation (x, y, z, w, x, y, z).
+pub(crate) const NO_ANCHOR: [f64; 7] = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
 
 /// The region of every scan and the regions' anchor poses: KMeans of the training
 /// positions (xy) into `k` clusters; each anchor is its scans' mean position (relative to
@@ -40,7 +43,7 @@ pub(crate) fn regions(
         .map(|(st, sq, count)| {
             let norm = sq.iter().map(|v| v * v).sum::<f64>().sqrt();
             if *count == 0 || norm == 0.0 {
-                return [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
+                return NO_ANCHOR;
             }
             let c = *count as f64;
             let (t, q) = (st.map(|v| v / c), sq.map(|v| v / norm));
@@ -87,7 +90,6 @@ impl SoftLabels {
             .zip(used)
             .map(|(a, u)| ([a[0], a[1]], u))
             .collect();
-        let d2 = |a: &[f64; 2], b: &[f64; 2]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
         // The typical spacing: the median distance from a used centre to its nearest one.
         let mut nearest: Vec<f64> = centres
             .iter()
@@ -122,12 +124,11 @@ impl SoftLabels {
             q[label as usize] = 1.0;
             return;
         }
-        let d2 = |a: &[f64; 2]| (a[0] - xy[0]).powi(2) + (a[1] - xy[1]).powi(2);
-        let own = d2(&self.centres[label as usize].0);
+        let own = d2(&self.centres[label as usize].0, &xy);
         let mut total = 0.0;
         for (v, (c, used)) in q.iter_mut().zip(&self.centres) {
             if *used {
-                let w = (-(d2(c) - own) * self.inv_two_var).exp();
+                let w = (-(d2(c, &xy) - own) * self.inv_two_var).exp();
                 *v = w as f32;
                 total += w;
             }

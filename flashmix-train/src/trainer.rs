@@ -11,7 +11,7 @@ use crate::cluster::kmeans;
 use crate::loss::{pose_l1, region_cross_entropy};
 use crate::network::Network;
 use crate::optim::{Adam, OneCycle, clip_grad_norm};
-use crate::region::{SoftLabels, regions};
+use crate::region::{NO_ANCHOR, SoftLabels, regions};
 use crate::regularise::Regulariser;
 use flashmix_core::pose::Quat;
 use rand::rngs::SmallRng;
@@ -196,8 +196,7 @@ pub struct TrainReport {
 /// Translation target (centred on the mean, and for a model with regions on the scan's
 /// region anchor too) and log-quaternion target (of the rotation relative to the anchor's
 /// orientation, `conj(r_k) q`) of a pose.
-fn target(t: [f64; 3], q: [f64; 4], mean: [f64; 3], anchor: Option<[f64; 7]>, out: &mut [f32]) {
-    let a = anchor.unwrap_or([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
+fn target(t: [f64; 3], q: [f64; 4], mean: [f64; 3], a: [f64; 7], out: &mut [f32]) {
     for k in 0..3 {
         out[k] = (t[k] - mean[k] - a[k]) as f32;
     }
@@ -348,7 +347,7 @@ pub fn train_resumable(
                         .apply(xs, d, cfg.seed ^ key.wrapping_mul(0xD1B5_4A32_D192_ED03));
                 }
                 let (t, q) = data.pose(i);
-                let anchor = region_of.get(i).map(|&r| {
+                let anchor = region_of.get(i).map_or(NO_ANCHOR, |&r| {
                     let q = &mut region_target[j * k_regions..(j + 1) * k_regions];
                     soft.fill(r, [t[0] - mean[0], t[1] - mean[1]], q);
                     anchors[r as usize]
