@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"FMXB";
 /// The format version this core reads and writes.
-pub const VERSION: u16 = 3;
+pub const VERSION: u16 = 4;
 /// Bytes of the trailing checksum.
 pub const CRC_LEN: usize = 4;
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);

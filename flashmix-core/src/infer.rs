@@ -12,6 +12,7 @@ use crate::model::{
     Precision, REGION_POSE, TensorId, TensorSpec,
 };
 use crate::pose::{Pose, Quat};
+use crate::region;
 use heapless::Vec;
 
 /// Added to the standard deviation before standardising descriptors (the reference's).
@@ -450,15 +451,14 @@ impl<'a> Regressor<'a> {
         apply(&self.head, &cur[..width], out, q, obs);
         obs.stage(Stage::Head, out);
 
-        // The chosen region's anchor: its centre and orientation.
+        // The anchor: the softmax-weighted centre of the regions, and the top region's
+        // orientation (see `region`).
         let region = self.region_poses.map(|a| {
-            let k = argmax(&out[HEAD_OUT..]);
-            let at = |i: usize| a.get(REGION_POSE * k + i);
-            (
-                k,
-                [at(0), at(1), at(2)],
-                Quat::new(at(3), at(4), at(5), at(6)),
-            )
+            let logits = &out[HEAD_OUT..];
+            let k = region::top(logits);
+            let at = |k: usize, i: usize| a.get(REGION_POSE * k + i);
+            let centre = region::soft_centre(logits, |k| [at(k, 0), at(k, 1), at(k, 2)]);
+            (k, centre, Quat::new(at(k, 3), at(k, 4), at(k, 5), at(k, 6)))
         });
         let centre = region.map_or([0.0; 3], |(_, c, _)| c);
         let s = self.translation_scale;
@@ -476,17 +476,6 @@ impl<'a> Regressor<'a> {
             region: region.map(|(k, _, _)| k as u16),
         }
     }
-}
-
-/// Index of the largest value (the first of equal ones; 0 for an empty slice).
-fn argmax(v: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &x) in v.iter().enumerate() {
-        if x > v[best] {
-            best = i;
-        }
-    }
-    best
 }
 
 /// The forward pass's working memory besides the residual stream: the LayerNorm output

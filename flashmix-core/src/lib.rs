@@ -8,7 +8,8 @@
 //! 1. picks `M` points by farthest point sampling ([`fps`]),
 //! 2. standardises their descriptors and runs the MLP-Mixer scene regressor ([`infer`]),
 //!    in f32, f16 or int8 weights through one layer structure ([`linear`], [`quant`]),
-//! 3. turns the predicted log-quaternion into a rotation ([`pose`]).
+//! 3. decodes the head: the region anchor for a model with regions ([`region`]), and the
+//!    predicted log-quaternion as a rotation ([`pose`]).
 //!
 //! The regressor comes as a postcard blob ([`blob`]) that is read in place: weight slices
 //! borrow the blob's bytes, so on a board they stay in flash. Its shape is a
@@ -37,6 +38,7 @@ pub mod linear;
 pub mod model;
 pub mod pose;
 pub mod quant;
+pub mod region;
 pub mod scans;
 
 pub use blob::{Blob, BlobError};

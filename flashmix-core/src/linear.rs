@@ -10,7 +10,7 @@
 //! lanes, the int8 one in i32 (exact), so a board and a host give identical results.
 
 use crate::model::Precision;
-use crate::quant;
+use crate::quant::{self, Codes};
 use half::f16;
 
 /// A little-endian f32 array inside a byte slice (blob bytes need no alignment).
@@ -178,25 +178,49 @@ impl<'a> Linear<'a> {
             } => {
                 let n = n.min(q.values.len() / cols).min(q.scales.len());
                 let (qx, scales) = (&mut q.values[..n * cols], &mut q.scales[..n]);
-                // The calibrated input scale, or each input row's own when it is 0.
+                // The calibrated input scale (signed codes), or each input row's own when it
+                // is 0 (unsigned codes if the whole batch is non-negative).
+                let codes = if input_scale > 0.0 {
+                    Codes::Signed
+                } else {
+                    Codes::of(&x[..n * cols])
+                };
                 let rows_in = x.chunks_exact(cols).zip(qx.chunks_exact_mut(cols));
                 for ((xr, qr), s) in rows_in.zip(scales.iter_mut()) {
                     *s = if input_scale > 0.0 {
                         input_scale
                     } else {
-                        quant::scale_for(quant::max_abs(xr))
+                        codes.scale_for(quant::max_abs(xr))
                     };
-                    quant::quantize_slice(xr, *s, qr);
+                    codes.quantize_slice(xr, *s, qr);
                 }
                 let (qx, scales) = (&*qx, &*scales);
-                for (r, wr) in wq.chunks_exact(cols).enumerate().take(rows) {
-                    let sr = row_scale.get(r);
-                    let b = self.bias.get(r);
-                    for i in 0..n {
-                        let acc = dot_i8(wr, &qx[i * cols..(i + 1) * cols]);
-                        y[i * rows + r] = acc as f32 * (sr * scales[i]) + b;
-                    }
+                match codes {
+                    Codes::Signed => self.int8_rows::<false>(wq, row_scale, qx, scales, y),
+                    Codes::Unsigned => self.int8_rows::<true>(wq, row_scale, qx, scales, y),
                 }
+            }
+        }
+    }
+
+    /// The int8 path after quantisation: for each weight row and batch row, an exact dot
+    /// product of the codes (read as `u8` when `UNSIGNED`), scaled back.
+    #[inline(always)]
+    fn int8_rows<const UNSIGNED: bool>(
+        &self,
+        wq: &[u8],
+        row_scale: F32s<'_>,
+        qx: &[i8],
+        scales: &[f32],
+        y: &mut [f32],
+    ) {
+        let (rows, cols) = (self.rows, self.cols);
+        for (r, wr) in wq.chunks_exact(cols).enumerate().take(rows) {
+            let sr = row_scale.get(r);
+            let b = self.bias.get(r);
+            for (i, (xr, s)) in qx.chunks_exact(cols).zip(scales).enumerate() {
+                let acc = dot_i8::<UNSIGNED>(wr, xr);
+                y[i * rows + r] = acc as f32 * (sr * s) + b;
             }
         }
     }
@@ -249,13 +273,17 @@ fn dot_f32(w: &[u8], x: &[f32], width: usize, dec: impl Fn(&[u8]) -> f32) -> f32
     (a[0] + a[2]) + (a[1] + a[3])
 }
 
-/// Exact i8 dot product in i32 (no overflow below 133 k inputs); each product fits i16
-/// (|q| <= 127), which lets the compiler use 16-bit multiplies.
+/// Exact dot product in i32 of i8 weights with input codes, read as `i8` or, when
+/// `UNSIGNED`, as `u8` (see [`Codes`]); no overflow below 66 k inputs. Each product fits
+/// i16 (`128 * 255 < 2^15`), which lets the compiler use 16-bit multiplies.
 #[inline(always)]
-fn dot_i8(w: &[u8], x: &[i8]) -> i32 {
+fn dot_i8<const UNSIGNED: bool>(w: &[u8], x: &[i8]) -> i32 {
     w.iter()
         .zip(x)
-        .map(|(&a, &b)| (a as i8 as i16 * b as i16) as i32)
+        .map(|(&a, &b)| {
+            let v = if UNSIGNED { b as u8 as i16 } else { b as i16 };
+            (a as i8 as i16 * v) as i32
+        })
         .sum()
 }
 

@@ -12,15 +12,17 @@
 //! repeat predictor_depth [6]:  g = ReLU(Linear(-> predictor_width [1024])(g))  (BatchNorm folded in)
 //! [t, log q, z] = Linear(-> 6 + K)(g)   rows 0..3 translation, 3..6 log-quaternion,
 //!                                        6..6+K region logits (K = regions, 0 in the paper)
-//! k = argmax z; (c_k, r_k) = region k's anchor pose (centre 0 and identity without regions)
-//! translation = (t + c_k) * translation_scale + translation_mean
+//! k = argmax z; c = sum_j softmax(z)_j c_j; r_k = region k's orientation
+//!                                        (c = 0 and r_k = identity without regions)
+//! translation = (t + c) * translation_scale + translation_mean
 //! rotation = r_k * exp(log q)
 //! ```
 //!
 //! With `regions = K > 0` the head also classifies the scan into one of K regions of the
 //! training positions (KMeans clusters; each region's anchor is its scans' mean position
 //! and mean orientation, stored in the model), and the pose rows regress the offset from
-//! the chosen region's anchor (LightLoc's classify-then-regress). The rotation offset is
+//! the scan's anchor (LightLoc's classify-then-regress): the region centres weighted by
+//! the softmax of the logits, and the top region's orientation ([`crate::region`]). The rotation offset is
 //! small, away from the log-quaternion's discontinuity at half turns. `regions = 0` is the
 //! paper's direct regression.
 //!
@@ -103,8 +105,9 @@ pub struct ModelConfig {
     /// Width of the predictor layers.
     pub predictor_width: u16,
     /// K: regions of the training positions the head classifies into, the translation
-    /// rows then regressing the offset from the chosen region's centre; 0: the paper's
-    /// direct regression.
+    /// rows then regressing the offset from the region centres weighted by the softmax of
+    /// the logits, the rotation rows the rotation from the top region's orientation;
+    /// 0: the paper's direct regression.
     pub regions: u16,
 }
 

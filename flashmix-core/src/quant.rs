@@ -5,6 +5,12 @@
 //! `q * s`; rounding is half away from zero, computed the same way on every target so a
 //! board reproduces the host's int8 output bit for bit.
 //!
+//! A layer input with no negative value (the output of a ReLU, or of the pooling of one)
+//! wastes the negative half of that range, so a dynamically scaled input that is all
+//! non-negative takes [`Codes::Unsigned`]: `q = clamp(round(v / s), 0, 255)`, stored in
+//! the byte of an `i8` and read back as `u8`, which halves the step for the same largest
+//! value.
+//!
 //! Error bound of one int8 linear layer (checked by the property tests): with per-row
 //! weight scale `s_r`, input scale `s_x` and no input clipping,
 //! `|y_int8 - y_f32| <= s_x/2 * sum|w| + s_r/2 * sum|x| + cols * s_r * s_x / 4`
@@ -12,6 +18,8 @@
 
 /// Largest stored magnitude (the range is symmetric, -128 is never used).
 pub const QMAX: f32 = 127.0;
+/// Largest stored value of [`Codes::Unsigned`].
+pub const QMAX_UNSIGNED: f32 = 255.0;
 
 /// Rounds `v` half away from zero and clamps to `[-127, 127]`; NaN becomes 0.
 #[inline(always)]
@@ -41,11 +49,55 @@ pub fn max_abs(v: &[f32]) -> f32 {
     v.iter().fold(0.0f32, |m, x| m.max(x.abs()))
 }
 
-/// Quantises `x` with `scale` into `out` (same length).
-pub fn quantize_slice(x: &[f32], scale: f32, out: &mut [i8]) {
-    let inv = inverse(scale);
-    for (o, &v) in out.iter_mut().zip(x) {
-        *o = quantize(v, inv);
+/// How a layer's inputs are coded in i8.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Codes {
+    /// `q = round(v / s)` in `[-127, 127]`.
+    Signed,
+    /// For inputs that are all `>= 0`: `q = round(v / s)` in `[0, 255]`, its byte stored
+    /// as an `i8` (read it with `as u8`).
+    Unsigned,
+}
+
+impl Codes {
+    /// [`Codes::Unsigned`] if no value of `x` is negative (or NaN), else signed.
+    pub fn of(x: &[f32]) -> Codes {
+        if x.iter().all(|v| *v >= 0.0) {
+            Codes::Unsigned
+        } else {
+            Codes::Signed
+        }
+    }
+
+    /// The scale that maps `max_abs` to the largest code; 0 when `max_abs` is 0 or not
+    /// finite.
+    pub fn scale_for(self, max_abs: f32) -> f32 {
+        match self {
+            Codes::Signed => scale_for(max_abs),
+            Codes::Unsigned => scale_for(max_abs) * (QMAX / QMAX_UNSIGNED),
+        }
+    }
+
+    /// The value a stored code stands for, in steps of the scale.
+    pub fn read(self, q: i8) -> i16 {
+        match self {
+            Codes::Signed => q as i16,
+            Codes::Unsigned => q as u8 as i16,
+        }
+    }
+
+    /// Quantises `x` with `scale` into `out` (same length).
+    pub fn quantize_slice(self, x: &[f32], scale: f32, out: &mut [i8]) {
+        let inv = inverse(scale);
+        for (o, &v) in out.iter_mut().zip(x) {
+            *o = match self {
+                Codes::Signed => quantize(v, inv),
+                Codes::Unsigned => {
+                    let r = (v * inv + 0.5) as i32; // v >= 0: half away from zero
+                    r.clamp(0, 255) as u8 as i8
+                }
+            };
+        }
     }
 }
 
@@ -83,6 +135,21 @@ mod tests {
         for (&v, &b) in row.iter().zip(&q) {
             assert!(((b as i8) as f32 * s - v).abs() <= s / 2.0 + 1e-7);
         }
+    }
+
+    #[test]
+    fn unsigned_codes_use_the_whole_byte() {
+        let x = [0.0f32, 1.0, 2.55, 0.004, 0.006, 9.0];
+        let c = Codes::of(&x[..5]);
+        assert_eq!(c, Codes::Unsigned);
+        assert_eq!(Codes::of(&[1.0, -0.0, -1e-9]), Codes::Signed);
+        assert_eq!(Codes::of(&[1.0, f32::NAN]), Codes::Signed);
+        let s = c.scale_for(2.55);
+        assert!((s - 0.01).abs() < 1e-8);
+        let mut q = [0i8; 6];
+        c.quantize_slice(&x, s, &mut q);
+        let read: [i16; 6] = q.map(|v| c.read(v));
+        assert_eq!(read, [0, 100, 255, 0, 1, 255]);
     }
 
     #[test]

@@ -3,6 +3,7 @@
 use flashmix_core::blob;
 use flashmix_core::linear::{Linear, QuantBuf, Weights};
 use flashmix_core::model::{ModelConfig, Precision, TensorId, TensorSpec};
+use flashmix_core::quant::Codes;
 use flashmix_core::{Blob, quant};
 use proptest::prelude::*;
 
@@ -28,6 +29,7 @@ proptest! {
         x in prop::collection::vec(-3.0f32..3.0, 6 * 64),
         headroom in 1.0f32..2.0,
         dynamic in any::<bool>(),
+        non_negative in any::<bool>(),
     ) {
         // A one-layer "model": token mixing with M = cols, token_hidden = rows.
         let cfg = ModelConfig { points: cols as u16, channels: n as u16, mixer_layers: 1,
@@ -39,7 +41,12 @@ proptest! {
             params[at..at + if id == TensorId::InputStd { n } else { 1 }].fill(1.0);
         }
         let off = cfg.param_offset(TensorId::TokenIn(0)).unwrap();
-        let (w, b, x) = (&w[..rows * cols], &b[..rows], &x[..n * cols]);
+        // Non-negative inputs (as after a ReLU) take the unsigned codes when scaled
+        // dynamically.
+        let x: Vec<f32> = x[..n * cols].iter().map(|v| if non_negative { v.abs() } else { *v }).collect();
+        let (w, b, x) = (&w[..rows * cols], &b[..rows], &x[..]);
+        let codes = if dynamic { Codes::of(x) } else { Codes::Signed };
+        prop_assert_eq!(codes == Codes::Unsigned, dynamic && x.iter().all(|v| *v >= 0.0));
         params[off..off + rows * cols].copy_from_slice(w);
         params[off + rows * cols..off + rows * cols + rows].copy_from_slice(b);
         // Static: one calibrated scale with headroom; dynamic (0): each row's own.
@@ -66,7 +73,7 @@ proptest! {
                 let wr = &w[r * cols..(r + 1) * cols];
                 let xi = &x[i * cols..(i + 1) * cols];
                 let s_r = row_scale.get(r);
-                let s_x = if dynamic { quant::scale_for(quant::max_abs(xi)) } else { s_x };
+                let s_x = if dynamic { codes.scale_for(quant::max_abs(xi)) } else { s_x };
                 prop_assert_eq!(qs[i], s_x);
                 let sum_w: f32 = wr.iter().map(|v| v.abs()).sum();
                 let sum_x: f32 = xi.iter().map(|v| v.abs()).sum();

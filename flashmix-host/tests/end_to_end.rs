@@ -164,11 +164,11 @@ fn quick_demo_localises_the_held_out_traversal() {
     }
     let diff = pipeline::int8_vs_f32(&model_dir, &d.path().join("test.fmb")).unwrap();
     assert_eq!(diff.scans, test.len());
-    // A scan whose two largest region logits are close can take the other region in
-    // int8 (the quick demo: a 1.1 m mean shift with a 2.05 m f32 median); a broken int8
-    // path moves poses by tens of metres.
+    // int8 moves the quick demo's poses by 0.25 m on average (a 2.1 m f32 median: the
+    // rotation anchor of a scan whose two largest region logits are close can differ);
+    // a broken int8 path moves poses by tens of metres.
     assert!(
-        diff.t_mean_m < 0.7 * f32m.t_median_m + 0.5,
+        diff.t_mean_m < 0.2 * f32m.t_median_m + 0.2,
         "int8 moves poses by {diff:?}"
     );
     assert_eq!(report["int8_vs_float"]["t_mean_m"], diff.t_mean_m);

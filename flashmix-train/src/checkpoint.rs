@@ -10,7 +10,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Format version of checkpoints.
-pub const VERSION: u16 = 3;
+pub const VERSION: u16 = 4;
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// A training run's state after some epochs.

@@ -2,7 +2,8 @@
 //! partial one dropped), pose L1 loss plus an optional regulariser on the projector's
 //! output with positives from KMeans clusters of the training positions, and for a model
 //! with regions a cross-entropy on the region logits (regions: KMeans of the training
-//! positions; the translation target is then the offset from the scan's region centre).
+//! positions; the translation target is then the offset from the softmax-weighted region
+//! centre, the rotation target the rotation relative to the scan's region orientation).
 //! Adam on a one-cycle schedule with optional gradient clipping. Seeded: the same inputs
 //! and config give the same model.
 
@@ -13,7 +14,9 @@ use crate::network::Network;
 use crate::optim::{Adam, OneCycle, clip_grad_norm};
 use crate::region::{NO_ANCHOR, SoftLabels, regions};
 use crate::regularise::Regulariser;
+use flashmix_core::model::HEAD_OUT;
 use flashmix_core::pose::Quat;
+use flashmix_core::region;
 use rand::rngs::SmallRng;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -193,16 +196,33 @@ pub struct TrainReport {
     pub epoch_loss: Vec<f32>,
 }
 
-/// Translation target (centred on the mean, and for a model with regions on the scan's
-/// region anchor too) and log-quaternion target (of the rotation relative to the anchor's
-/// orientation, `conj(r_k) q`) of a pose.
+/// Translation target, centred on the mean (for a model with regions [`soft_anchor`]
+/// then takes the anchor off), and log-quaternion target, of the rotation relative to the
+/// orientation `r` of the scan's region anchor (`conj(r) q`).
 fn target(t: [f64; 3], q: [f64; 4], mean: [f64; 3], a: [f64; 7], out: &mut [f32]) {
     for k in 0..3 {
-        out[k] = (t[k] - mean[k] - a[k]) as f32;
+        out[k] = (t[k] - mean[k]) as f32;
     }
     let quat = |v: &[f64]| Quat::new(v[0] as f32, v[1] as f32, v[2] as f32, v[3] as f32);
     let rel = quat(&a[3..]).conjugate().mul(&quat(&q));
     out[3..6].copy_from_slice(&rel.log());
+}
+
+/// Takes from each row's translation target the anchor position the exported model adds
+/// back: the region centres weighted by the softmax of the row's own region logits (the
+/// network's current output, held constant), as the core's [`region::soft_centre`]
+/// computes it.
+fn soft_anchor(out: &[f32], stride: usize, anchors: &[[f64; 7]], tgt: &mut [f32]) {
+    if anchors.is_empty() {
+        return;
+    }
+    for (row, t) in out.chunks_exact(stride).zip(tgt.chunks_exact_mut(6)) {
+        let c = region::soft_centre(&row[HEAD_OUT..], |k| {
+            let a = &anchors[k];
+            [a[0] as f32, a[1] as f32, a[2] as f32]
+        });
+        (0..3).for_each(|i| t[i] -= c[i]);
+    }
 }
 
 /// Trains `net` on `data`; `on_epoch(epoch, mean_loss)` is called after each epoch.
@@ -359,6 +379,7 @@ pub fn train_resumable(
             }
             let step = adam.steps();
             let cache = net.forward(&x, batch, true, cfg.seed ^ step.wrapping_mul(0x9E37_79B9));
+            soft_anchor(&cache.out, stride, &anchors, &mut tgt);
             let (mut loss, mut d_out) = pose_l1(&cache.out, &tgt, stride, cfg.rot_weight);
             if !anchors.is_empty() {
                 loss += region_cross_entropy(

@@ -272,16 +272,22 @@ fn exported_network_equals_core_inference() {
             .forward(&x[s * 24..(s + 1) * 24], &mut scratch, &mut ())
             .unwrap();
         let o = &eval.out[s * 9..(s + 1) * 9];
-        // The region of the largest logit, its anchor added to the translation and
-        // composed with the rotation.
+        // The region of the largest logit; the centres weighted by the softmax of the
+        // logits added to the translation, the top region's orientation composed with the
+        // rotation.
         let region = (0..3)
             .max_by(|&a, &b| o[6 + a].total_cmp(&o[6 + b]))
             .unwrap();
         assert_eq!(est.region, Some(region as u16));
         regions.insert(region);
+        let w: Vec<f64> = (0..3)
+            .map(|j| ((o[6 + j] - o[6 + region]) as f64).exp())
+            .collect();
+        let centre =
+            |k: usize| (0..3).map(|j| w[j] * anchors[j][k]).sum::<f64>() / w.iter().sum::<f64>();
         let a = anchors[region].map(|v| v as f32);
         for k in 0..3 {
-            let want = o[k] + a[k] + t_mean[k];
+            let want = o[k] + centre(k) as f32 + t_mean[k];
             assert!(
                 (est.pose.translation[k] - want).abs() < 1e-4,
                 "{:?} vs {want}",

@@ -234,10 +234,11 @@ pub fn reference_forward(
     (out, pooled)
 }
 
-/// The pose of raw head outputs, the plain way in f64: the region of the largest logit
-/// and its anchor (none without regions), translation `(t + c) * scale + mean`, rotation
-/// `r * exp(log q)` as `(w, x, y, z)`. Also returns the margin of the largest logit over
-/// the next (infinite without regions), so that a test can skip near ties.
+/// The pose of raw head outputs, the plain way in f64: the anchor (none without regions)
+/// is the region centres weighted by the softmax of the logits and the top region's
+/// orientation; translation `(t + c) * scale + mean`, rotation `r * exp(log q)` as
+/// `(w, x, y, z)`. Also returns the margin of the largest logit over the next (infinite
+/// without regions), so that a test can skip near ties of the orientation.
 pub fn reference_pose(
     cfg: &ModelConfig,
     params: &[f32],
@@ -256,7 +257,16 @@ pub fn reference_pose(
             margin = logits[best] - logits[second];
         }
         let poses = p.get(TensorId::RegionPoses);
-        anchor.copy_from_slice(&poses[order[0] * REGION_POSE..(order[0] + 1) * REGION_POSE]);
+        let pose = |k: usize| &poses[k * REGION_POSE..(k + 1) * REGION_POSE];
+        anchor[3..].copy_from_slice(&pose(order[0])[3..]);
+        let w: Vec<f64> = logits
+            .iter()
+            .map(|z| (z - logits[order[0]]).exp())
+            .collect();
+        let sum: f64 = w.iter().sum();
+        for (i, a) in anchor.iter_mut().take(3).enumerate() {
+            *a = (0..w.len()).map(|k| w[k] * pose(k)[i]).sum::<f64>() / sum;
+        }
     }
     let (mean, scale) = (
         p.get(TensorId::TranslationMean),

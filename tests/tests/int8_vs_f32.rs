@@ -125,28 +125,29 @@ fn check(cfg: &ModelConfig, model_seed: u64, input_seed: u64) -> Result<(), Test
     prop_assert!(rel_l2(&f.last().unwrap().1, &as_f32(&ref_head)) < F32_BOUND);
     let pooled_f = &f.iter().find(|s| s.0 == Stage::Pooled).unwrap().1;
     prop_assert!(rel_l2(pooled_f, &as_f32(&ref_pooled)) < F32_BOUND);
-    // The pose: the region chosen, its anchor added and composed (away from near ties).
+    // The pose: the softmax-weighted centre added, and the top region's orientation
+    // composed (checked away from near ties, where the top region may differ).
     let (ref_t, ref_q, margin) = reference_pose(cfg, &m.params, &ref_head);
+    let b = Blob::new_checked(&m.f32).unwrap();
+    let mut scratch = vec![0.0; cfg.forward_scratch_len()];
+    let est = Regressor::new(&b)
+        .unwrap()
+        .forward(&tokens, &mut scratch, &mut ())
+        .unwrap();
+    let (t, r) = (est.pose.translation, est.pose.rotation);
+    for i in 0..3 {
+        prop_assert!(
+            (t[i] as f64 - ref_t[i]).abs() < 1e-3 * (1.0 + ref_t[i].abs()),
+            "translation {i}: {t:?} vs {ref_t:?}"
+        );
+    }
+    prop_assert_eq!(est.region.is_some(), cfg.regions > 0);
     if margin > 1e-3 {
-        let b = Blob::new_checked(&m.f32).unwrap();
-        let mut scratch = vec![0.0; cfg.forward_scratch_len()];
-        let est = Regressor::new(&b)
-            .unwrap()
-            .forward(&tokens, &mut scratch, &mut ())
-            .unwrap();
-        let (t, r) = (est.pose.translation, est.pose.rotation);
-        for i in 0..3 {
-            prop_assert!(
-                (t[i] as f64 - ref_t[i]).abs() < 1e-3 * (1.0 + ref_t[i].abs()),
-                "translation {i}: {t:?} vs {ref_t:?}"
-            );
-        }
         let dot = r.w as f64 * ref_q[0]
             + r.x as f64 * ref_q[1]
             + r.y as f64 * ref_q[2]
             + r.z as f64 * ref_q[3];
         prop_assert!(dot.abs() > 1.0 - 1e-6, "rotation {r:?} vs {ref_q:?}");
-        prop_assert_eq!(est.region.is_some(), cfg.regions > 0);
     }
 
     within(&m, &m.f16, &tokens, (F16_BOUND, F16_BOUND), "f16")?;

@@ -1,0 +1,98 @@
+//! The region head's decoding: which region a scan falls in, and the anchor position the
+//! translation rows are offsets from.
+//!
+//! The anchor position is the mean of the region centres weighted by the softmax of the
+//! region logits, not the centre of the top region alone. A scan between two regions has
+//! near-tied logits, and a small change of them (int8 rounding, sensor noise) can swap
+//! the top region; with the top region's centre the pose would jump by the spacing of the
+//! centres, with the weighted mean it moves by little. The trainer computes the same
+//! anchor from the network's own logits, so the translation rows learn the offset from it.
+//! The rotation anchor stays the top region's orientation: neighbouring regions can hold
+//! opposite driving directions, and a mean of those is no rotation.
+
+/// Index of the largest value (the first of equal ones; 0 for an empty slice).
+pub fn top(logits: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &x) in logits.iter().enumerate() {
+        if x > logits[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// The softmax-weighted mean of `centre(k)` over the regions `k` of `logits`, summed in
+/// index order (so every target gives the same bits). The weights are
+/// `exp(z_k - max z)`; logits that are not finite, or no logits, give the top region's
+/// centre (the origin for no logits).
+pub fn soft_centre(logits: &[f32], centre: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
+    if logits.is_empty() {
+        return [0.0; 3];
+    }
+    let best = top(logits);
+    let max = logits[best];
+    let (mut sum, mut acc) = (0.0f32, [0.0f32; 3]);
+    for (k, &z) in logits.iter().enumerate() {
+        let w = libm::expf(z - max);
+        let c = centre(k);
+        sum += w;
+        (0..3).for_each(|i| acc[i] += w * c[i]);
+    }
+    if !(sum.is_finite() && sum >= 1.0 && acc.iter().all(|v| v.is_finite())) {
+        return centre(best);
+    }
+    acc.map(|v| v / sum)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CENTRES: [[f32; 3]; 3] = [[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 20.0, 2.0]];
+
+    fn at(k: usize) -> [f32; 3] {
+        CENTRES[k]
+    }
+
+    #[test]
+    fn top_takes_the_first_of_equal_values() {
+        assert_eq!(top(&[1.0, 3.0, 3.0, -1.0]), 1);
+        assert_eq!(top(&[]), 0);
+    }
+
+    #[test]
+    fn a_dominant_logit_gives_its_centre() {
+        let c = soft_centre(&[0.0, 40.0, 0.0], at);
+        assert!((c[0] - 10.0).abs() < 1e-6 && c[1].abs() < 1e-6, "{c:?}");
+    }
+
+    #[test]
+    fn tied_logits_give_the_mean_of_their_centres() {
+        let c = soft_centre(&[5.0, 5.0, -80.0], at);
+        assert!((c[0] - 5.0).abs() < 1e-5 && c[1].abs() < 1e-5, "{c:?}");
+        let c = soft_centre(&[2.0, 2.0, 2.0], at);
+        assert!((c[0] - 10.0 / 3.0).abs() < 1e-5 && (c[1] - 20.0 / 3.0).abs() < 1e-5);
+        assert!((c[2] - 2.0 / 3.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_swap_of_near_tied_logits_moves_the_centre_by_little() {
+        let a = soft_centre(&[3.0, 3.001, 0.0], at);
+        let b = soft_centre(&[3.001, 3.0, 0.0], at);
+        assert_ne!(top(&[3.0, 3.001, 0.0]), top(&[3.001, 3.0, 0.0]));
+        let d = (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0f32, f32::max);
+        assert!(d < 0.01, "moved {d} m");
+    }
+
+    #[test]
+    fn logits_that_are_not_finite_give_the_top_centre() {
+        assert_eq!(soft_centre(&[0.0, f32::INFINITY, 1.0], at), CENTRES[1]);
+        assert_eq!(soft_centre(&[], at), [0.0; 3]);
+    }
+
+    #[test]
+    fn huge_logits_do_not_overflow() {
+        let c = soft_centre(&[1e30, 1e30, -1e30], at);
+        assert!((c[0] - 5.0).abs() < 1e-4, "{c:?}");
+    }
+}
