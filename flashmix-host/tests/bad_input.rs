@@ -163,6 +163,73 @@ fn pcd_header_that_lies_about_its_size() {
     assert!(e.contains("0.pcd"), "{e}");
 }
 
+/// A PCD of `held` points (x, y, z as f32) whose header declares `declared`, in `data`
+/// (`binary`, or `binary_compressed` with LZF literal runs and, unless given, the
+/// true unpacked size).
+fn pcd_binary(path: &Path, data: &str, declared: u64, held: usize, unpacked: Option<u32>) {
+    let mut out = format!(
+        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n\
+         WIDTH {declared}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {declared}\nDATA {data}\n"
+    )
+    .into_bytes();
+    // Binary is point by point; compressed is field by field.
+    let value = |field: usize, i: usize| (10 * field + i) as f32;
+    let mut raw = Vec::new();
+    if data == "binary" {
+        (0..held).for_each(|i| (0..3).for_each(|f| raw.extend(value(f, i).to_le_bytes())));
+        out.extend(raw);
+    } else {
+        (0..3).for_each(|f| (0..held).for_each(|i| raw.extend(value(f, i).to_le_bytes())));
+        let mut packed = Vec::new();
+        for run in raw.chunks(32) {
+            packed.push(run.len() as u8 - 1);
+            packed.extend(run);
+        }
+        out.extend((packed.len() as u32).to_le_bytes());
+        out.extend(unpacked.unwrap_or(raw.len() as u32).to_le_bytes());
+        out.extend(packed);
+    }
+    fs::write(path, out).unwrap();
+}
+
+#[test]
+fn pcd_binary_headers_that_lie_are_errors_not_aborts() {
+    let d = tempfile::tempdir().unwrap();
+    fs::write(d.path().join("poses.txt"), "0 0 0 0 0 0 0 1\n").unwrap();
+    let path = d.path().join("0.pcd");
+    let read = || pcd::read_pcd(&path).map(|s| s.points.len());
+    // The honest files read, both encodings.
+    pcd_binary(&path, "binary", 20, 20, None);
+    assert_eq!(read().unwrap(), 20);
+    pcd_binary(&path, "binary_compressed", 20, 20, None);
+    assert_eq!(pcd::read_pcd(&path).unwrap().points[3], [3.0, 13.0, 23.0]);
+    // More points than the file holds (pcd-rs indexed out of range), fewer (it misread
+    // the fields), and four billion (a 48 GB reservation aborted the process).
+    for (data, declared, unpacked) in [
+        ("binary_compressed", 21, None),
+        ("binary_compressed", 19, None),
+        ("binary_compressed", 4_000_000_000, None),
+        ("binary_compressed", 4_000_000_000, Some(755_359_744)),
+        ("binary", 21, None),
+        ("binary", 4_000_000_000, None),
+    ] {
+        pcd_binary(&path, data, declared, 20, unpacked);
+        let e = read().unwrap_err().to_string();
+        assert!(
+            e.contains("0.pcd") && e.contains(&format!("header says {declared} points")),
+            "{data} {declared}: {e}"
+        );
+    }
+    // An ascii header of four billion points with two rows: an error, no reservation.
+    pcd_ascii(&path, 4_000_000_000, &["1 2 3 0.5", "4 5 6 0.25"]);
+    let e = read().unwrap_err().to_string();
+    assert!(e.contains("0.pcd"), "{e}");
+    // A header without a DATA line.
+    fs::write(&path, "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nPOINTS 3\n").unwrap();
+    let e = read().unwrap_err().to_string();
+    assert!(e.contains("0.pcd") && e.contains("no DATA line"), "{e}");
+}
+
 #[test]
 fn pcd_garbage_and_missing_fields() {
     let d = tempfile::tempdir().unwrap();
