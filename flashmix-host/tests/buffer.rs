@@ -224,6 +224,90 @@ fn damage_and_foreign_buffers_are_named_errors() {
 }
 
 #[test]
+fn values_a_valid_checksum_does_not_vouch_for_are_named_errors() {
+    use buffer::format::{Footer, TRAILER, crc32, encode_footer, record_size};
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 3);
+    let out = d.path().join("b.fmb");
+    build(&world, &out, &cfg(64, 2)).unwrap();
+    let good = std::fs::read(&out).unwrap();
+    let rs = record_size(64, 32);
+    let count = Buffer::open(&out).unwrap().len();
+    let body = count * rs;
+    let footer = |bytes: &[u8]| -> Footer {
+        let n = bytes.len();
+        let flen = u32::from_le_bytes(bytes[n - 12..n - 8].try_into().unwrap()) as usize;
+        postcard::from_bytes(&bytes[n - TRAILER - flen..n - TRAILER]).unwrap()
+    };
+    // Record 1 with one value changed at `at` and its CRC recomputed.
+    let record = |at: usize, value: &[u8]| -> Vec<u8> {
+        let mut b = good.clone();
+        let r = &mut b[rs..2 * rs];
+        r[at..at + value.len()].copy_from_slice(value);
+        let crc = crc32(&r[..rs - 4]);
+        r[rs - 4..].copy_from_slice(&crc.to_le_bytes());
+        b
+    };
+    let with_footer = |f: &Footer| -> Vec<u8> {
+        let mut b = good[..body].to_vec();
+        b.extend(encode_footer(f).unwrap());
+        b
+    };
+    let mut nan_std = footer(&good);
+    nan_std.std[5] = f32::NAN;
+    let mut negative_std = footer(&good);
+    negative_std.std[2] = -1.0;
+    let mut inf_mean = footer(&good);
+    inf_mean.mean[0] = f32::INFINITY;
+    let pose = 16; // after sequence, voxel points and timestamp
+    let cases: Vec<(Vec<u8>, &str)> = vec![
+        (
+            with_footer(&nan_std),
+            "standard deviation of channel 5 is NaN",
+        ),
+        (
+            with_footer(&negative_std),
+            "standard deviation of channel 2 is -1",
+        ),
+        (with_footer(&inf_mean), "mean of channel 0 is inf"),
+        (
+            record(8, &f64::NAN.to_le_bytes()),
+            "record 1: its timestamp is NaN",
+        ),
+        (
+            record(pose + 8, &f64::NAN.to_le_bytes()),
+            "record 1: pose value 1 is NaN",
+        ),
+        (
+            record(pose + 24, &5.0f64.to_le_bytes()),
+            "record 1: its rotation is no unit quaternion",
+        ),
+        (
+            record(pose + 56 + 12 * 7 + 4, &f32::INFINITY.to_le_bytes()),
+            "record 1: coordinate 1 of point 7",
+        ),
+        (
+            record(
+                pose + 56 + 12 * 64 + 2 * (32 * 3 + 4),
+                &half::f16::NAN.to_bits().to_le_bytes(),
+            ),
+            "record 1: descriptor channel 4 of point 3 is not finite",
+        ),
+    ];
+    for (bytes, want) in cases {
+        std::fs::write(&out, &bytes).unwrap();
+        let e = Buffer::open(&out).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            matches!(e, BufferError::Damaged { .. })
+                && text.contains("b.fmb")
+                && text.contains(want),
+            "{want}: {text}"
+        );
+    }
+}
+
+#[test]
 fn an_empty_scan_is_named() {
     let d = tempfile::tempdir().unwrap();
     let k = d.path().join("seq");

@@ -11,7 +11,10 @@
 //! the footer (count, statistics) once it knows them.
 //!
 //! [`Buffer::open`] checks the trailer, the footer's CRC and version, the sizes, and every
-//! record's CRC; damage is a [`BufferError`] naming the file and the record.
+//! record's CRC, then the values a valid CRC does not vouch for: finite statistics and
+//! standard deviations >= 0, and in every record a finite timestamp, a finite pose with
+//! a unit quaternion, and finite points and descriptors. Damage is a [`BufferError`]
+//! naming the file and the record.
 
 use super::BufferError;
 use half::f16;
@@ -263,7 +266,58 @@ impl Buffer {
                 buf.footer.sequences.len()
             )));
         }
+        buf.check_values().map_err(damaged)?;
         Ok(buf)
+    }
+
+    /// What a CRC does not vouch for: the values (see the module docs).
+    fn check_values(&self) -> Result<(), String> {
+        let f = &self.footer;
+        let channel = |v: &[f32], name: &str, ok: fn(f32) -> bool| {
+            v.iter().position(|x| !ok(*x)).map_or(Ok(()), |c| {
+                Err(format!("the {name} of channel {c} is {}", v[c]))
+            })
+        };
+        channel(&f.mean, "mean", f32::is_finite)?;
+        channel(&f.std, "standard deviation", |x| x.is_finite() && x >= 0.0)?;
+        let (m, d) = (f.points as usize, f.channels as usize);
+        for i in 0..self.len() {
+            let b = self.raw(i);
+            let bad = |what: String| Err(format!("record {i}: {what}"));
+            let time = f64::from_le_bytes(b[8..16].try_into().unwrap_or([0; 8]));
+            if !time.is_finite() {
+                return bad(format!("its timestamp is {time}"));
+            }
+            let p = pose_fields(b);
+            if let Some(k) = p.iter().position(|v| !v.is_finite()) {
+                return bad(format!("pose value {k} is {}", p[k]));
+            }
+            let norm = p[3..].iter().map(|v| v * v).sum::<f64>().sqrt();
+            if (norm - 1.0).abs() > 1e-3 {
+                return bad(format!(
+                    "its rotation is no unit quaternion (norm {norm:.4})"
+                ));
+            }
+            let xyz = b.get(FIXED..FIXED + 12 * m).unwrap_or(&[]).chunks_exact(4);
+            if let Some(k) = xyz
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .position(|v| !v.is_finite())
+            {
+                return bad(format!(
+                    "coordinate {} of point {} is not finite",
+                    k % 3,
+                    k / 3
+                ));
+            }
+            if let Some(k) = descriptor_values(b, m, d).position(|v| !v.is_finite()) {
+                return bad(format!(
+                    "descriptor channel {} of point {} is not finite",
+                    k % d.max(1),
+                    k / d.max(1)
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Opens the buffer and checks that `backbone` wrote it.
