@@ -171,6 +171,12 @@ pub fn export_checkpoint(dir: &Path, ck: Checkpoint, buf: &Buffer) -> Result<Exp
         &model,
         &format_args!("the checkpoint {}", ck_path.display()),
     )?;
+    if buf.is_empty() {
+        anyhow::bail!(
+            "{}: the calibration buffer holds no scans",
+            buf.path().display()
+        );
+    }
     let f = buf.footer();
     let m = ck.translation_mean;
     let params = net.export_params(&DataStats {

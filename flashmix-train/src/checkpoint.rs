@@ -2,15 +2,21 @@
 //! uninterrupted one (weights, BatchNorm statistics, Adam's moments, epochs done),
 //! written atomically after every epoch with a CRC-32.
 //!
-//! File: `postcard(Checkpoint) ++ CRC-32 (LE)`.
+//! File: `postcard(Checkpoint) ++ CRC-32 (LE)`. [`Checkpoint::load`] checks the size
+//! before reading, the CRC, the version, that nothing trails the record, and then its
+//! values: a valid model shape, tensor sizes that fit it, finite numbers, and counts
+//! that agree (epochs done and their losses, Adam's moments and the parameters).
 
-use flashmix_core::model::ModelConfig;
+use flashmix_core::model::{MAX_DIM, ModelConfig};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Format version of checkpoints.
 pub const VERSION: u16 = 4;
+/// Largest checkpoint read (the paper's model with its projector and Adam's moments is
+/// about 150 MB).
+pub const MAX_BYTES: u64 = 1 << 30;
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// A training run's state after some epochs.
@@ -123,16 +129,23 @@ impl Checkpoint {
         })
     }
 
-    /// Loads and checks a checkpoint.
+    /// Loads and checks a checkpoint (see the module docs).
     pub fn load(path: &Path) -> Result<Checkpoint, CheckpointError> {
-        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+        let io = |source| CheckpointError::Io {
             path: path.into(),
             source,
-        })?;
+        };
         let damaged = |what: String| CheckpointError::Damaged {
             path: path.into(),
             what,
         };
+        let len = std::fs::metadata(path).map_err(io)?.len();
+        if len > MAX_BYTES {
+            return Err(damaged(format!(
+                "{len} bytes, larger than any checkpoint ({MAX_BYTES} bytes)"
+            )));
+        }
+        let bytes = std::fs::read(path).map_err(io)?;
         if bytes.len() < 4 {
             return Err(damaged("too short".into()));
         }
@@ -148,6 +161,76 @@ impl Checkpoint {
                 "format version {version}, this build reads version {VERSION} (train again)"
             )));
         }
-        postcard::from_bytes(body).map_err(|e| damaged(e.to_string()))
+        let (ck, rest) =
+            postcard::take_from_bytes::<Checkpoint>(body).map_err(|e| damaged(e.to_string()))?;
+        if !rest.is_empty() {
+            return Err(damaged(format!(
+                "{} bytes trail the checkpoint record",
+                rest.len()
+            )));
+        }
+        ck.check_values().map_err(damaged)?;
+        Ok(ck)
+    }
+
+    /// The values a valid CRC does not vouch for.
+    fn check_values(&self) -> Result<(), String> {
+        self.config
+            .validate()
+            .map_err(|e| format!("its model shape is invalid: {e}"))?;
+        let dim = |v: u32| (1..=MAX_DIM as u32).contains(&v);
+        if let Some((h, o)) = self.projector
+            && !(dim(h) && dim(o))
+        {
+            return Err(format!(
+                "its projector ({h} x {o}) is outside 1..={MAX_DIM}"
+            ));
+        }
+        let proj = self.projector.map(|(h, o)| (h as usize, o as usize));
+        let want = crate::network::Network::param_count_of(&self.config, proj);
+        if self.params.len() != want {
+            return Err(format!(
+                "{} parameters for a model shape of {want}",
+                self.params.len()
+            ));
+        }
+        if self.network().is_none() {
+            return Err("its BatchNorm sizes do not fit its model shape".into());
+        }
+        let n = self.params.len();
+        if self.adam_m.len() != n || self.adam_v.len() != n {
+            return Err(format!(
+                "Adam's moments hold {} and {} values for {n} parameters",
+                self.adam_m.len(),
+                self.adam_v.len()
+            ));
+        }
+        if self.epoch_loss.len() != self.epochs_done as usize {
+            return Err(format!(
+                "{} epochs done but {} epoch losses",
+                self.epochs_done,
+                self.epoch_loss.len()
+            ));
+        }
+        if self.region_poses.len() != self.config.k() {
+            return Err(format!(
+                "{} region anchors for {} regions",
+                self.region_poses.len(),
+                self.config.k()
+            ));
+        }
+        fn finite<T: Copy + Into<f64>>(name: &str, v: &[T]) -> Result<(), String> {
+            match v.iter().position(|&x| !x.into().is_finite()) {
+                Some(i) => Err(format!("{name} value {i} is not finite")),
+                None => Ok(()),
+            }
+        }
+        finite("parameter", &self.params)?;
+        finite("BatchNorm statistic", &self.running.concat())?;
+        finite("Adam first moment", &self.adam_m)?;
+        finite("Adam second moment", &self.adam_v)?;
+        finite("translation mean", &self.translation_mean)?;
+        finite("region anchor", &self.region_poses.concat())?;
+        Ok(())
     }
 }

@@ -2,7 +2,7 @@
 //! checkpoints of other runs and damaged ones are refused with a named error.
 
 use flashmix_core::model::ModelConfig;
-use flashmix_train::checkpoint::CheckpointError;
+use flashmix_train::checkpoint::{Checkpoint, CheckpointError};
 use flashmix_train::network::Network;
 use flashmix_train::trainer::{Samples, TrainConfig, train, train_resumable};
 
@@ -202,4 +202,79 @@ fn other_runs_and_damage_are_refused() {
         matches!(e, CheckpointError::Damaged { .. }) && e.to_string().contains("checksum"),
         "{e}"
     );
+}
+
+#[test]
+fn checkpoint_values_are_checked_not_only_its_checksum() {
+    use flashmix_train::checkpoint::write_atomic;
+    let d = tempfile::tempdir().unwrap();
+    let ck = d.path().join("run.fmc");
+    train_resumable(
+        &mut Network::new(CFG, 3),
+        &Line(40),
+        &cfg(),
+        Some(&ck),
+        Some(1),
+        |_, _| {},
+    )
+    .unwrap();
+    let good = Checkpoint::load(&ck).unwrap();
+    // Writes `c` with a valid CRC (and `tail` after the record), and loads it.
+    let load = |c: &Checkpoint, tail: &[u8]| {
+        let mut bytes = postcard::to_stdvec(c).unwrap();
+        bytes.extend_from_slice(tail);
+        let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&bytes);
+        bytes.extend_from_slice(&crc.to_le_bytes());
+        write_atomic(&ck, &bytes).unwrap();
+        Checkpoint::load(&ck).map(|_| ()).map_err(|e| e.to_string())
+    };
+    assert_eq!(load(&good, &[]), Ok(()));
+    let with = |f: &dyn Fn(&mut Checkpoint)| {
+        let mut c = good.clone();
+        f(&mut c);
+        c
+    };
+    let cases: Vec<(Checkpoint, &[u8], &str)> = vec![
+        (good.clone(), &[0u8; 16], "16 bytes trail"),
+        (
+            with(&|c| c.epochs_done = u32::MAX),
+            &[],
+            "4294967295 epochs done but 1 epoch losses",
+        ),
+        (
+            with(&|c| c.params[7] = f32::NAN),
+            &[],
+            "parameter value 7 is not finite",
+        ),
+        (with(&|c| c.adam_v.truncate(3)), &[], "Adam's moments"),
+        (
+            with(&|c| c.translation_mean[1] = f64::INFINITY),
+            &[],
+            "translation mean value 1",
+        ),
+        (
+            with(&|c| c.config.predictor_width = 65535),
+            &[],
+            "model shape is invalid",
+        ),
+        (
+            with(&|c| c.config.descriptor += 1),
+            &[],
+            "parameters for a model shape of",
+        ),
+        (
+            with(&|c| c.projector = Some((1 << 30, 8))),
+            &[],
+            "projector",
+        ),
+        (
+            with(&|c| c.running[0][0] = f32::NAN),
+            &[],
+            "BatchNorm statistic value 0",
+        ),
+    ];
+    for (c, tail, want) in cases {
+        let e = load(&c, tail).unwrap_err();
+        assert!(e.contains("run.fmc") && e.contains(want), "{want}: {e}");
+    }
 }

@@ -171,6 +171,11 @@ impl Network {
         self.layout.total
     }
 
+    /// [`Network::param_count`] of a network of this shape, without building it.
+    pub fn param_count_of(config: &ModelConfig, projector: Option<(usize, usize)>) -> usize {
+        Layout::new(config, projector).total
+    }
+
     /// This network with a projector added (its other weights and statistics kept); the
     /// projector is initialised as [`Network::with_projector`] would from `seed`.
     pub fn add_projector(&mut self, hidden: usize, out: usize, seed: u64) {
