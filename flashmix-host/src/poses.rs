@@ -84,10 +84,7 @@ pub fn from_tum(v: &[f64]) -> Result<Isometry3<f64>, String> {
 fn numbers(line: &str) -> Result<Vec<f64>, String> {
     line.split(|c: char| c.is_whitespace() || c == ',')
         .filter(|s| !s.is_empty())
-        .map(|s| {
-            s.parse::<f64>()
-                .map_err(|_| format!("'{s}' is not a number"))
-        })
+        .map(crate::read::finite_number)
         .collect()
 }
 

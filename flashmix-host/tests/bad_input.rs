@@ -115,6 +115,34 @@ fn kitti_unsorted_timestamps() {
     );
 }
 
+#[test]
+fn times_and_pose_entries_must_be_finite_and_messages_stay_short() {
+    let d = kitti_dir(3);
+    for bad in ["nan", "inf", "-inf"] {
+        fs::write(d.path().join("times.txt"), format!("0.0\n{bad}\n0.2\n")).unwrap();
+        let e = err_of(kitti::open(d.path()));
+        assert!(
+            e.contains("times.txt:2") && e.contains("is not a finite number"),
+            "{e}"
+        );
+    }
+    fs::remove_file(d.path().join("times.txt")).unwrap();
+    // A 100 kB word in a pose line is quoted by its first 40 characters.
+    let huge = "7".repeat(50_000) + &"x".repeat(50_000);
+    fs::write(
+        d.path().join("poses.txt"),
+        format!("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 {huge} 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 0\n"),
+    )
+    .unwrap();
+    let e = err_of(kitti::open(d.path()));
+    assert!(
+        e.contains("poses.txt:2") && e.contains("is not a number") && e.len() < 300,
+        "{} bytes: {}",
+        e.len(),
+        &e[..e.len().min(300)]
+    );
+}
+
 fn pcd_ascii(path: &Path, header_points: usize, rows: &[&str]) {
     let text = format!(
         "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n\

@@ -112,10 +112,7 @@ fn read_times(path: &Path, n: usize) -> Result<Option<Vec<f64>>, ReadError> {
             line: i + 1,
             reason,
         };
-        let t: f64 = l
-            .trim()
-            .parse()
-            .map_err(|_| bad(format!("'{}' is not a time", l.trim())))?;
+        let t = super::finite_number(l.trim()).map_err(|e| bad(format!("{e} (a time)")))?;
         if out.last().is_some_and(|&p| t < p) {
             return Err(bad(format!(
                 "time {t} is before the previous one: timestamps must not decrease"

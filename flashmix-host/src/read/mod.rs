@@ -16,6 +16,26 @@ use crate::error::ReadError;
 use crate::scan::PosedScan;
 use std::path::{Path, PathBuf};
 
+/// Parses one number of a text file (a pose entry, a time): a finite `f64`, else a
+/// sentence quoting the word (cut to 40 characters, so a huge word does not make a huge
+/// message).
+pub fn finite_number(word: &str) -> Result<f64, String> {
+    match word.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(_) => Err(format!("'{}' is not a finite number", quote(word))),
+        Err(_) => Err(format!("'{}' is not a number", quote(word))),
+    }
+}
+
+/// `word`, cut to 40 characters with an ellipsis, for a message.
+pub fn quote(word: &str) -> String {
+    let mut out: String = word.chars().take(40).collect();
+    if out.len() < word.len() {
+        out.push('…');
+    }
+    out
+}
+
 /// A lazy sequence of posed scans.
 pub type ScanIter = Box<dyn Iterator<Item = Result<PosedScan, ReadError>> + Send>;
 
