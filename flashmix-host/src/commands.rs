@@ -340,14 +340,27 @@ fn print_table(f: &ModelMetrics, q: &ModelMetrics) {
 }
 
 pub fn inspect(file: &Path) -> Result<()> {
-    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
-    if bytes.starts_with(&flashmix_core::blob::MAGIC) {
-        return inspect_blob(file, &bytes);
+    // The leading bytes tell a blob or a scan set (read whole) from a buffer (mapped).
+    let reading = || format!("reading {}", file.display());
+    let len = flashmix_host::files::check(file, u64::MAX).with_context(reading)?;
+    let mut head = [0u8; 4];
+    if len >= 4 {
+        use std::io::Read;
+        std::fs::File::open(file)
+            .and_then(|mut f| f.read_exact(&mut head))
+            .with_context(reading)?;
     }
-    if bytes.starts_with(&flashmix_core::scans::MAGIC) {
-        return inspect_scans(file, &bytes);
+    for magic in [flashmix_core::blob::MAGIC, flashmix_core::scans::MAGIC] {
+        if head.starts_with(&magic) {
+            let bytes = flashmix_host::files::read(file, flashmix_host::files::MAX_BLOB_BYTES)
+                .with_context(reading)?;
+            return if magic == flashmix_core::blob::MAGIC {
+                inspect_blob(file, &bytes)
+            } else {
+                inspect_scans(file, &bytes)
+            };
+        }
     }
-    drop(bytes);
     let b = Buffer::open(file)?;
     let f = b.footer();
     println!("buffer {}", file.display());

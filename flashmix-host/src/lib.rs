@@ -28,6 +28,7 @@ pub mod config;
 pub mod dataset;
 pub mod error;
 pub mod evaluate;
+pub mod files;
 pub mod frontend;
 pub mod localize;
 pub mod model;

@@ -31,8 +31,15 @@ fn main() {
     };
     if let Err(e) = result {
         eprintln!("error: {e}");
+        // A cause the line before already quotes (`path: reason`, then `reason`) is not
+        // repeated.
+        let mut last = e.to_string();
         for cause in e.chain().skip(1) {
-            eprintln!("  caused by: {cause}");
+            let text = cause.to_string();
+            if !last.ends_with(&text) {
+                eprintln!("  caused by: {text}");
+            }
+            last = text;
         }
         std::process::exit(1);
     }

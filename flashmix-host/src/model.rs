@@ -36,7 +36,8 @@ pub struct ModelFile {
 impl ModelFile {
     /// Reads and checks the blob at `path` (magic, version, checksum, dimensions, values).
     pub fn open(path: &Path) -> Result<ModelFile> {
-        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let bytes = crate::files::read(path, crate::files::MAX_BLOB_BYTES)
+            .with_context(|| format!("reading the model {}", path.display()))?;
         let b =
             Blob::new_checked(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         Regressor::new(&b).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;

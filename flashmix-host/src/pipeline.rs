@@ -65,7 +65,7 @@ pub fn train(
     progress.set_length(tc.schedule(buf.len()).epochs as u64);
     let t0 = std::time::Instant::now();
     let ck = dir.join(CHECKPOINT);
-    if !resume && ck.exists() {
+    if !resume && crate::files::present(&ck) {
         std::fs::remove_file(&ck).with_context(|| format!("removing {}", ck.display()))?;
     }
     let report = train_resumable(&mut net, &buf, tc, Some(&ck), None, |e, loss| {

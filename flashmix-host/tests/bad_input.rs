@@ -143,6 +143,20 @@ fn times_and_pose_entries_must_be_finite_and_messages_stay_short() {
     );
 }
 
+#[test]
+fn a_broken_calibration_link_is_an_error_not_an_identity() {
+    let d = kitti_dir(2);
+    std::os::unix::fs::symlink(d.path().join("gone.txt"), d.path().join("calib.txt")).unwrap();
+    let e = err_of(kitti::open(d.path()));
+    assert!(e.contains("calib.txt"), "{e}");
+    fs::remove_file(d.path().join("calib.txt")).unwrap();
+    let (a, b) = (d.path().join("calib.txt"), d.path().join("loop.txt"));
+    std::os::unix::fs::symlink(&b, &a).unwrap();
+    std::os::unix::fs::symlink(&a, &b).unwrap();
+    let e = err_of(kitti::open(d.path()));
+    assert!(e.contains("calib.txt"), "{e}");
+}
+
 fn pcd_ascii(path: &Path, header_points: usize, rows: &[&str]) {
     let text = format!(
         "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n\

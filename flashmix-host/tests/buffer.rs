@@ -308,6 +308,50 @@ fn values_a_valid_checksum_does_not_vouch_for_are_named_errors() {
 }
 
 #[test]
+fn out_links_are_written_through_and_a_running_build_is_not_joined() {
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 3);
+    // A link as `out`: the file it names gets the buffer, the link stays a link.
+    std::fs::create_dir(d.path().join("store")).unwrap();
+    let target = d.path().join("store/b.fmb");
+    let link = d.path().join("b.fmb");
+    std::os::unix::fs::symlink("store/b.fmb", &link).unwrap();
+    build(&world, &link, &cfg(64, 2)).unwrap();
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    assert!(!Buffer::open(&target).unwrap().is_empty());
+    // A directory as `out` is refused, and a loop of links.
+    let e = build(&world, &d.path().join("store"), &cfg(64, 2)).unwrap_err();
+    assert!(e.to_string().contains("not a regular file"), "{e}");
+    let (a, b) = (d.path().join("a.fmb"), d.path().join("c.fmb"));
+    std::os::unix::fs::symlink(&b, &a).unwrap();
+    std::os::unix::fs::symlink(&a, &b).unwrap();
+    let e = build(&world, &a, &cfg(64, 2)).unwrap_err();
+    assert!(e.to_string().contains("loop"), "{e}");
+    // A build that holds the partial file's lock is not joined: the second one stops
+    // with a named error and leaves the partial file alone.
+    let out = d.path().join("busy.fmb");
+    let partial = d.path().join("busy.fmb.partial");
+    std::fs::write(&partial, b"a running build's records").unwrap();
+    let held = std::fs::File::open(&partial).unwrap();
+    fs4::FileExt::try_lock(&held).unwrap();
+    let e = build(&world, &out, &cfg(64, 2)).unwrap_err();
+    assert!(matches!(e, BufferError::Busy { .. }), "{e}");
+    assert!(e.to_string().contains("another process"), "{e}");
+    assert_eq!(
+        std::fs::read(&partial).unwrap(),
+        b"a running build's records"
+    );
+    drop(held);
+    build(&world, &out, &cfg(64, 2)).unwrap();
+    assert!(!Buffer::open(&out).unwrap().is_empty());
+}
+
+#[test]
 fn an_empty_scan_is_named() {
     let d = tempfile::tempdir().unwrap();
     let k = d.path().join("seq");

@@ -103,8 +103,46 @@ impl Checkpoint {
     }
 }
 
-/// Writes `bytes` to `path` through `<path>.tmp`, synced, and a rename.
+/// The file a write to `path` replaces: `path` itself, or for a symbolic link the file it
+/// names (followed through further links), so that the rename of an atomic write
+/// replaces the target and keeps the link. A path that is neither a regular file nor
+/// absent (a directory, a device, a socket), or a loop of links, is an error.
+pub fn write_target(path: &Path) -> std::io::Result<PathBuf> {
+    use std::io::{Error, ErrorKind};
+    let mut at = path.to_path_buf();
+    for _ in 0..40 {
+        match std::fs::symlink_metadata(&at) {
+            Err(e) if e.kind() == ErrorKind::NotFound => return Ok(at),
+            Err(e) => return Err(e),
+            Ok(m) if m.file_type().is_symlink() => {
+                let to = std::fs::read_link(&at)?;
+                at = match at.parent() {
+                    Some(dir) if to.is_relative() => dir.join(to),
+                    _ => to,
+                };
+            }
+            Ok(m) if m.is_file() => return Ok(at),
+            Ok(_) => {
+                return Err(Error::new(
+                    ErrorKind::InvalidInput,
+                    format!(
+                        "{} is not a regular file (a directory or a device): give a file path",
+                        at.display()
+                    ),
+                ));
+            }
+        }
+    }
+    Err(Error::new(
+        ErrorKind::InvalidInput,
+        "symbolic links loop (more than 40 in a row)",
+    ))
+}
+
+/// Writes `bytes` to `path` through `<path>.tmp`, synced, and a rename; a symbolic link
+/// is written through ([`write_target`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let path = &write_target(path)?;
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = PathBuf::from(tmp);

@@ -320,7 +320,9 @@ pub fn train_resumable(
     };
     let hash = run_hash(cfg, n);
     let mut first = 0;
-    if let Some(path) = checkpoint.filter(|p| p.exists()) {
+    // Anything at the path, a dangling link or a loop of links included, is loaded (and
+    // named if it cannot be), never taken for "no checkpoint yet".
+    if let Some(path) = checkpoint.filter(|p| std::fs::symlink_metadata(p).is_ok()) {
         let ck = Checkpoint::load(path)?;
         let other = |what: &str| CheckpointError::OtherRun {
             path: path.into(),

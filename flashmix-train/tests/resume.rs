@@ -278,3 +278,20 @@ fn checkpoint_values_are_checked_not_only_its_checksum() {
         assert!(e.contains("run.fmc") && e.contains(want), "{want}: {e}");
     }
 }
+
+#[test]
+fn a_broken_checkpoint_link_is_an_error_not_a_fresh_start() {
+    let d = tempfile::tempdir().unwrap();
+    let ck = d.path().join("run.fmc");
+    std::os::unix::fs::symlink(d.path().join("gone.fmc"), &ck).unwrap();
+    let e = train_resumable(
+        &mut Network::new(CFG, 3),
+        &Line(40),
+        &cfg(),
+        Some(&ck),
+        Some(1),
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("run.fmc"), "{e}");
+}

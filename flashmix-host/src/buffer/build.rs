@@ -121,6 +121,21 @@ fn partial_paths(out: &Path) -> (PathBuf, PathBuf) {
     (PathBuf::from(p), PathBuf::from(m))
 }
 
+/// Takes `file`'s exclusive lock (`fs4`: `flock` on Unix, `LockFileEx` on Windows),
+/// waiting up to 2 s for it: a lock another build holds for minutes is refused, one a
+/// just-finished build's forked child still shares for a moment is not.
+fn lock(file: &File) -> Result<(), fs4::TryLockError> {
+    for _ in 0..40 {
+        match fs4::FileExt::try_lock(file) {
+            Err(fs4::TryLockError::WouldBlock) => {
+                std::thread::sleep(std::time::Duration::from_millis(50))
+            }
+            other => return other,
+        }
+    }
+    fs4::FileExt::try_lock(file)
+}
+
 /// One scan to the bytes of its records (one per pass), through the one front end.
 fn process(
     scan: &PosedScan,
@@ -203,15 +218,28 @@ pub fn build(
         preprocess_hash: preprocess_hash(&cfg.preprocess),
         sequences: inputs.iter().map(|(n, _)| n.clone()).collect(),
     };
+    // A symbolic link as `out` is written through; the partial file lives beside the
+    // target.
+    let out = &crate::atomic::write_target(out).map_err(|e| BufferError::io(out, e))?;
     let (partial, meta_path) = partial_paths(out);
+    // The partial file is locked before anything is decided about it, so that a second
+    // build of the same `out` neither truncates nor appends to a running one's.
+    let mut file = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&partial)
+        .map_err(|e| BufferError::io(&partial, e))?;
+    lock(&file).map_err(|_| BufferError::Busy {
+        path: partial.clone(),
+    })?;
     let same = std::fs::read(&meta_path)
         .ok()
         .and_then(|b| postcard::from_bytes::<BuildMeta>(&b).ok())
         .is_some_and(|old| old == meta);
-    let resumed_from = if same && partial.is_file() {
+    let resumed_from = if same {
         resume_point(&partial, rs, cfg.passes.max(1))?
     } else {
-        File::create(&partial).map_err(|e| BufferError::io(&partial, e))?;
+        file.set_len(0).map_err(|e| BufferError::io(&partial, e))?;
         let bytes = postcard::to_stdvec(&meta).map_err(|e| BufferError::Damaged {
             path: meta_path.clone(),
             what: e.to_string(),
@@ -219,10 +247,6 @@ pub fn build(
         crate::atomic::write(&meta_path, &bytes).map_err(|e| BufferError::io(&meta_path, e))?;
         0
     };
-    let mut file = OpenOptions::new()
-        .append(true)
-        .open(&partial)
-        .map_err(|e| BufferError::io(&partial, e))?;
     progress.set_position(resumed_from as u64);
 
     // Reading (on this thread) overlaps with processing the previous batch (rayon).
@@ -278,7 +302,6 @@ pub fn build(
         Ok(written)
     })?;
     file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
-    drop(file);
     if cfg.stop_after.is_some_and(|s| written >= s) {
         return Err(BufferError::Interrupted {
             path: partial,
@@ -304,10 +327,6 @@ pub fn build(
         path: partial.clone(),
         what: e.to_string(),
     })?;
-    let mut file = OpenOptions::new()
-        .append(true)
-        .open(&partial)
-        .map_err(|e| BufferError::io(&partial, e))?;
     file.write_all(&tail)
         .map_err(|e| BufferError::io(&partial, e))?;
     file.sync_all().map_err(|e| BufferError::io(&partial, e))?;

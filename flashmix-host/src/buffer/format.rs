@@ -202,6 +202,7 @@ impl std::fmt::Debug for Buffer {
 impl Buffer {
     /// Opens and fully verifies the buffer at `path`.
     pub fn open(path: &Path) -> Result<Buffer, BufferError> {
+        crate::files::check(path, u64::MAX).map_err(|e| BufferError::io(path, e))?;
         let file = std::fs::File::open(path).map_err(|e| BufferError::io(path, e))?;
         // SAFETY: the map is only read; a buffer is not modified once written (builds
         // write to a separate `.partial` file and rename it into place).

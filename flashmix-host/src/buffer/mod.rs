@@ -72,6 +72,12 @@ pub enum BufferError {
     /// Reading the input failed.
     #[error(transparent)]
     Read(#[from] ReadError),
+    /// Another process is building the same buffer.
+    #[error("{path}: another process is building this buffer (the partial file is locked)")]
+    Busy {
+        /// The partial file.
+        path: PathBuf,
+    },
     /// The build was interrupted (by request); the partial file is kept for resuming.
     #[error("{path}: build interrupted after {done} scans; run it again to resume")]
     Interrupted {

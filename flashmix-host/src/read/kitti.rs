@@ -51,7 +51,7 @@ pub fn read_calib(path: &Path) -> Result<Isometry3<f64>, ReadError> {
 pub fn open(dir: &Path) -> Result<ScanIter, ReadError> {
     let scans = list_files(&dir.join("velodyne"), "bin")?;
     let pose_path = dir.join("poses.txt");
-    if !pose_path.exists() {
+    if !crate::files::present(&pose_path) {
         return Err(ReadError::Pairing {
             path: pose_path,
             reason: "no poses.txt: every scan needs a pose".into(),
@@ -65,7 +65,7 @@ pub fn open(dir: &Path) -> Result<ScanIter, ReadError> {
         });
     }
     let calib = dir.join("calib.txt");
-    let tr = if calib.exists() {
+    let tr = if crate::files::present(&calib) {
         read_calib(&calib)?
     } else {
         Isometry3::identity()
@@ -97,7 +97,7 @@ pub fn open(dir: &Path) -> Result<ScanIter, ReadError> {
 
 /// `times.txt`, if present: one time per scan, increasing.
 fn read_times(path: &Path, n: usize) -> Result<Option<Vec<f64>>, ReadError> {
-    if !path.exists() {
+    if !crate::files::present(path) {
         return Ok(None);
     }
     let text = std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))?;
