@@ -119,16 +119,20 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
     let inputs = a.source.open(&a.input)?;
     let backbone = a.backbone.load()?;
     let t = std::time::Instant::now();
+    let build = buffer::BuildConfig {
+        inputs: flashmix_host::dataset::fingerprint(&a.input)?,
+        ..cfg.build_config(!a.test)
+    };
     let s = buffer::build(
         inputs,
         backbone.as_ref(),
-        &cfg.build_config(!a.test),
+        &build,
         &a.out,
         &progress("buffer"),
     )
     .with_context(|| format!("building {}", a.out.display()))?;
     let secs = t.elapsed().as_secs_f64();
-    let passes = cfg.build_config(!a.test).passes.max(1);
+    let passes = build.passes.max(1);
     let scans = s.scans / passes;
     println!(
         "buffer scans={scans} records_per_scan={passes} resumed_from={} seconds={secs:.1} scans_per_s={:.1} file={}",

@@ -115,3 +115,41 @@ fn subfolders(path: &Path) -> Result<Vec<std::path::PathBuf>, ReadError> {
     v.sort();
     Ok(v)
 }
+
+/// Fingerprint of what `paths` hold: every file under them (relative name, size and
+/// modification time), in name order, hashed. A partial buffer build records it, so that
+/// a build resumes only on the very files it started on (two worlds with the same folder
+/// names used to be mixed into one buffer). Links to folders are not followed.
+pub fn fingerprint(paths: &[std::path::PathBuf]) -> Result<u64, ReadError> {
+    fn walk(root: &Path, at: &Path, out: &mut Vec<String>) -> Result<(), ReadError> {
+        let m = std::fs::symlink_metadata(at).map_err(|e| ReadError::io(at, e))?;
+        if m.is_dir() {
+            let mut names: Vec<_> = std::fs::read_dir(at)
+                .map_err(|e| ReadError::io(at, e))?
+                .map(|e| e.map(|e| e.path()).map_err(|e| ReadError::io(at, e)))
+                .collect::<Result<_, _>>()?;
+            names.sort();
+            for n in names {
+                walk(root, &n, out)?;
+            }
+            return Ok(());
+        }
+        // A file, or what a link names (a dangling link is recorded as such).
+        let (len, modified) = std::fs::metadata(at).map_or((u64::MAX, 0), |m| {
+            let t = m
+                .modified()
+                .ok()
+                .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok());
+            (m.len(), t.map_or(0, |d| d.as_nanos()))
+        });
+        let name = at.strip_prefix(root).unwrap_or(at).display();
+        out.push(format!("{name} {len} {modified}"));
+        Ok(())
+    }
+    let mut lines = Vec::new();
+    for p in paths {
+        lines.push(format!("input {}", p.display()));
+        walk(p, p, &mut lines)?;
+    }
+    Ok(crate::backbone::hash64(lines.join("\n").as_bytes()))
+}

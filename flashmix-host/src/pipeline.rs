@@ -68,6 +68,15 @@ pub fn train(
     if !resume && crate::files::present(&ck) {
         std::fs::remove_file(&ck).with_context(|| format!("removing {}", ck.display()))?;
     }
+    // A previous run's blobs go before this one trains, so that a run killed before its
+    // export does not leave them to be evaluated as if they were its own.
+    for blob in [F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB] {
+        let path = dir.join(blob);
+        if crate::files::present(&path) {
+            std::fs::remove_file(&path)
+                .with_context(|| format!("removing the previous model {}", path.display()))?;
+        }
+    }
     let report = train_resumable(&mut net, &buf, tc, Some(&ck), None, |e, loss| {
         progress.set_position(e as u64 + 1);
         progress.set_message(format!("loss {loss:.3}"));

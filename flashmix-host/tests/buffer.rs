@@ -352,6 +352,31 @@ fn out_links_are_written_through_and_a_running_build_is_not_joined() {
 }
 
 #[test]
+fn a_partial_build_resumes_only_on_the_files_it_started_on() {
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 4);
+    let out = d.path().join("b.fmb");
+    let with = |stop_after| BuildConfig {
+        inputs: dataset::fingerprint(std::slice::from_ref(&world)).unwrap(),
+        stop_after,
+        ..cfg(64, 2)
+    };
+    build(&world, &out, &with(Some(2))).unwrap_err();
+    // The same files: it resumes.
+    let s = build(&world, &out, &with(None)).unwrap();
+    assert!(s.resumed_from > 0, "{s:?}");
+    // Another world under the same folder names (here: one scan file rewritten).
+    std::fs::remove_file(&out).unwrap();
+    build(&world, &out, &with(Some(2))).unwrap_err();
+    let scan = world.join("outdoor-0/velodyne/000000.bin");
+    let mut bytes = std::fs::read(&scan).unwrap();
+    bytes.truncate(bytes.len() - 16);
+    std::fs::write(&scan, bytes).unwrap();
+    let s = build(&world, &out, &with(None)).unwrap();
+    assert_eq!(s.resumed_from, 0, "{s:?}");
+}
+
+#[test]
 fn an_empty_scan_is_named() {
     let d = tempfile::tempdir().unwrap();
     let k = d.path().join("seq");

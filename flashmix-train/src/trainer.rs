@@ -34,6 +34,12 @@ pub trait Samples: Sync {
     fn tokens(&self, i: usize, out: &mut [f32]);
     /// Translation (metres) and rotation (w, x, y, z) of scan `i`.
     fn pose(&self, i: usize) -> ([f64; 3], [f64; 4]);
+    /// What tells these samples from others of the same count (a buffer: its footer's
+    /// checksum, which covers the statistics of every record); a checkpoint records it,
+    /// so a run resumes only on the data it started on. 0: not told apart.
+    fn identity(&self) -> u64 {
+        0
+    }
 }
 
 /// Settings of a training run (the reference's values in brackets).
@@ -240,9 +246,9 @@ pub fn train(
 }
 
 /// Hash of what makes two runs the same: the settings and the data size.
-fn run_hash(cfg: &TrainConfig, n: usize) -> u64 {
+fn run_hash(cfg: &TrainConfig, n: usize, data: u64) -> u64 {
     let key = format!(
-        "{} {} {} {} {} {} {} {:?} {} {} {:?} {} {} {:?} {} {:?} {} {} {n}",
+        "{} {} {} {} {} {} {} {:?} {} {} {:?} {} {} {:?} {} {:?} {} {} {n} {data}",
         cfg.epochs,
         cfg.min_steps,
         cfg.batch,
@@ -318,7 +324,7 @@ pub fn train_resumable(
         region_poses: anchors.clone(),
         epoch_loss: Vec::new(),
     };
-    let hash = run_hash(cfg, n);
+    let hash = run_hash(cfg, n, data.identity());
     let mut first = 0;
     // Anything at the path, a dangling link or a loop of links included, is loaded (and
     // named if it cannot be), never taken for "no checkpoint yet".

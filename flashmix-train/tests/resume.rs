@@ -295,3 +295,41 @@ fn a_broken_checkpoint_link_is_an_error_not_a_fresh_start() {
     .unwrap_err();
     assert!(e.to_string().contains("run.fmc"), "{e}");
 }
+
+/// [`Line`] data that says it is other data of the same count.
+struct Relabelled(Line);
+
+impl Samples for Relabelled {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+    fn tokens(&self, i: usize, out: &mut [f32]) {
+        self.0.tokens(i, out)
+    }
+    fn pose(&self, i: usize) -> ([f64; 3], [f64; 4]) {
+        self.0.pose(i)
+    }
+    fn identity(&self) -> u64 {
+        7
+    }
+}
+
+#[test]
+fn a_checkpoint_resumes_only_on_the_data_it_started_on() {
+    let d = tempfile::tempdir().unwrap();
+    let ck = d.path().join("run.fmc");
+    let run = |data: &dyn Samples, stop| {
+        train_resumable(
+            &mut Network::new(CFG, 3),
+            data,
+            &cfg(),
+            Some(&ck),
+            stop,
+            |_, _| {},
+        )
+    };
+    run(&Line(40), Some(1)).unwrap();
+    let e = run(&Relabelled(Line(40)), None).unwrap_err();
+    assert!(matches!(e, CheckpointError::OtherRun { .. }), "{e}");
+    run(&Line(40), None).unwrap();
+}

@@ -47,6 +47,10 @@ pub struct BuildConfig {
     /// Stop (as if interrupted) once this many records are on disk: for tests and for
     /// building in steps.
     pub stop_after: Option<usize>,
+    /// Fingerprint of the input files ([`crate::dataset::fingerprint`]): a partial build
+    /// resumes only on the same files. 0: not known (the name of each sequence is still
+    /// checked).
+    pub inputs: u64,
 }
 
 impl Default for BuildConfig {
@@ -59,6 +63,7 @@ impl Default for BuildConfig {
             augment: PointAugment::default(),
             batch: 64,
             stop_after: None,
+            inputs: 0,
         }
     }
 }
@@ -111,6 +116,7 @@ struct BuildMeta {
     pipeline_hash: u64,
     preprocess_hash: u64,
     sequences: Vec<String>,
+    inputs: u64,
 }
 
 fn partial_paths(out: &Path) -> (PathBuf, PathBuf) {
@@ -217,6 +223,7 @@ pub fn build(
         pipeline_hash: cfg.pipeline_hash(),
         preprocess_hash: preprocess_hash(&cfg.preprocess),
         sequences: inputs.iter().map(|(n, _)| n.clone()).collect(),
+        inputs: cfg.inputs,
     };
     // A symbolic link as `out` is written through; the partial file lives beside the
     // target.

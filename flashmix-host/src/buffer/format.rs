@@ -187,6 +187,7 @@ pub struct Buffer {
     path: PathBuf,
     map: memmap2::Mmap,
     footer: Footer,
+    footer_crc: u32,
     record_size: usize,
 }
 
@@ -250,6 +251,7 @@ impl Buffer {
             path: path.into(),
             map,
             footer,
+            footer_crc: fcrc,
             record_size: rs,
         };
         if let Some(index) = (0..buf.len()).find(|&i| !crc_ok(buf.raw(i))) {
@@ -421,5 +423,9 @@ impl flashmix_train::trainer::Samples for Buffer {
     fn pose(&self, i: usize) -> ([f64; 3], [f64; 4]) {
         let p = pose_fields(self.raw(i));
         ([p[0], p[1], p[2]], [p[3], p[4], p[5], p[6]])
+    }
+
+    fn identity(&self) -> u64 {
+        self.footer_crc as u64
     }
 }
