@@ -89,3 +89,29 @@ fn truncated_and_fieldless_ply_name_the_file() {
         .to_string();
     assert!(e.contains("0.ply") && e.contains("'x'"), "{e}");
 }
+
+#[test]
+fn ascii_nan_and_inf_are_read_and_dropped_like_binary_ones() {
+    let d = tempfile::tempdir().unwrap();
+    let path = d.path().join("0.ply");
+    fs::write(
+        &path,
+        "ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty double y\nproperty float z\nend_header\n\
+         1 2 3\nnan 1 2\n4 -INF 6\n+Infinity 0 0\n7 8 9\n",
+    )
+    .unwrap();
+    let s = ply::read_ply(&path).unwrap();
+    assert_eq!(s.points, vec![[1.0, 2.0, 3.0], [7.0, 8.0, 9.0]]);
+    assert_eq!(s.dropped_non_finite, 3);
+    // nan in an integer property is still an error naming the file.
+    fs::write(
+        &path,
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nproperty uchar intensity\nend_header\n1 2 3 nan\n",
+    )
+    .unwrap();
+    let e = ply::read_ply(&path).unwrap_err().to_string();
+    assert!(
+        e.contains("0.ply") && e.contains("not a readable PLY"),
+        "{e}"
+    );
+}

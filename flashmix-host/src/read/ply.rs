@@ -30,9 +30,21 @@ pub fn read_ply(path: &Path) -> Result<Scan, ReadError> {
     };
     let f = std::fs::File::open(path).map_err(|e| ReadError::io(path, e))?;
     let mut r = std::io::BufReader::new(f);
-    let ply = Parser::<DefaultElement>::new()
-        .read_ply(&mut r)
-        .map_err(|e| bad(format!("not a readable PLY file: {e}")))?;
+    let parser = Parser::<DefaultElement>::new();
+    let ply = match parser.read_ply(&mut r) {
+        Ok(ply) => ply,
+        Err(e) => {
+            // ply-rs-bw's ascii grammar has no nan or inf; read those as a float too large
+            // for f32, which the scan then drops as non-finite, like the binary path's.
+            let retry = std::fs::read(path)
+                .ok()
+                .and_then(|b| non_finite_stand_ins(&String::from_utf8_lossy(&b)));
+            match retry.map(|text| parser.read_ply(&mut text.as_bytes())) {
+                Some(Ok(ply)) => ply,
+                _ => return Err(bad(format!("not a readable PLY file: {e}"))),
+            }
+        }
+    };
     let verts = ply
         .payload
         .get("vertex")
@@ -60,6 +72,40 @@ pub fn read_ply(path: &Path) -> Result<Scan, ReadError> {
     }
     let scan = Scan::from_points(points, intensity);
     Ok(scan)
+}
+
+/// An ascii PLY's text with each `nan` or `inf` word of the body (any case and sign)
+/// replaced by `1e39` (`-1e39` for a negative infinity), or `None` if it is not ascii or
+/// has none.
+fn non_finite_stand_ins(text: &str) -> Option<String> {
+    let end = text.find("end_header")?;
+    let (head, body) = text.split_at(end);
+    if !head
+        .lines()
+        .any(|l| l.trim_start().starts_with("format ascii"))
+    {
+        return None;
+    }
+    let mut out = String::with_capacity(text.len());
+    out.push_str(head);
+    let mut replaced = false;
+    for piece in body.split_inclusive(char::is_whitespace) {
+        let word = piece.trim_end();
+        let lower = word.to_ascii_lowercase();
+        let unsigned = lower.trim_start_matches(['+', '-']);
+        if matches!(unsigned, "nan" | "inf" | "infinity") {
+            replaced = true;
+            out.push_str(if lower.starts_with('-') && unsigned != "nan" {
+                "-1e39"
+            } else {
+                "1e39"
+            });
+            out.push_str(&piece[word.len()..]);
+        } else {
+            out.push_str(piece);
+        }
+    }
+    replaced.then_some(out)
 }
 
 /// Opens a folder of PLY scans with their poses (see [`super::folder`]).
