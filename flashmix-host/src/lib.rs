@@ -29,6 +29,7 @@ pub mod dataset;
 pub mod error;
 pub mod evaluate;
 pub mod files;
+pub mod formats;
 pub mod frontend;
 pub mod localize;
 pub mod model;

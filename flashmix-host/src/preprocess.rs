@@ -25,6 +25,23 @@ pub enum GroundCut {
     },
 }
 
+/// As the TOML value is written (`"none"`, `{ height = -0.9 }`, ...).
+impl std::fmt::Display for GroundCut {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            GroundCut::None => write!(f, "\"none\""),
+            GroundCut::Height(h) => write!(f, "{{ height = {h} }}"),
+            GroundCut::Ransac {
+                threshold,
+                iterations,
+            } => write!(
+                f,
+                "{{ ransac = {{ threshold = {threshold}, iterations = {iterations} }} }}"
+            ),
+        }
+    }
+}
+
 /// Preprocessing settings; [`Default`] is the reference's outdoor setting.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]

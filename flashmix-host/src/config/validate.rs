@@ -62,7 +62,7 @@ impl Config {
             ),
             Check::new(
                 "preprocess.ground",
-                format!("{:?}", p.ground),
+                p.ground,
                 ground_ok,
                 "a height must be finite; a RANSAC threshold > 0 with iterations > 0",
             ),

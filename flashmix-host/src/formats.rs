@@ -1,0 +1,97 @@
+//! Every file format the project reads, from bytes, behind one entry point: what the fuzz
+//! targets (`fuzz/`, cargo-fuzz on a nightly toolchain) and the corpus replay in
+//! `cargo test` (`tests/corpus.rs`) feed. A reader must answer any bytes with `Ok` or a
+//! typed error: never a panic, a hang or an allocation the bytes did not pay for.
+
+use crate::buffer::Buffer;
+use flashmix_core::{Blob, Regressor};
+use std::path::Path;
+
+/// A file format.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// Model blob (`.fmx`), parsed and run once on zero descriptors.
+    Blob,
+    /// Board scan set (`.fms`).
+    Scans,
+    /// Descriptor buffer (`.fmb`).
+    Buffer,
+    /// Training checkpoint (`.fmc`).
+    Checkpoint,
+    /// PCD scan.
+    Pcd,
+    /// PLY scan.
+    Ply,
+    /// KITTI `.bin` scan.
+    KittiBin,
+    /// Pose file: KITTI 3x4 lines or TUM lines.
+    Poses,
+    /// Settings (TOML).
+    Config,
+}
+
+impl Format {
+    /// Every format, with the folder name its corpus lives in.
+    pub const ALL: [(Format, &'static str); 9] = [
+        (Format::Blob, "blob"),
+        (Format::Scans, "scans"),
+        (Format::Buffer, "buffer"),
+        (Format::Checkpoint, "checkpoint"),
+        (Format::Pcd, "pcd"),
+        (Format::Ply, "ply"),
+        (Format::KittiBin, "kitti-bin"),
+        (Format::Poses, "poses"),
+        (Format::Config, "config"),
+    ];
+}
+
+/// Largest forward pass the blob check runs (floats of scratch).
+const MAX_FORWARD_SCRATCH: usize = 1 << 22;
+
+/// Reads `bytes` as `format` (readers that take a path get a file in `dir`); the error's
+/// text where it is refused.
+pub fn read(format: Format, bytes: &[u8], dir: &Path) -> Result<(), String> {
+    let file = |ext: &str| -> Result<std::path::PathBuf, String> {
+        let p = dir.join(format!("input.{ext}"));
+        std::fs::write(&p, bytes).map_err(|e| e.to_string())?;
+        Ok(p)
+    };
+    let text = |e: &dyn std::fmt::Display| e.to_string();
+    match format {
+        Format::Blob => {
+            let b = Blob::new_checked(bytes).map_err(|e| text(&e))?;
+            let r = Regressor::new(&b).map_err(|e| text(&e))?;
+            let cfg = b.config;
+            if cfg.forward_scratch_len() <= MAX_FORWARD_SCRATCH {
+                let tokens = vec![0.0f32; cfg.m() * cfg.d()];
+                let mut scratch = vec![0.0f32; cfg.forward_scratch_len()];
+                r.forward(&tokens, &mut scratch, &mut ())
+                    .map_err(|e| text(&e))?;
+            }
+            Ok(())
+        }
+        Format::Scans => flashmix_core::scans::ScanSet::new_checked(bytes)
+            .map(|s| s.iter().count())
+            .map(drop)
+            .map_err(|e| text(&e)),
+        Format::Buffer => Buffer::open(&file("fmb")?).map(drop).map_err(|e| text(&e)),
+        Format::Checkpoint => flashmix_train::checkpoint::Checkpoint::load(&file("fmc")?)
+            .map(drop)
+            .map_err(|e| text(&e)),
+        Format::Pcd => crate::read::pcd::read_pcd(&file("pcd")?)
+            .map(drop)
+            .map_err(|e| text(&e)),
+        Format::Ply => crate::read::ply::read_ply(&file("ply")?)
+            .map(drop)
+            .map_err(|e| text(&e)),
+        Format::KittiBin => crate::read::kitti::read_bin(&file("bin")?)
+            .map(drop)
+            .map_err(|e| text(&e)),
+        Format::Poses => crate::poses::read_sequence(&file("txt")?)
+            .map(drop)
+            .map_err(|e| text(&e)),
+        Format::Config => crate::config::Config::parse(&String::from_utf8_lossy(bytes), "input")
+            .map(drop)
+            .map_err(|e| text(&e)),
+    }
+}
