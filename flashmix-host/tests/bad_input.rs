@@ -197,6 +197,23 @@ fn pcd_ascii_with_per_scan_and_sequence_poses() {
 }
 
 #[test]
+fn a_pose_file_without_its_scan_is_named() {
+    let d = tempfile::tempdir().unwrap();
+    pcd_ascii(&d.path().join("0.pcd"), 1, &["1 2 3 0.5"]);
+    fs::create_dir(d.path().join("poses")).unwrap();
+    let identity = "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n";
+    fs::write(d.path().join("poses/0.txt"), identity).unwrap();
+    assert_eq!(pcd::open(d.path()).unwrap().count(), 1);
+    // Scan 1 was deleted; its pose file stayed.
+    fs::write(d.path().join("poses/1.txt"), identity).unwrap();
+    let e = err_of(pcd::open(d.path()));
+    assert!(
+        e.contains("1.txt") && e.contains("a pose without its scan"),
+        "{e}"
+    );
+}
+
+#[test]
 fn pcd_header_that_lies_about_its_size() {
     let d = tempfile::tempdir().unwrap();
     pcd_ascii(&d.path().join("0.pcd"), 5, &["1 2 3 0.5", "4 5 6 0.25"]);

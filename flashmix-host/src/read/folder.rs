@@ -54,6 +54,23 @@ pub fn open(
             }
             v.push(poses::read_single(&pose_file)?.pose);
         }
+        // A pose file without its scan means a scan went missing (deleted, or never
+        // copied): the recording is not what the poses describe.
+        let stems: std::collections::HashSet<_> =
+            scans.iter().filter_map(|s| s.file_stem()).collect();
+        if let Some(orphan) = list_files(&per_scan, "txt")?
+            .into_iter()
+            .find(|p| p.file_stem().is_some_and(|st| !stems.contains(st)))
+        {
+            return Err(ReadError::Pairing {
+                path: orphan.clone(),
+                reason: format!(
+                    "a pose without its scan: {} has no {}.{ext}",
+                    clouds.display(),
+                    orphan.file_stem().unwrap_or_default().to_string_lossy()
+                ),
+            });
+        }
         v
     } else {
         return Err(ReadError::Pairing {
