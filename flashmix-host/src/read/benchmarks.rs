@@ -74,12 +74,21 @@ pub fn oxford(dir: &Path, lidar: &str) -> Result<ScanIter, ReadError> {
         if v.len() != 7 {
             return Err(format!("expected 7 fields, found {}", v.len()));
         }
+        all_finite(v)?;
         Ok(Some((
             v[0] / 1e6,
             euler_pose(v[1], v[2], v[3], v[4], v[5], v[6]),
         )))
     })?;
     timed::open(&dir.join(lidar), BinLayout::XyziPlanar, 1e6, traj, &ins)
+}
+
+/// That every field of a row is a finite number (NCLT's reader skips such rows instead).
+fn all_finite(v: &[f64]) -> Result<(), String> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(k) => Err(format!("field {} is not a finite number", k + 1)),
+        None => Ok(()),
+    }
 }
 
 /// Mulran: `sensor_data/Ouster` with `global_pose.csv`.
@@ -92,6 +101,7 @@ pub fn mulran(dir: &Path) -> Result<ScanIter, ReadError> {
                 v.len()
             ));
         }
+        all_finite(v)?;
         Ok(Some((v[0] / 1e9, from_matrix_numbers(&v[1..])?)))
     })?;
     timed::open(

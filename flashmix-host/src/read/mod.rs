@@ -27,6 +27,14 @@ pub fn finite_number(word: &str) -> Result<f64, String> {
     }
 }
 
+/// Parses one number of a table whose rows may hold NaN or infinities (NCLT's ground
+/// truth has NaN rows, which its reader skips): any `f64`, else a sentence quoting the
+/// word as [`finite_number`] does.
+pub fn number(word: &str) -> Result<f64, String> {
+    word.parse::<f64>()
+        .map_err(|_| format!("'{}' is not a number", quote(word)))
+}
+
 /// `word`, cut to 40 characters with an ellipsis, for a message.
 pub fn quote(word: &str) -> String {
     let mut out: String = word.chars().take(40).collect();

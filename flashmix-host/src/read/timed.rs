@@ -88,7 +88,7 @@ pub fn parse_csv(
         };
         let nums: Vec<f64> = line
             .split(',')
-            .map(|s| super::finite_number(s.trim()).map_err(bad))
+            .map(|s| super::number(s.trim()).map_err(bad))
             .collect::<Result<_, _>>()?;
         if let Some(e) = parse(&nums).map_err(bad)? {
             entries.push(e);
