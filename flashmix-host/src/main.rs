@@ -16,6 +16,7 @@ struct Cli {
 }
 
 fn main() {
+    restore_sigpipe();
     let result = match Cli::parse().command {
         Command::Simulate(a) => commands::simulate(a),
         Command::Buffer(a) => commands::buffer(a),
@@ -44,3 +45,18 @@ fn main() {
         std::process::exit(1);
     }
 }
+
+/// Lets a closed pipe end the process quietly, as it does any other command-line tool's
+/// (`flashmix inspect x | head -1`): Rust ignores SIGPIPE, so `println!` into a closed
+/// pipe panicked.
+#[cfg(unix)]
+fn restore_sigpipe() {
+    // SAFETY: called first in `main`, before any other thread exists; it sets the
+    // disposition of one signal to the system default.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+#[cfg(not(unix))]
+fn restore_sigpipe() {}
