@@ -124,6 +124,18 @@ fn mulran_ouster_with_global_pose() {
         e.contains("global_pose.csv") && e.contains("must increase"),
         "{e}"
     );
+
+    // A NaN time is refused by name (NCLT's reader skips such rows; Mulran's has none).
+    fs::write(
+        d.path().join("global_pose.csv"),
+        "1900000000,1,0,0,100,0,1,0,200,0,0,1,0\nnan,1,0,0,110,0,1,0,200,0,0,1,0\n",
+    )
+    .unwrap();
+    let e = first_error(benchmarks::mulran(d.path()));
+    assert!(
+        e.contains("global_pose.csv:2") && e.contains("field 1 is not a finite number"),
+        "{e}"
+    );
 }
 
 #[test]
