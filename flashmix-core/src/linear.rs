@@ -278,12 +278,14 @@ fn dot_f32(w: &[u8], x: &[f32], width: usize, dec: impl Fn(&[u8]) -> f32) -> f32
 /// i16 (`128 * 255 < 2^15`), which lets the compiler use 16-bit multiplies.
 #[inline(always)]
 fn dot_i8<const UNSIGNED: bool>(w: &[u8], x: &[i8]) -> i32 {
+    let codes = if UNSIGNED {
+        Codes::Unsigned
+    } else {
+        Codes::Signed
+    };
     w.iter()
         .zip(x)
-        .map(|(&a, &b)| {
-            let v = if UNSIGNED { b as u8 as i16 } else { b as i16 };
-            (a as i8 as i16 * v) as i32
-        })
+        .map(|(&a, &b)| (a as i8 as i16 * codes.read(b)) as i32)
         .sum()
 }
 

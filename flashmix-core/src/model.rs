@@ -22,9 +22,9 @@
 //! training positions (KMeans clusters; each region's anchor is its scans' mean position
 //! and mean orientation, stored in the model), and the pose rows regress the offset from
 //! the scan's anchor (LightLoc's classify-then-regress): the region centres weighted by
-//! the softmax of the logits, and the top region's orientation ([`crate::region`]). The rotation offset is
-//! small, away from the log-quaternion's discontinuity at half turns. `regions = 0` is the
-//! paper's direct regression.
+//! the softmax of the logits, and the top region's orientation ([`crate::region`]). The
+//! rotation offset is small, away from the log-quaternion's discontinuity at half turns.
+//! `regions = 0` is the paper's direct regression.
 //!
 //! Sizes (multiply-adds per scan count the linears; `cargo test -p flashmix-core` checks
 //! these figures):

@@ -79,6 +79,7 @@ impl Codes {
     }
 
     /// The value a stored code stands for, in steps of the scale.
+    #[inline(always)]
     pub fn read(self, q: i8) -> i16 {
         match self {
             Codes::Signed => q as i16,

@@ -83,23 +83,21 @@ pub enum CheckpointError {
 
 impl Checkpoint {
     /// The network with these weights and BatchNorm statistics, or `None` when their
-    /// sizes do not fit `config`.
+    /// sizes do not fit `config` (checked before the network is built).
     pub fn network(&self) -> Option<crate::network::Network> {
-        let proj = self.projector.map(|(h, o)| (h as usize, o as usize));
-        let mut net = crate::network::Network::with_projector(self.config, proj, 0);
-        if net.params.len() != self.params.len()
-            || net.running.len() != self.running.len()
-            || net
-                .running
-                .iter()
-                .zip(&self.running)
-                .any(|(a, b)| a.len() != b.len())
-        {
+        let (params, running) = crate::network::Network::sizes_of(&self.config, self.proj());
+        if self.params.len() != params || !self.running.iter().map(Vec::len).eq(running) {
             return None;
         }
+        let mut net = crate::network::Network::with_projector(self.config, self.proj(), 0);
         net.params.clone_from(&self.params);
         net.running.clone_from(&self.running);
         Some(net)
+    }
+
+    /// The projector's widths as the network takes them.
+    fn proj(&self) -> Option<(usize, usize)> {
+        self.projector.map(|(h, o)| (h as usize, o as usize))
     }
 }
 
@@ -217,22 +215,22 @@ impl Checkpoint {
             .validate()
             .map_err(|e| format!("its model shape is invalid: {e}"))?;
         let dim = |v: u32| (1..=MAX_DIM as u32).contains(&v);
-        if let Some((h, o)) = self.projector
-            && !(dim(h) && dim(o))
-        {
-            return Err(format!(
-                "its projector ({h} x {o}) is outside 1..={MAX_DIM}"
-            ));
+        match self.projector {
+            Some((h, o)) if !(dim(h) && dim(o)) => {
+                return Err(format!(
+                    "its projector ({h} x {o}) is outside 1..={MAX_DIM}"
+                ));
+            }
+            _ => {}
         }
-        let proj = self.projector.map(|(h, o)| (h as usize, o as usize));
-        let want = crate::network::Network::param_count_of(&self.config, proj);
+        let (want, running) = crate::network::Network::sizes_of(&self.config, self.proj());
         if self.params.len() != want {
             return Err(format!(
                 "{} parameters for a model shape of {want}",
                 self.params.len()
             ));
         }
-        if self.network().is_none() {
+        if !self.running.iter().map(Vec::len).eq(running) {
             return Err("its BatchNorm sizes do not fit its model shape".into());
         }
         let n = self.params.len();

@@ -4,7 +4,8 @@
 use flashmix_core::model::ModelConfig;
 use flashmix_train::checkpoint::{Checkpoint, CheckpointError};
 use flashmix_train::network::Network;
-use flashmix_train::trainer::{Samples, TrainConfig, train, train_resumable};
+use flashmix_train::trainer::{Samples, TrainConfig, TrainReport, train, train_resumable};
+use std::path::Path;
 
 const CFG: ModelConfig = ModelConfig {
     points: 8,
@@ -46,6 +47,24 @@ fn cfg() -> TrainConfig {
         max_lr: 3e-3,
         ..TrainConfig::default()
     }
+}
+
+/// A fresh network of [`CFG`] trained with `settings` on `data`, checkpointed at `ck`,
+/// stopping after `stop` epochs.
+fn run_at(
+    ck: &Path,
+    data: &dyn Samples,
+    settings: &TrainConfig,
+    stop: Option<usize>,
+) -> Result<TrainReport, CheckpointError> {
+    train_resumable(
+        &mut Network::new(CFG, 3),
+        data,
+        settings,
+        Some(ck),
+        stop,
+        |_, _| {},
+    )
 }
 
 #[test]
@@ -152,52 +171,20 @@ fn other_runs_and_damage_are_refused() {
     let data = Line(40);
     let d = tempfile::tempdir().unwrap();
     let ck = d.path().join("run.fmc");
-    train_resumable(
-        &mut Network::new(CFG, 3),
-        &data,
-        &cfg(),
-        Some(&ck),
-        Some(1),
-        |_, _| {},
-    )
-    .unwrap();
+    run_at(&ck, &data, &cfg(), Some(1)).unwrap();
     let other = TrainConfig {
         max_lr: 1e-2,
         ..cfg()
     };
-    let e = train_resumable(
-        &mut Network::new(CFG, 3),
-        &data,
-        &other,
-        Some(&ck),
-        None,
-        |_, _| {},
-    )
-    .unwrap_err();
+    let e = run_at(&ck, &data, &other, None).unwrap_err();
     assert!(matches!(e, CheckpointError::OtherRun { .. }), "{e}");
     assert!(e.to_string().contains("run.fmc"));
-    let e = train_resumable(
-        &mut Network::new(CFG, 3),
-        &Line(48),
-        &cfg(),
-        Some(&ck),
-        None,
-        |_, _| {},
-    )
-    .unwrap_err();
+    let e = run_at(&ck, &Line(48), &cfg(), None).unwrap_err();
     assert!(matches!(e, CheckpointError::OtherRun { .. }), "{e}");
     let mut bytes = std::fs::read(&ck).unwrap();
     bytes[10] ^= 1;
     std::fs::write(&ck, &bytes).unwrap();
-    let e = train_resumable(
-        &mut Network::new(CFG, 3),
-        &data,
-        &cfg(),
-        Some(&ck),
-        None,
-        |_, _| {},
-    )
-    .unwrap_err();
+    let e = run_at(&ck, &data, &cfg(), None).unwrap_err();
     assert!(
         matches!(e, CheckpointError::Damaged { .. }) && e.to_string().contains("checksum"),
         "{e}"
@@ -209,15 +196,7 @@ fn checkpoint_values_are_checked_not_only_its_checksum() {
     use flashmix_train::checkpoint::write_atomic;
     let d = tempfile::tempdir().unwrap();
     let ck = d.path().join("run.fmc");
-    train_resumable(
-        &mut Network::new(CFG, 3),
-        &Line(40),
-        &cfg(),
-        Some(&ck),
-        Some(1),
-        |_, _| {},
-    )
-    .unwrap();
+    run_at(&ck, &Line(40), &cfg(), Some(1)).unwrap();
     let good = Checkpoint::load(&ck).unwrap();
     // Writes `c` with a valid CRC (and `tail` after the record), and loads it.
     let load = |c: &Checkpoint, tail: &[u8]| {
@@ -284,15 +263,7 @@ fn a_broken_checkpoint_link_is_an_error_not_a_fresh_start() {
     let d = tempfile::tempdir().unwrap();
     let ck = d.path().join("run.fmc");
     std::os::unix::fs::symlink(d.path().join("gone.fmc"), &ck).unwrap();
-    let e = train_resumable(
-        &mut Network::new(CFG, 3),
-        &Line(40),
-        &cfg(),
-        Some(&ck),
-        Some(1),
-        |_, _| {},
-    )
-    .unwrap_err();
+    let e = run_at(&ck, &Line(40), &cfg(), Some(1)).unwrap_err();
     assert!(e.to_string().contains("run.fmc"), "{e}");
 }
 
@@ -318,18 +289,8 @@ impl Samples for Relabelled {
 fn a_checkpoint_resumes_only_on_the_data_it_started_on() {
     let d = tempfile::tempdir().unwrap();
     let ck = d.path().join("run.fmc");
-    let run = |data: &dyn Samples, stop| {
-        train_resumable(
-            &mut Network::new(CFG, 3),
-            data,
-            &cfg(),
-            Some(&ck),
-            stop,
-            |_, _| {},
-        )
-    };
-    run(&Line(40), Some(1)).unwrap();
-    let e = run(&Relabelled(Line(40)), None).unwrap_err();
+    run_at(&ck, &Line(40), &cfg(), Some(1)).unwrap();
+    let e = run_at(&ck, &Relabelled(Line(40)), &cfg(), None).unwrap_err();
     assert!(matches!(e, CheckpointError::OtherRun { .. }), "{e}");
-    run(&Line(40), None).unwrap();
+    run_at(&ck, &Line(40), &cfg(), None).unwrap();
 }

@@ -171,9 +171,15 @@ impl Network {
         self.layout.total
     }
 
-    /// [`Network::param_count`] of a network of this shape, without building it.
-    pub fn param_count_of(config: &ModelConfig, projector: Option<(usize, usize)>) -> usize {
-        Layout::new(config, projector).total
+    /// [`Network::param_count`] and the lengths of [`Network::running`] of a network of
+    /// this shape, without building it.
+    pub fn sizes_of(
+        config: &ModelConfig,
+        projector: Option<(usize, usize)>,
+    ) -> (usize, Vec<usize>) {
+        let layout = Layout::new(config, projector);
+        let running = layout.head.predictor.iter().map(|(_, n)| 2 * n.n).collect();
+        (layout.total, running)
     }
 
     /// This network with a projector added (its other weights and statistics kept); the
