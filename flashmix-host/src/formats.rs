@@ -56,42 +56,39 @@ pub fn read(format: Format, bytes: &[u8], dir: &Path) -> Result<(), String> {
         std::fs::write(&p, bytes).map_err(|e| e.to_string())?;
         Ok(p)
     };
-    let text = |e: &dyn std::fmt::Display| e.to_string();
     match format {
-        Format::Blob => {
-            let b = Blob::new_checked(bytes).map_err(|e| text(&e))?;
-            let r = Regressor::new(&b).map_err(|e| text(&e))?;
-            let cfg = b.config;
-            if cfg.forward_scratch_len() <= MAX_FORWARD_SCRATCH {
-                let tokens = vec![0.0f32; cfg.m() * cfg.d()];
-                let mut scratch = vec![0.0f32; cfg.forward_scratch_len()];
-                r.forward(&tokens, &mut scratch, &mut ())
-                    .map_err(|e| text(&e))?;
-            }
-            Ok(())
+        Format::Blob => run_blob(bytes),
+        Format::Scans => {
+            done(flashmix_core::scans::ScanSet::new_checked(bytes).map(|s| s.iter().count()))
         }
-        Format::Scans => flashmix_core::scans::ScanSet::new_checked(bytes)
-            .map(|s| s.iter().count())
-            .map(drop)
-            .map_err(|e| text(&e)),
-        Format::Buffer => Buffer::open(&file("fmb")?).map(drop).map_err(|e| text(&e)),
-        Format::Checkpoint => flashmix_train::checkpoint::Checkpoint::load(&file("fmc")?)
-            .map(drop)
-            .map_err(|e| text(&e)),
-        Format::Pcd => crate::read::pcd::read_pcd(&file("pcd")?)
-            .map(drop)
-            .map_err(|e| text(&e)),
-        Format::Ply => crate::read::ply::read_ply(&file("ply")?)
-            .map(drop)
-            .map_err(|e| text(&e)),
-        Format::KittiBin => crate::read::kitti::read_bin(&file("bin")?)
-            .map(drop)
-            .map_err(|e| text(&e)),
-        Format::Poses => crate::poses::read_sequence(&file("txt")?)
-            .map(drop)
-            .map_err(|e| text(&e)),
-        Format::Config => crate::config::Config::parse(&String::from_utf8_lossy(bytes), "input")
-            .map(drop)
-            .map_err(|e| text(&e)),
+        Format::Buffer => done(Buffer::open(&file("fmb")?)),
+        Format::Checkpoint => done(flashmix_train::checkpoint::Checkpoint::load(&file("fmc")?)),
+        Format::Pcd => done(crate::read::pcd::read_pcd(&file("pcd")?)),
+        Format::Ply => done(crate::read::ply::read_ply(&file("ply")?)),
+        Format::KittiBin => done(crate::read::kitti::read_bin(&file("bin")?)),
+        Format::Poses => done(crate::poses::read_sequence(&file("txt")?)),
+        Format::Config => done(crate::config::Config::parse(
+            &String::from_utf8_lossy(bytes),
+            "input",
+        )),
     }
+}
+
+/// A blob parsed, then run once on zero descriptors where its forward pass is small.
+fn run_blob(bytes: &[u8]) -> Result<(), String> {
+    let b = Blob::new_checked(bytes).map_err(|e| e.to_string())?;
+    let r = Regressor::new(&b).map_err(|e| e.to_string())?;
+    let cfg = b.config;
+    if cfg.forward_scratch_len() <= MAX_FORWARD_SCRATCH {
+        let tokens = vec![0.0f32; cfg.m() * cfg.d()];
+        let mut scratch = vec![0.0f32; cfg.forward_scratch_len()];
+        r.forward(&tokens, &mut scratch, &mut ())
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// A reader's answer, its value dropped, its error as text.
+fn done<T, E: std::fmt::Display>(r: Result<T, E>) -> Result<(), String> {
+    r.map(drop).map_err(|e| e.to_string())
 }

@@ -133,12 +133,21 @@ impl Record {
         Some(Record {
             sequence: u32_at(0),
             voxel_points: u32_at(4),
-            timestamp: f64::from_le_bytes(b[8..16].try_into().unwrap_or([0; 8])),
+            timestamp: time_field(b),
             pose,
             xyz,
             descriptors,
         })
     }
+}
+
+/// The timestamp of a record (0 if it is short).
+fn time_field(b: &[u8]) -> f64 {
+    f64::from_le_bytes(
+        b.get(8..16)
+            .and_then(|x| x.try_into().ok())
+            .unwrap_or([0; 8]),
+    )
 }
 
 /// The seven pose numbers of a record (`t x y z, q w x y z`); zeros if it is short.
@@ -254,27 +263,23 @@ impl Buffer {
             footer_crc: fcrc,
             record_size: rs,
         };
-        if let Some(index) = (0..buf.len()).find(|&i| !crc_ok(buf.raw(i))) {
-            return Err(BufferError::RecordChecksum {
-                path: path.into(),
-                index,
-            });
+        buf.check_statistics().map_err(damaged)?;
+        // One pass over the records: checksum first, then what it does not vouch for.
+        for index in 0..buf.len() {
+            if !crc_ok(buf.raw(index)) {
+                return Err(BufferError::RecordChecksum {
+                    path: path.into(),
+                    index,
+                });
+            }
+            buf.check_record(index)
+                .map_err(|what| damaged(format!("record {index}: {what}")))?;
         }
-        if let Some(index) =
-            (0..buf.len()).find(|&i| buf.sequence_of(i) as usize >= buf.footer.sequences.len())
-        {
-            return Err(damaged(format!(
-                "record {index} names sequence {} of {}",
-                buf.sequence_of(index),
-                buf.footer.sequences.len()
-            )));
-        }
-        buf.check_values().map_err(damaged)?;
         Ok(buf)
     }
 
-    /// What a CRC does not vouch for: the values (see the module docs).
-    fn check_values(&self) -> Result<(), String> {
+    /// The footer's statistics: finite, standard deviations >= 0.
+    fn check_statistics(&self) -> Result<(), String> {
         let f = &self.footer;
         let channel = |v: &[f32], name: &str, ok: fn(f32) -> bool| {
             v.iter().position(|x| !ok(*x)).map_or(Ok(()), |c| {
@@ -282,43 +287,52 @@ impl Buffer {
             })
         };
         channel(&f.mean, "mean", f32::is_finite)?;
-        channel(&f.std, "standard deviation", |x| x.is_finite() && x >= 0.0)?;
+        channel(&f.std, "standard deviation", |x| x.is_finite() && x >= 0.0)
+    }
+
+    /// What record `i`'s checksum does not vouch for (see the module docs).
+    fn check_record(&self, i: usize) -> Result<(), String> {
+        let f = &self.footer;
+        if self.sequence_of(i) as usize >= f.sequences.len() {
+            return Err(format!(
+                "it names sequence {} of {}",
+                self.sequence_of(i),
+                f.sequences.len()
+            ));
+        }
         let (m, d) = (f.points as usize, f.channels as usize);
-        for i in 0..self.len() {
-            let b = self.raw(i);
-            let bad = |what: String| Err(format!("record {i}: {what}"));
-            let time = f64::from_le_bytes(b[8..16].try_into().unwrap_or([0; 8]));
-            if !time.is_finite() {
-                return bad(format!("its timestamp is {time}"));
-            }
-            let p = pose_fields(b);
-            if let Some(k) = p.iter().position(|v| !v.is_finite()) {
-                return bad(format!("pose value {k} is {}", p[k]));
-            }
-            let norm = p[3..].iter().map(|v| v * v).sum::<f64>().sqrt();
-            if (norm - 1.0).abs() > 1e-3 {
-                return bad(format!(
-                    "its rotation is no unit quaternion (norm {norm:.4})"
-                ));
-            }
-            let xyz = b.get(FIXED..FIXED + 12 * m).unwrap_or(&[]).chunks_exact(4);
-            if let Some(k) = xyz
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .position(|v| !v.is_finite())
-            {
-                return bad(format!(
-                    "coordinate {} of point {} is not finite",
-                    k % 3,
-                    k / 3
-                ));
-            }
-            if let Some(k) = descriptor_values(b, m, d).position(|v| !v.is_finite()) {
-                return bad(format!(
-                    "descriptor channel {} of point {} is not finite",
-                    k % d.max(1),
-                    k / d.max(1)
-                ));
-            }
+        let b = self.raw(i);
+        let time = time_field(b);
+        if !time.is_finite() {
+            return Err(format!("its timestamp is {time}"));
+        }
+        let p = pose_fields(b);
+        if let Some(k) = p.iter().position(|v| !v.is_finite()) {
+            return Err(format!("pose value {k} is {}", p[k]));
+        }
+        let norm = p[3..].iter().map(|v| v * v).sum::<f64>().sqrt();
+        if (norm - 1.0).abs() > 1e-3 {
+            return Err(format!(
+                "its rotation is no unit quaternion (norm {norm:.4})"
+            ));
+        }
+        let xyz = b.get(FIXED..FIXED + 12 * m).unwrap_or(&[]).chunks_exact(4);
+        if let Some(k) = xyz
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .position(|v| !v.is_finite())
+        {
+            return Err(format!(
+                "coordinate {} of point {} is not finite",
+                k % 3,
+                k / 3
+            ));
+        }
+        if let Some(k) = descriptor_values(b, m, d).position(|v| !v.is_finite()) {
+            return Err(format!(
+                "descriptor channel {} of point {} is not finite",
+                k % d.max(1),
+                k / d.max(1)
+            ));
         }
         Ok(())
     }

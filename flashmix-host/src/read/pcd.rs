@@ -23,9 +23,9 @@ struct Layout {
     data_at: u64,
 }
 
-fn header_layout(path: &Path) -> Result<Layout, String> {
-    let f = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
-    let mut r = std::io::BufReader::new(f).take(MAX_HEADER_BYTES);
+/// Reads the header from `r` (the file's start) up to and including its `DATA` line.
+fn header_layout(r: &mut impl BufRead) -> Result<Layout, String> {
+    let mut r = r.take(MAX_HEADER_BYTES);
     let (mut points, mut sizes, mut counts, mut at) = (None, Vec::new(), Vec::new(), 0u64);
     let mut line = Vec::new();
     loop {
@@ -47,7 +47,7 @@ fn header_layout(path: &Path) -> Result<Layout, String> {
         let numbers = |rest: std::str::SplitWhitespace<'_>| -> Result<Vec<u64>, String> {
             rest.map(|w| {
                 w.parse::<u64>()
-                    .map_err(|_| format!("{key} holds '{}', not a count", cut(w)))
+                    .map_err(|_| format!("{key} holds '{}', not a count", super::quote(w)))
             })
             .collect()
         };
@@ -85,19 +85,14 @@ fn header_layout(path: &Path) -> Result<Layout, String> {
     }
 }
 
-/// The first 40 characters of a header word, for a message.
-fn cut(w: &str) -> String {
-    w.chars().take(40).collect()
-}
-
 /// Checks that the data section can hold what the header declares, before `pcd-rs`
 /// reads it (it trusts the header: a binary_compressed file with more points than it
 /// holds makes it index out of range, fewer make it misread the fields).
 fn check_layout(path: &Path) -> Result<(), String> {
-    let l = header_layout(path)?;
-    let len = std::fs::metadata(path)
-        .map_err(|e| format!("cannot stat: {e}"))?
-        .len();
+    let f = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    let len = f.metadata().map_err(|e| format!("cannot stat: {e}"))?.len();
+    let mut r = std::io::BufReader::new(f);
+    let l = header_layout(&mut r)?;
     let data_bytes = len.saturating_sub(l.data_at);
     let declared = l.points.checked_mul(l.record_bytes);
     match l.data.as_str() {
@@ -106,11 +101,9 @@ fn check_layout(path: &Path) -> Result<(), String> {
             l.points, l.record_bytes
         )),
         "binary_compressed" => {
-            let mut f = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
-            std::io::Seek::seek(&mut f, std::io::SeekFrom::Start(l.data_at))
-                .map_err(|e| format!("cannot seek to the data: {e}"))?;
+            // The reader stands right after the header.
             let mut sizes = [0u8; 8];
-            f.read_exact(&mut sizes)
+            r.read_exact(&mut sizes)
                 .map_err(|_| "the compressed data section is missing its sizes".to_string())?;
             let compressed = u32::from_le_bytes([sizes[0], sizes[1], sizes[2], sizes[3]]) as u64;
             let raw = u32::from_le_bytes([sizes[4], sizes[5], sizes[6], sizes[7]]) as u64;
