@@ -1,6 +1,7 @@
 //! The accuracy protocol (`flashmix bench accuracy`): fixed, seeded train / test splits
 //! of simulated and real places, the regressor trained with the given settings and
-//! evaluated in f32 and int8, beside three baselines on the same split:
+//! evaluated in f32, int8, and int8 refined against the training scans' stored points
+//! ([`crate::refine`]), beside three baselines on the same split:
 //!
 //! - **mean pose**: every test scan placed at the mean training position;
 //! - **oracle**: the training pose nearest the true pose (what a perfect lookup of the
@@ -17,7 +18,7 @@
 use crate::buffer::Buffer;
 use crate::config::{Config, Lidar, World};
 use crate::dataset::{self, Format};
-use crate::evaluate::{predict, recorded_pose};
+use crate::evaluate::{predict, recorded_pose, refine_poses};
 use crate::model::{F32_BLOB, INT8_BLOB};
 use crate::pipeline::{self, Inputs};
 use crate::read::ScanIter;
@@ -34,7 +35,7 @@ pub const SETS: [&str; 5] = ["town", "town-b", "room", "nuscenes-39", "hilti-30"
 pub struct AccuracyLine {
     /// The set.
     pub set: String,
-    /// `f32` or `int8`.
+    /// `f32`, `int8` or `int8+refine`.
     pub model: &'static str,
     /// Median translation error (m).
     pub t_median_m: f64,
@@ -44,6 +45,8 @@ pub struct AccuracyLine {
     pub t_mean_m: f64,
     /// Share within 5 m and 5 degrees.
     pub reloc_5m5deg: f64,
+    /// Share within 0.25 m and 5 degrees.
+    pub reloc_025m5deg: f64,
     /// Median distance to the nearest training pose.
     pub oracle_t_median_m: f64,
     /// Median error of descriptor retrieval.
@@ -58,13 +61,14 @@ impl std::fmt::Display for AccuracyLine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "accuracy set={} model={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1}",
+            "accuracy set={} model={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1}",
             self.set,
             self.model,
             self.t_median_m,
             self.r_median_deg,
             self.t_mean_m,
             self.reloc_5m5deg,
+            self.reloc_025m5deg,
             self.oracle_t_median_m,
             self.retrieval_t_median_m,
             self.mean_pose_t_median_m,
@@ -171,14 +175,17 @@ impl Protocol {
             &cfg.train_config(),
             &model_dir,
             false,
+            &cfg.map_settings(),
             &bar("train"),
         )?;
         let (train, test) = (Buffer::open(&bufs.train)?, Buffer::open(&bufs.test)?);
         let base = Baselines::of(&train, &test, cfg.buffer.passes)?;
+        let (pf, truth) = predict(&model_dir.join(F32_BLOB), &test)?;
+        let (pq, _) = predict(&model_dir.join(INT8_BLOB), &test)?;
+        let pr = refine_poses(&model_dir.join(INT8_BLOB), &test, &pq)?.poses;
         let mut out = Vec::new();
-        for (name, blob) in [("f32", F32_BLOB), ("int8", INT8_BLOB)] {
-            let (pred, truth) = predict(&model_dir.join(blob), &test)?;
-            let m = evaluate(&pred, &truth, 5.0, 5.0);
+        for (name, pred) in [("f32", &pf), ("int8", &pq), ("int8+refine", &pr)] {
+            let m = evaluate(pred, &truth, 5.0, 5.0);
             out.push(AccuracyLine {
                 set: set.to_string(),
                 model: name,
@@ -186,6 +193,7 @@ impl Protocol {
                 r_median_deg: m.r_median_deg,
                 t_mean_m: m.t_mean_m,
                 reloc_5m5deg: m.reloc_rate,
+                reloc_025m5deg: evaluate(pred, &truth, 0.25, 5.0).reloc_rate,
                 oracle_t_median_m: base.oracle,
                 retrieval_t_median_m: base.retrieval,
                 mean_pose_t_median_m: base.mean_pose,

@@ -187,6 +187,10 @@ pub struct TrainArgs {
     /// uninterrupted run's.
     #[arg(long)]
     pub resume: bool,
+    /// At most this many stored points in the refine file beside the model
+    /// [refine.max_points].
+    #[arg(long)]
+    pub refine_points: Option<usize>,
 }
 
 /// `flashmix export`.
@@ -202,6 +206,13 @@ pub struct ExportArgs {
     /// Test buffer (.fmb) to compare int8 with f32 on.
     #[arg(long)]
     pub test: Option<PathBuf>,
+    /// Settings ([refine] is used).
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// At most this many stored points in the refine file beside the model
+    /// [refine.max_points].
+    #[arg(long)]
+    pub refine_points: Option<usize>,
 }
 
 /// `flashmix eval`.
@@ -224,6 +235,10 @@ pub struct EvalArgs {
     /// Relocalisation threshold in degrees [eval.reloc_deg].
     #[arg(long)]
     pub reloc_deg: Option<f64>,
+    /// Also refine the int8 poses against the model folder's refine.fmr (a third row,
+    /// int8+refine).
+    #[arg(long)]
+    pub refine: bool,
 }
 
 /// `flashmix demo`.
@@ -269,6 +284,9 @@ pub struct LocalizeArgs {
     /// Write KITTI 3x4 lines instead of TUM lines.
     #[arg(long)]
     pub kitti: bool,
+    /// Refine each regressed pose against the refine.fmr beside the model.
+    #[arg(long)]
+    pub refine: bool,
 }
 
 /// `flashmix board-data`.

@@ -7,7 +7,7 @@ use flashmix_host::backbone::{Backbone, Geometric};
 use flashmix_host::buffer::{self, Buffer};
 use flashmix_host::config::{self, Config};
 use flashmix_host::dataset::{self, Format};
-use flashmix_host::evaluate::{ModelMetrics, evaluate_dir, int8_vs_f32};
+use flashmix_host::evaluate::{Report, evaluate_dir, int8_vs_f32};
 use flashmix_host::frontend::FrontEnd;
 use flashmix_host::localize::PoseFormat;
 use flashmix_host::pipeline::Inputs;
@@ -152,6 +152,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     t.rot_weight = a.rot_weight.unwrap_or(t.rot_weight);
     t.seed = a.seed.unwrap_or(t.seed);
     cfg.model.mixer_layers = a.mixers.unwrap_or(cfg.model.mixer_layers);
+    cfg.refine.max_points = a.refine_points.unwrap_or(cfg.refine.max_points);
     cfg.validate("the command line")?;
     let f = Buffer::open(&a.buffer)?.footer().clone();
     let model = cfg.model_config(f.points as u16, f.channels as u16);
@@ -162,6 +163,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         &cfg.train_config(),
         &a.out,
         a.resume,
+        &cfg.map_settings(),
         &bar,
     )?;
     println!(
@@ -174,7 +176,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
 }
 
 pub fn export(a: ExportArgs) -> Result<()> {
-    let e = model::export(&a.model, &a.buffer)?;
+    let mut cfg = a.config.resolve()?;
+    cfg.refine.max_points = a.refine_points.unwrap_or(cfg.refine.max_points);
+    cfg.validate("the command line")?;
+    let e = model::export(&a.model, &a.buffer, &cfg.map_settings())?;
     println!("export epochs={}", e.epochs);
     for (path, len) in &e.blobs {
         println!("  {} ({len} bytes)", path.display());
@@ -200,8 +205,8 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     cfg.eval.reloc_deg = a.reloc_deg.unwrap_or(cfg.eval.reloc_deg);
     cfg.validate("the command line")?;
     let th = (cfg.eval.reloc_m, cfg.eval.reloc_deg);
-    let report = evaluate_dir(&a.model, &a.buffer, th)?;
-    print_table(&report.float, &report.int8);
+    let report = evaluate_dir(&a.model, &a.buffer, th, a.refine)?;
+    print_table(&report);
     let path = a.out.unwrap_or_else(|| a.model.join("report.json"));
     flashmix_host::atomic::write(&path, report.to_json().as_bytes())
         .with_context(|| format!("writing {}", path.display()))?;
@@ -217,7 +222,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
     };
     let t = std::time::Instant::now();
     let report = pipeline::demo(&a.out, &cfg, progress)?;
-    print_table(&report.float, &report.int8);
+    print_table(&report);
     let train = report.train.clone();
     println!(
         "train_scans={} train_seconds={:.1} total_seconds={:.1} parameters={} int8_blob_bytes={}",
@@ -249,8 +254,19 @@ pub fn localize(a: LocalizeArgs) -> Result<()> {
         PoseFormat::Tum
     };
     let bar = progress("localize");
-    let n = flashmix_host::localize::localize(&a.run.model, inputs, &front, &a.out, pf, &bar)?;
-    println!("localize scans={n} poses={}", a.out.display());
+    let done = flashmix_host::localize::localize(
+        &a.run.model,
+        inputs,
+        &front,
+        &a.out,
+        pf,
+        a.refine,
+        &bar,
+    )?;
+    println!("localize scans={} poses={}", done.scans, a.out.display());
+    for (outcome, n) in &done.outcomes {
+        println!("  {n} scans: {outcome}");
+    }
     Ok(())
 }
 
@@ -328,17 +344,39 @@ pub fn bench(what: BenchCommand) -> Result<()> {
     }
 }
 
-fn print_table(f: &ModelMetrics, q: &ModelMetrics) {
-    println!("| model | t mean (m) | t median (m) | r mean (deg) | r median (deg) | reloc |");
-    println!("|---|---|---|---|---|---|");
-    for (name, m) in [("f32", f), ("int8", q)] {
+fn print_table(report: &Report) {
+    println!(
+        "| model | t mean (m) | t median (m) | r mean (deg) | r median (deg) | reloc | reloc 0.25 m 5 deg |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let mut rows = vec![("f32", &report.float), ("int8", &report.int8)];
+    if let Some(r) = &report.int8_refine {
+        rows.push(("int8+refine", &r.metrics));
+    }
+    for (name, m) in rows {
         println!(
-            "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} % |",
+            "| {name} | {:.3} | {:.3} | {:.2} | {:.2} | {:.1} % | {:.1} % |",
             m.t_mean_m,
             m.t_median_m,
             m.r_mean_deg,
             m.r_median_deg,
-            100.0 * m.reloc_rate
+            100.0 * m.reloc_rate,
+            100.0 * m.reloc_rate_025m_5deg
+        );
+    }
+    if let Some(r) = &report.int8_refine {
+        let outcomes: Vec<String> = r
+            .outcomes
+            .iter()
+            .filter(|(_, n)| **n > 0)
+            .map(|(o, n)| format!("{o}={n}"))
+            .collect();
+        println!(
+            "refine {} refine_ms_per_scan={:.2} regress_ms_per_scan={:.2} stored_points={}",
+            outcomes.join(" "),
+            r.refine_ms_per_scan,
+            r.regress_ms_per_scan,
+            r.stored_points
         );
     }
 }
@@ -353,6 +391,9 @@ pub fn inspect(file: &Path) -> Result<()> {
         std::fs::File::open(file)
             .and_then(|mut f| f.read_exact(&mut head))
             .with_context(reading)?;
+    }
+    if head == flashmix_host::refine::file::MAGIC {
+        return inspect_refine(file, len);
     }
     for magic in [flashmix_core::blob::MAGIC, flashmix_core::scans::MAGIC] {
         if head.starts_with(&magic) {
@@ -397,6 +438,36 @@ pub fn inspect(file: &Path) -> Result<()> {
     };
     println!("  mean {}", fmt(&f.mean));
     println!("  std  {}", fmt(&f.std));
+    Ok(())
+}
+
+fn inspect_refine(file: &Path, len: u64) -> Result<()> {
+    let m = flashmix_host::refine::file::read(file)?;
+    let surfaced = m.normals.iter().filter(|n| **n != [0.0; 3]).count();
+    println!("refine file {}", file.display());
+    println!(
+        "  format version {}, {len} bytes (checksum ok)",
+        flashmix_host::refine::file::VERSION
+    );
+    println!(
+        "  {} stored points at a {:.3} m voxel ({} with a surface normal), {} training positions",
+        m.points.len(),
+        m.voxel,
+        surfaced,
+        m.positions.len()
+    );
+    let s = m.source;
+    println!(
+        "  for the models with crc32 {} (inputs: backbone {}, config {:016x}, preprocessing {:016x})",
+        m.models
+            .iter()
+            .map(|c| format!("{c:08x}"))
+            .collect::<Vec<_>>()
+            .join(" "),
+        s.backbone_id(),
+        s.backbone_hash,
+        s.preprocess_hash
+    );
     Ok(())
 }
 

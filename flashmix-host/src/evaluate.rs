@@ -4,10 +4,12 @@
 
 use crate::buffer::Buffer;
 use crate::model::{F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, ModelFile};
+use crate::refine::{Outcome, Refinement};
 use anyhow::{Result, bail};
 use flashmix_core::pose::Quat;
 use flashmix_train::eval::{Metrics, PoseDiff, Poses, evaluate};
 use flashmix_train::trainer::Samples;
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -35,6 +37,72 @@ pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
         truth.push(recorded_pose(buf, i));
     }
     Ok((pred, truth))
+}
+
+/// `prior` (one pose per scan of `buf`, as [`predict`] gives them) refined against the
+/// refine file beside the blob at `model_path`, with each scan's sampled points; the
+/// refined poses, each scan's refinement, the seconds refinement took (one thread) and
+/// the stored points it registered against.
+pub fn refine_poses(model_path: &Path, buf: &Buffer, prior: &Poses) -> Result<Refined> {
+    if prior.len() != buf.len() {
+        bail!(
+            "{}: {} poses to refine for {} scans",
+            buf.path().display(),
+            prior.len(),
+            buf.len()
+        );
+    }
+    let file = ModelFile::open(model_path)?;
+    file.require_buffer(buf)?;
+    let refiner = file.refiner()?;
+    let t0 = std::time::Instant::now();
+    let mut done = Vec::with_capacity(buf.len());
+    for (i, p) in prior.iter().enumerate() {
+        let r = buf.record(i)?;
+        done.push(refiner.refine(&r.xyz, &to_isometry(p)));
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let poses = done.iter().map(|r| from_isometry(&r.pose)).collect();
+    Ok(Refined {
+        poses,
+        done,
+        secs,
+        stored_points: refiner.map().points.len(),
+    })
+}
+
+/// What [`refine_poses`] gives.
+#[derive(Clone, Debug)]
+pub struct Refined {
+    /// The refined poses.
+    pub poses: Poses,
+    /// Each scan's refinement.
+    pub done: Vec<Refinement>,
+    /// Seconds refinement took in all (one thread).
+    pub secs: f64,
+    /// Points of the refine file.
+    pub stored_points: usize,
+}
+
+/// A pose as the error measures take it, as an isometry.
+pub fn to_isometry(p: &([f64; 3], Quat)) -> Isometry3<f64> {
+    let (t, q) = p;
+    Isometry3::from_parts(
+        Translation3::new(t[0], t[1], t[2]),
+        UnitQuaternion::new_normalize(Quaternion::new(
+            q.w as f64, q.x as f64, q.y as f64, q.z as f64,
+        )),
+    )
+}
+
+/// An isometry as the error measures take a pose.
+pub fn from_isometry(p: &Isometry3<f64>) -> ([f64; 3], Quat) {
+    let t = p.translation.vector;
+    let q = p.rotation;
+    (
+        [t.x, t.y, t.z],
+        Quat::new(q.w as f32, q.i as f32, q.j as f32, q.k as f32),
+    )
 }
 
 /// The pose record `i` of `buf` holds, as the error measures take it.
@@ -103,6 +171,56 @@ pub struct PairMetrics {
     pub float: ModelMetrics,
     /// The int8 blob (input scales per row).
     pub int8: ModelMetrics,
+    /// The int8 poses refined, when refinement ran.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub int8_refine: Option<ModelMetrics>,
+}
+
+/// What refinement of the int8 poses did.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RefineReport {
+    /// Errors of the refined poses.
+    pub metrics: ModelMetrics,
+    /// Scans per [`Outcome`] (`refined`, or why the regressed pose was kept).
+    pub outcomes: BTreeMap<&'static str, usize>,
+    /// Median share of a scan's points on stored points, at the regressed and at the
+    /// registered pose.
+    pub fitness_median: [f64; 2],
+    /// Refinement time per scan (ms, one thread).
+    pub refine_ms_per_scan: f64,
+    /// Regression (int8, one thread) time per scan (ms), for comparison.
+    pub regress_ms_per_scan: f64,
+    /// Points in the refine file.
+    pub stored_points: usize,
+}
+
+impl RefineReport {
+    fn of(
+        done: &[Refinement],
+        metrics: ModelMetrics,
+        refine_secs: f64,
+        regress_secs: f64,
+        stored_points: usize,
+    ) -> RefineReport {
+        let n = done.len().max(1) as f64;
+        let mut outcomes: BTreeMap<&'static str, usize> =
+            Outcome::ALL.iter().map(|o| (o.name(), 0)).collect();
+        for r in done {
+            *outcomes.entry(r.outcome.name()).or_default() += 1;
+        }
+        let med = |f: fn(&Refinement) -> f64| {
+            let mut v: Vec<f64> = done.iter().map(f).collect();
+            flashmix_train::eval::median(&mut v)
+        };
+        RefineReport {
+            metrics,
+            outcomes,
+            fitness_median: [med(|r| r.fitness_prior), med(|r| r.fitness)],
+            refine_ms_per_scan: 1e3 * refine_secs / n,
+            regress_ms_per_scan: 1e3 * regress_secs / n,
+            stored_points,
+        }
+    }
 }
 
 /// Relocalisation thresholds.
@@ -145,6 +263,9 @@ pub struct Report {
     pub per_sequence: BTreeMap<String, PairMetrics>,
     /// The calibrated int8 blob, when the folder has one.
     pub int8_calibrated: Option<ModelMetrics>,
+    /// The int8 poses refined against the model folder's refine file, when asked for.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub int8_refine: Option<RefineReport>,
     /// int8 poses against f32 poses.
     pub int8_vs_float: PoseDiff,
     /// The configured relocalisation thresholds.
@@ -170,12 +291,20 @@ impl Report {
 }
 
 /// Evaluates the f32 and int8 blobs in `model_dir` on the buffer at `test` with the
-/// relocalisation thresholds `th` (metres, degrees), writing one trajectory picture per
-/// test sequence and precision beside the model.
-pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64)) -> Result<Report> {
+/// relocalisation thresholds `th` (metres, degrees), with `refine` also the int8 poses
+/// refined against the folder's refine file, writing one trajectory picture and one TUM
+/// pose file per test sequence and model beside the model.
+pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool) -> Result<Report> {
     let buf = Buffer::open(test)?;
     let (pf, truth) = predict(&model_dir.join(F32_BLOB), &buf)?;
+    let t0 = std::time::Instant::now();
     let (pq, _) = predict(&model_dir.join(INT8_BLOB), &buf)?;
+    let regress_secs = t0.elapsed().as_secs_f64();
+    let refined = if refine {
+        Some(refine_poses(&model_dir.join(INT8_BLOB), &buf, &pq)?)
+    } else {
+        None
+    };
     let f = buf.footer();
     let mut pngs = Vec::new();
     let mut per_sequence = BTreeMap::new();
@@ -195,13 +324,33 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64)) -> Result<Rep
             PairMetrics {
                 float: ModelMetrics::of(&pick(&pf), &t, th).0,
                 int8: ModelMetrics::of(&pick(&pq), &t, th).0,
+                int8_refine: refined
+                    .as_ref()
+                    .map(|r| ModelMetrics::of(&pick(&r.poses), &t, th).0),
             },
         );
-        for (tag, pred) in [("f32", &pf), ("int8", &pq)] {
+        let mut models = vec![("f32", &pf), ("int8", &pq)];
+        if let Some(r) = &refined {
+            models.push(("int8+refine", &r.poses));
+        }
+        let times: Vec<f64> = rows
+            .iter()
+            .map(|&i| buf.record(i).map_or(0.0, |r| r.timestamp))
+            .collect();
+        for (tag, pred) in models {
             let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
             crate::plot::trajectory_png(&path, &xy(&truth), &xy(pred), 800)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             pngs.push(path.display().to_string());
+            // The predicted poses as TUM lines (evo and Foxglove read them).
+            let tum = model_dir.join(format!("poses-{name}-{tag}.tum"));
+            let text: String = rows
+                .iter()
+                .zip(&times)
+                .map(|(&i, &t)| crate::poses::write_tum_line(t, &to_isometry(&pred[i])) + "\n")
+                .collect();
+            crate::atomic::write(&tum, text.as_bytes())
+                .map_err(|e| anyhow::anyhow!("writing {}: {e}", tum.display()))?;
         }
     }
     let blob_len = |n: &str| {
@@ -220,6 +369,15 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64)) -> Result<Rep
         int8: ModelMetrics::of(&pq, &truth, th).0,
         per_sequence,
         int8_calibrated: calibrated,
+        int8_refine: refined.map(|r| {
+            RefineReport::of(
+                &r.done,
+                ModelMetrics::of(&r.poses, &truth, th).0,
+                r.secs,
+                regress_secs,
+                r.stored_points,
+            )
+        }),
         int8_vs_float: PoseDiff::between(&pf, &pq),
         reloc_thresholds: Thresholds {
             t_m: th.0,

@@ -28,11 +28,13 @@ pub enum Format {
     Poses,
     /// Settings (TOML).
     Config,
+    /// Refine file (`.fmr`).
+    Refine,
 }
 
 impl Format {
     /// Every format, with the folder name its corpus lives in.
-    pub const ALL: [(Format, &'static str); 9] = [
+    pub const ALL: [(Format, &'static str); 10] = [
         (Format::Blob, "blob"),
         (Format::Scans, "scans"),
         (Format::Buffer, "buffer"),
@@ -42,6 +44,7 @@ impl Format {
         (Format::KittiBin, "kitti-bin"),
         (Format::Poses, "poses"),
         (Format::Config, "config"),
+        (Format::Refine, "refine"),
     ];
 }
 
@@ -71,6 +74,7 @@ pub fn read(format: Format, bytes: &[u8], dir: &Path) -> Result<(), String> {
             &String::from_utf8_lossy(bytes),
             "input",
         )),
+        Format::Refine => done(crate::refine::file::decode(bytes, Path::new("input.fmr"))),
     }
 }
 

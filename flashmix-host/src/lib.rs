@@ -14,7 +14,8 @@
 //! - [`backbone`]: the frozen per-point descriptor (`geometric` by default);
 //! - [`buffer`]: the descriptor buffer file, its resumable parallel build and its reader;
 //! - [`frontend`]: one scan through preprocessing, FPS and the backbone, for every caller;
-//! - [`dataset`]: what `--input` points at, opened as named sequences.
+//! - [`dataset`]: what `--input` points at, opened as named sequences;
+//! - [`refine`]: the regressed pose registered to the training scans' stored points.
 //!
 //! Every reader error is a [`ReadError`] that names the file and the problem; nothing
 //! panics on input.
@@ -38,6 +39,7 @@ pub mod plot;
 pub mod poses;
 pub mod preprocess;
 pub mod read;
+pub mod refine;
 pub mod scan;
 pub mod sim;
 

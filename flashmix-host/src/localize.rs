@@ -1,12 +1,16 @@
 //! Localisation of recorded scans with a model blob: every scan through the one front
 //! end (the model's backbone and preprocessing, checked against what the blob records),
-//! then the regressor; one pose line per scan.
+//! then the regressor, and with refinement the regressed pose registered to the stored
+//! points of the refine file beside the model ([`crate::refine`]); one pose line per
+//! scan.
 
 use crate::frontend::{FrontEnd, check_source};
 use crate::model::ModelFile;
 use crate::read::ScanIter;
+use crate::refine::Outcome;
 use anyhow::{Context, Result};
 use indicatif::ProgressBar;
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// How `localize` writes poses.
@@ -18,21 +22,35 @@ pub enum PoseFormat {
     Kitti,
 }
 
+/// What [`localize`] did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Localized {
+    /// Scans localised.
+    pub scans: usize,
+    /// With refinement: scans per [`Outcome`] (`refined`, or why the regressed pose was
+    /// kept).
+    pub outcomes: BTreeMap<Outcome, usize>,
+}
+
 /// Localises every scan of `inputs` with the blob at `model_path` through `front`
-/// (sampling the model's M, whatever `front.points` says). Writes one pose line per scan to `out` (atomically) and
-/// returns the number of scans. A model trained on another backbone or preprocessing is
-/// refused before any scan is read.
+/// (sampling the model's M, whatever `front.points` says), with `refine` each pose
+/// refined from the scan's sampled points. Writes one pose line per scan to `out`
+/// (atomically). A model trained on another backbone or preprocessing, or a missing or
+/// mismatched refine file, is refused before any scan is read.
 pub fn localize(
     model_path: &Path,
     inputs: Vec<(String, ScanIter)>,
     front: &FrontEnd<'_>,
     out: &Path,
     format: PoseFormat,
+    refine: bool,
     progress: &ProgressBar,
-) -> Result<usize> {
+) -> Result<Localized> {
     let file = ModelFile::open(model_path)?;
     check_source(model_path, file.source(), &front.source(), "this front end")?;
     let model = file.regressor()?;
+    let refiner = if refine { Some(file.refiner()?) } else { None };
+    let mut outcomes = BTreeMap::new();
     let front = FrontEnd {
         points: file.config().m(),
         ..*front
@@ -49,12 +67,17 @@ pub fn localize(
                 .map_err(|e| anyhow::anyhow!("{}: {e}", scan.source))?;
             let t = e.pose.translation;
             let q = e.pose.rotation;
-            let iso = nalgebra::Isometry3::from_parts(
+            let mut iso = nalgebra::Isometry3::from_parts(
                 nalgebra::Translation3::new(t[0] as f64, t[1] as f64, t[2] as f64),
                 nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
                     q.w as f64, q.x as f64, q.y as f64, q.z as f64,
                 )),
             );
+            if let Some(r) = &refiner {
+                let done = r.refine(&s.points(), &iso);
+                *outcomes.entry(done.outcome).or_insert(0) += 1;
+                iso = done.pose;
+            }
             text.push_str(&match format {
                 PoseFormat::Tum => crate::poses::write_tum_line(scan.scan.timestamp, &iso),
                 PoseFormat::Kitti => crate::poses::write_kitti_line(&iso),
@@ -67,5 +90,8 @@ pub fn localize(
     progress.finish_and_clear();
     crate::atomic::write(out, text.as_bytes())
         .with_context(|| format!("writing {}", out.display()))?;
-    Ok(n as usize)
+    Ok(Localized {
+        scans: n as usize,
+        outcomes,
+    })
 }

@@ -4,6 +4,7 @@
 
 use crate::buffer::Buffer;
 use crate::frontend::check_source;
+use crate::refine::{self, IcpSettings, MapSettings, RefineError, RefineMap, Refiner};
 use anyhow::{Context, Result, bail};
 use flashmix_core::blob::{self, InputSource};
 use flashmix_core::infer::InputRanges;
@@ -31,6 +32,7 @@ pub struct ModelFile {
     bytes: Vec<u8>,
     config: ModelConfig,
     source: InputSource,
+    checksum: u32,
 }
 
 impl ModelFile {
@@ -41,12 +43,13 @@ impl ModelFile {
         let b =
             Blob::new_checked(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         Regressor::new(&b).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let (config, source) = (b.config, b.source);
+        let (config, source, checksum) = (b.config, b.source, b.checksum);
         Ok(ModelFile {
             path: path.to_path_buf(),
             bytes,
             config,
             source,
+            checksum,
         })
     }
 
@@ -68,6 +71,23 @@ impl ModelFile {
     /// What made the descriptors the model reads.
     pub fn source(&self) -> &InputSource {
         &self.source
+    }
+
+    /// The CRC-32 the blob carries (a refine file names the blobs it was written for by
+    /// it).
+    pub fn checksum(&self) -> u32 {
+        self.checksum
+    }
+
+    /// The refine file beside this blob, read, checked and written for this blob.
+    pub fn refiner(&self) -> Result<Refiner, RefineError> {
+        let path = refine::file::beside(&self.path);
+        let map = refine::file::read(&path)?;
+        refine::file::check_model(&map, &path, &self.path, self.checksum)?;
+        Refiner::new(map, IcpSettings::default()).ok_or(RefineError::Damaged {
+            path,
+            what: "its points cannot be indexed".into(),
+        })
     }
 
     /// The regressor, borrowing the blob's bytes.
@@ -142,7 +162,7 @@ fn calibrate(f32_blob: &[u8], buf: &Buffer) -> Result<Vec<f32>> {
 pub struct Exported {
     /// Epochs the exported weights were trained for.
     pub epochs: u32,
-    /// The blobs written, with their sizes in bytes.
+    /// The files written (the blobs, then the refine file), with their sizes in bytes.
     pub blobs: Vec<(PathBuf, usize)>,
 }
 
@@ -150,15 +170,21 @@ pub struct Exported {
 /// linears, the buffer's standardisation, input source and the training translation
 /// mean built in, then `model.f32.fmx`, `model.int8.fmx` (input scales per row at run
 /// time) and `model.int8-calibrated.fmx` (input scales from the f32 model's activation
-/// ranges on [`CALIBRATION_SCANS`] scans of the training buffer at `calibration`). Each
-/// blob is written atomically.
-pub fn export(dir: &Path, calibration: &Path) -> Result<Exported> {
+/// ranges on [`CALIBRATION_SCANS`] scans of the training buffer at `calibration`), and
+/// beside them [`refine::REFINE_FILE`], the training buffer's stored points thinned as
+/// `refine` says, for those three blobs. Each file is written atomically.
+pub fn export(dir: &Path, calibration: &Path, refine: &MapSettings) -> Result<Exported> {
     let ck = Checkpoint::load(&dir.join(CHECKPOINT))?;
-    export_checkpoint(dir, ck, &Buffer::open(calibration)?)
+    export_checkpoint(dir, ck, &Buffer::open(calibration)?, refine)
 }
 
 /// [`export`] of a loaded checkpoint with the training buffer already open.
-pub fn export_checkpoint(dir: &Path, ck: Checkpoint, buf: &Buffer) -> Result<Exported> {
+pub fn export_checkpoint(
+    dir: &Path,
+    ck: Checkpoint,
+    buf: &Buffer,
+    refine: &MapSettings,
+) -> Result<Exported> {
     let ck_path = dir.join(CHECKPOINT);
     let model = ck.config;
     let net = ck.network().with_context(|| {
@@ -199,12 +225,23 @@ pub fn export_checkpoint(dir: &Path, ck: Checkpoint, buf: &Buffer) -> Result<Exp
     let dynamic = vec![0.0; model.linear_count()];
     let f32_bytes = encode(Precision::F32, &[])?;
     let calibrated = calibrate(&f32_bytes, buf)?;
-    let mut blobs = Vec::new();
-    for (name, bytes) in [
+    let encoded = [
         (F32_BLOB, f32_bytes.clone()),
         (INT8_BLOB, encode(Precision::Int8, &dynamic)?),
         (INT8_CALIBRATED_BLOB, encode(Precision::Int8, &calibrated)?),
-    ] {
+    ];
+    let checksums = encoded
+        .iter()
+        .map(|(_, b)| Blob::new_checked(b).map(|b| b.checksum))
+        .collect::<Result<Vec<_>, _>>()
+        .context("an exported blob")?;
+    let map = RefineMap::from_buffer(buf, refine, source, checksums)?;
+    let refine_bytes = refine::file::encode(&map);
+    let mut blobs = Vec::new();
+    let written = encoded
+        .into_iter()
+        .chain([(refine::REFINE_FILE, refine_bytes)]);
+    for (name, bytes) in written {
         let path = dir.join(name);
         crate::atomic::write(&path, &bytes)
             .with_context(|| format!("writing {}", path.display()))?;

@@ -8,6 +8,7 @@ use crate::config::Config;
 use crate::dataset::{self, Format};
 use crate::evaluate::{Report, TrainInfo, evaluate_dir};
 use crate::model::{CHECKPOINT, export_checkpoint, require_shape};
+use crate::refine::{MapSettings, REFINE_FILE};
 use crate::sim;
 use anyhow::{Context, Result, bail};
 use flashmix_core::model::ModelConfig;
@@ -45,6 +46,7 @@ pub fn train(
     tc: &TrainConfig,
     dir: &Path,
     resume: bool,
+    refine: &MapSettings,
     progress: &ProgressBar,
 ) -> Result<Trained> {
     let buf = Buffer::open(buffer_path)?;
@@ -70,7 +72,7 @@ pub fn train(
     }
     // A previous run's blobs go before this one trains, so that a run killed before its
     // export does not leave them to be evaluated as if they were its own.
-    for blob in [F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB] {
+    for blob in [F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, REFINE_FILE] {
         let path = dir.join(blob);
         if crate::files::present(&path) {
             std::fs::remove_file(&path)
@@ -83,7 +85,7 @@ pub fn train(
     })?;
     let train_seconds = t0.elapsed().as_secs_f64();
     progress.finish_and_clear();
-    export_checkpoint(dir, Checkpoint::load(&ck)?, &buf)?;
+    export_checkpoint(dir, Checkpoint::load(&ck)?, &buf, refine)?;
     Ok(Trained {
         train_seconds,
         epoch_loss: report.epoch_loss,
@@ -170,12 +172,14 @@ pub fn demo(out: &Path, cfg: &Config, bar: impl Fn(&str) -> ProgressBar) -> Resu
         &cfg.train_config(),
         &out.join("model"),
         false,
+        &cfg.map_settings(),
         &bar("train"),
     )?;
     let mut report = evaluate_dir(
         &trained.dir,
         &bufs.test,
         (cfg.eval.reloc_m, cfg.eval.reloc_deg),
+        true,
     )?;
     report.train = Some(TrainInfo {
         train_seconds: trained.train_seconds,

@@ -1,7 +1,8 @@
 //! The accuracy protocol's quick version end to end, with the built-in default settings:
 //! on the simulated town the regressor must land far closer than the mean training pose
 //! and closer than descriptor retrieval, and on the real nuScenes sample (train on even scans, test on odd ones) closer than
-//! descriptor retrieval and the mean pose. An untrained or broken model passes neither.
+//! descriptor retrieval and the mean pose; refined, centimetres on the town and well below
+//! the nearest training pose on nuScenes. An untrained or broken model passes neither.
 
 use flashmix_host::accuracy::{AccuracyLine, Protocol};
 use flashmix_host::config::Config;
@@ -26,7 +27,7 @@ fn quick_protocol_beats_its_baselines() {
     let lines = protocol
         .run(&sets, |_| ProgressBar::hidden(), |l| eprintln!("{l}"))
         .unwrap();
-    assert_eq!(lines.len(), 4);
+    assert_eq!(lines.len(), 6);
     let get = |set: &str, model: &str| -> &AccuracyLine {
         lines
             .iter()
@@ -45,6 +46,22 @@ fn quick_protocol_beats_its_baselines() {
         assert!(real.t_median_m < real.retrieval_t_median_m, "{real}");
         assert!(real.t_median_m < 0.2 * real.mean_pose_t_median_m, "{real}");
     }
+    // Refinement against the training scans' stored points: on the town centimetres and
+    // most scans within 0.25 m (measured: 0.009 m, 84.7 %; the regressed poses: 2.1 m,
+    // 0.9 %), all but those the regressor put more than 5 m off; on the real sample well
+    // below the oracle (the nearest training pose), which no lookup of the training set
+    // can beat (measured: 0.151 m against 2.09 m).
+    let (q, r) = (get("town", "int8"), get("town", "int8+refine"));
+    assert!(r.t_median_m < 0.05 && r.reloc_025m5deg > 0.75, "{r}");
+    assert!(r.reloc_5m5deg >= q.reloc_5m5deg, "{r} vs {q}");
+    let (q, r) = (
+        get("nuscenes-39", "int8"),
+        get("nuscenes-39", "int8+refine"),
+    );
+    assert!(
+        r.t_median_m < 0.5 * q.t_median_m && r.t_median_m < 0.5 * r.oracle_t_median_m,
+        "{r} vs {q}"
+    );
     // int8 stays near f32.
     let (f, q) = (get("town", "f32"), get("town", "int8"));
     assert!((q.t_median_m - f.t_median_m).abs() < 0.2 * f.t_median_m + 0.5);
@@ -57,6 +74,7 @@ fn quick_protocol_beats_its_baselines() {
         "r_median_deg=",
         "t_mean_m=",
         "reloc_5m5deg=",
+        "reloc_025m5deg=",
         "oracle_t_median_m=",
         "retrieval_t_median_m=",
         "mean_pose_t_median_m=",

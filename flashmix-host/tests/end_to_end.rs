@@ -75,6 +75,21 @@ fn quick_demo_localises_the_held_out_traversal() {
         "calibrated int8 {ct} m {cr} deg"
     );
 
+    // Refinement against the training scans' stored points: the int8 poses it keeps are
+    // centimetres from the truth, and it keeps most. A refinement that registered to
+    // nothing would keep the regressed poses (metres off) and fail both.
+    let refine = &report["int8_refine"];
+    let (rt, r025) = (
+        refine["metrics"]["t_median_m"].as_f64().unwrap(),
+        refine["metrics"]["reloc_rate_0.25m_5deg"].as_f64().unwrap(),
+    );
+    assert!(
+        rt < 0.05 && rt < 0.05 * int8m.t_median_m && r025 > 0.8,
+        "int8+refine median {rt} m, {r025} within 0.25 m: {refine}"
+    );
+    assert!(refine["outcomes"]["refined"].as_u64().unwrap() > 0);
+    assert!(refine["refine_ms_per_scan"].as_f64().unwrap() > 0.0);
+
     // The report holds what the README promises, and the blobs load in the core.
     for key in [
         "t_mean_m",
@@ -131,6 +146,8 @@ fn quick_demo_localises_the_held_out_traversal() {
     // `flashmix export` from the checkpoint gives the very blobs `train` wrote, and
     // reports int8 against f32 on the test buffer.
     let model_dir = d.path().join("model");
+    let refine_file = model_dir.join(flashmix_host::refine::REFINE_FILE);
+    let before_refine = std::fs::read(&refine_file).unwrap();
     let before: Vec<Vec<u8>> = [pipeline::F32_BLOB, pipeline::INT8_CALIBRATED_BLOB]
         .iter()
         .map(|b| std::fs::read(model_dir.join(b)).unwrap())
@@ -162,6 +179,7 @@ fn quick_demo_localises_the_held_out_traversal() {
     {
         assert_eq!(&std::fs::read(model_dir.join(b)).unwrap(), old, "{b}");
     }
+    assert_eq!(std::fs::read(&refine_file).unwrap(), before_refine);
     let diff = pipeline::int8_vs_f32(&model_dir, &d.path().join("test.fmb")).unwrap();
     assert_eq!(diff.scans, test.len());
     // int8 moves the quick demo's poses by 0.25 m on average (a 2.1 m f32 median: the
@@ -195,9 +213,11 @@ fn quick_demo_localises_the_held_out_traversal() {
         &build.front_end(&geometric),
         &poses,
         pipeline::PoseFormat::Tum,
+        false,
         &ProgressBar::hidden(),
     )
-    .unwrap();
+    .unwrap()
+    .scans;
     assert_eq!(n, test.len());
     let read = flashmix_host::poses::read_sequence(&poses).unwrap();
     assert_eq!(read.len(), n);
@@ -218,6 +238,62 @@ fn quick_demo_localises_the_held_out_traversal() {
         "localize median {median} m"
     );
     assert!(read.windows(2).all(|w| w[1].timestamp > w[0].timestamp));
+
+    // `localize` with refinement: the same scans, centimetres instead of metres.
+    let localize_refined = |poses: &std::path::Path| {
+        let inputs = flashmix_host::dataset::open(
+            &d.path().join("world/outdoor-2"),
+            &flashmix_host::dataset::Format::Auto,
+        )
+        .unwrap();
+        pipeline::localize(
+            &model,
+            inputs,
+            &build.front_end(&geometric),
+            poses,
+            pipeline::PoseFormat::Tum,
+            true,
+            &ProgressBar::hidden(),
+        )
+    };
+    let refined = d.path().join("refined.tum");
+    let done = localize_refined(&refined).unwrap();
+    assert_eq!(done.scans, test.len());
+    assert_eq!(done.outcomes.values().sum::<usize>(), test.len());
+    let read = flashmix_host::poses::read_sequence(&refined).unwrap();
+    let mut err: Vec<f64> = read
+        .iter()
+        .zip(&truth)
+        .map(|(p, t)| {
+            let v = p.pose.translation.vector;
+            ((v.x - t.0[0]).powi(2) + (v.y - t.0[1]).powi(2) + (v.z - t.0[2]).powi(2)).sqrt()
+        })
+        .collect();
+    err.sort_by(f64::total_cmp);
+    let refined_median = err[err.len() / 2];
+    assert!(
+        refined_median < 0.05 && refined_median < 0.05 * median,
+        "localize --refine median {refined_median} m (without: {median} m)"
+    );
+    // A refine file written for another model, or none, is refused by name before any
+    // scan is read.
+    let mut other = flashmix_host::refine::file::read(&refine_file).unwrap();
+    other.models = vec![0xdead_beef];
+    flashmix_host::refine::file::write(&refine_file, &other).unwrap();
+    let e = localize_refined(&refined).unwrap_err().to_string();
+    assert!(
+        e.contains("refine.fmr")
+            && e.contains("another model than")
+            && e.contains("model.int8.fmx"),
+        "{e}"
+    );
+    std::fs::remove_file(&refine_file).unwrap();
+    let e = localize_refined(&refined).unwrap_err().to_string();
+    assert!(
+        e.contains("refine.fmr") && e.contains("no refine file"),
+        "{e}"
+    );
+    std::fs::write(&refine_file, &before_refine).unwrap();
 
     // A front end with another backbone setting, or other preprocessing, is refused
     // before any scan is read, naming the model and both sides.
@@ -241,6 +317,7 @@ fn quick_demo_localises_the_held_out_traversal() {
             &front,
             &poses,
             pipeline::PoseFormat::Tum,
+            false,
             &ProgressBar::hidden(),
         )
         .unwrap_err()
@@ -261,9 +338,14 @@ fn quick_demo_localises_the_held_out_traversal() {
         &ProgressBar::hidden(),
     )
     .unwrap();
-    let e = flashmix_host::evaluate::evaluate_dir(&d.path().join("model"), &other_buf, (5.0, 5.0))
-        .unwrap_err()
-        .to_string();
+    let e = flashmix_host::evaluate::evaluate_dir(
+        &d.path().join("model"),
+        &other_buf,
+        (5.0, 5.0),
+        false,
+    )
+    .unwrap_err()
+    .to_string();
     assert!(
         e.contains("coarse.fmb") && e.contains("preprocessed"),
         "{e}"

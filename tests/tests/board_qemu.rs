@@ -98,7 +98,16 @@ fn model() -> &'static Path {
         let model = cfg.model_config(cfg.buffer.points as u16, 32);
         assert_eq!(model, flashmix_core::ModelConfig::COMPACT);
         let out = dir.path().join("model");
-        pipeline::train(&train, model, &tc, &out, false, &ProgressBar::hidden()).unwrap();
+        pipeline::train(
+            &train,
+            model,
+            &tc,
+            &out,
+            false,
+            &Default::default(),
+            &ProgressBar::hidden(),
+        )
+        .unwrap();
         let blob = out.join(pipeline::INT8_BLOB);
         (dir, blob)
     });

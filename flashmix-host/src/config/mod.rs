@@ -2,7 +2,7 @@
 //! as named presets (`configs/*.toml`, compiled in).
 //!
 //! A file has the sections `[simulate]`, `[preprocess]`, `[buffer]`, `[model]`,
-//! `[train]` and `[eval]`; each stage reads its own. Without a file the `demo` preset
+//! `[train]`, `[eval]` and `[refine]`; each stage reads its own. Without a file the `demo` preset
 //! applies; in a file, a missing section or key keeps the demo's value (the
 //! simulator's spacing and sensor: the world's own); an unknown key is an error, so a
 //! typo never goes unnoticed. `flashmix config <preset>` prints a preset to start from.
@@ -10,6 +10,7 @@
 use crate::buffer::BuildConfig;
 use crate::frontend::PointAugment;
 use crate::preprocess::PreprocessConfig;
+use crate::refine::MapSettings;
 use crate::sim::{SimConfig, lidar::LidarModel, world::WorldKind};
 use flashmix_core::model::ModelConfig;
 use flashmix_train::regularise::Regulariser;
@@ -304,6 +305,26 @@ impl Default for EvalSection {
     }
 }
 
+/// `[refine]`: the stored points `export` writes beside the model for `--refine`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefineSection {
+    /// Voxel edge the training scans' points are thinned to (metres).
+    pub voxel: f32,
+    /// At most this many stored points (the voxel grows until they fit).
+    pub max_points: usize,
+}
+
+impl Default for RefineSection {
+    fn default() -> Self {
+        let d = MapSettings::default();
+        RefineSection {
+            voxel: d.voxel,
+            max_points: d.max_points,
+        }
+    }
+}
+
 /// Settings of every stage; [`Default`] holds the values of missing keys (the `demo`
 /// preset's, but for the simulator's spacing, which is the world's own).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -321,6 +342,8 @@ pub struct Config {
     pub train: TrainSection,
     /// `[eval]`.
     pub eval: EvalSection,
+    /// `[refine]`.
+    pub refine: RefineSection,
 }
 
 impl Config {
@@ -398,6 +421,14 @@ impl Config {
                 shift_m: b.augment_shift_m,
             },
             ..BuildConfig::default()
+        }
+    }
+
+    /// How `export` thins the stored points of the refine file.
+    pub fn map_settings(&self) -> MapSettings {
+        MapSettings {
+            voxel: self.refine.voxel,
+            max_points: self.refine.max_points,
         }
     }
 

@@ -28,6 +28,7 @@ impl Config {
     pub(super) fn checks(&self) -> Vec<Check> {
         use flashmix_core::model::{MAX_DIM, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH, MAX_REGIONS};
         let (p, m, t, e) = (&self.preprocess, &self.model, &self.train, &self.eval);
+        let r = &self.refine;
         let pos = |v: f32| v.is_finite() && v > 0.0;
         let nonneg = |v: f32| v.is_finite() && v >= 0.0;
         let unit = |v: f32| (0.0..1.0).contains(&v);
@@ -275,6 +276,18 @@ impl Config {
                 e.reloc_deg,
                 e.reloc_deg.is_finite() && e.reloc_deg > 0.0,
                 "must be a finite number > 0",
+            ),
+            Check::new(
+                "refine.voxel",
+                r.voxel,
+                r.voxel.is_finite() && (0.01..=10.0).contains(&r.voxel),
+                "must be 0.01..=10 (metres)",
+            ),
+            Check::new(
+                "refine.max_points",
+                r.max_points,
+                (1_000..=100_000_000).contains(&r.max_points),
+                "must be 1000..=100000000",
             ),
         ]
     }
