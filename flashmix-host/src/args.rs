@@ -317,8 +317,8 @@ pub enum Command {
     /// interrupted build resumes when run again.
     Buffer(BufferArgs),
     /// Train the scene regressor on a buffer ([model] and [train] of the config), with a
-    /// checkpoint after every epoch, then export it (as `flashmix export` does) into the
-    /// output folder.
+    /// checkpoint at most every [train.checkpoint_secs] and after the last epoch, then
+    /// export it (as `flashmix export` does) into the output folder.
     Train(TrainArgs),
     /// Export a trained model folder's checkpoint as core blobs: BatchNorm folded,
     /// model.f32.fmx, model.int8.fmx (per-row input scales) and

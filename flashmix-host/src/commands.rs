@@ -12,18 +12,16 @@ use flashmix_host::frontend::FrontEnd;
 use flashmix_host::localize::PoseFormat;
 use flashmix_host::pipeline::Inputs;
 use flashmix_host::{model, pipeline, sim};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
 fn progress(what: &str) -> ProgressBar {
-    let bar = ProgressBar::new(0);
-    let style =
-        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scans ({per_sec}, eta {eta})")
-            .map(|s| s.progress_chars("=> "))
-            .unwrap_or_else(|_| ProgressStyle::default_bar());
-    bar.set_style(style);
-    bar.set_message(what.to_string());
-    bar
+    let unit = if what.starts_with("train") {
+        "epochs"
+    } else {
+        "scans"
+    };
+    crate::progress::bar(what, unit)
 }
 
 impl ConfigArg {

@@ -293,7 +293,8 @@ impl Report {
 /// Evaluates the f32 and int8 blobs in `model_dir` on the buffer at `test` with the
 /// relocalisation thresholds `th` (metres, degrees), with `refine` also the int8 poses
 /// refined against the folder's refine file, writing one trajectory picture and one TUM
-/// pose file per test sequence and model beside the model.
+/// pose file per test sequence and model beside the model, and the recorded poses as
+/// `poses-<sequence>-truth.tum`.
 pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool) -> Result<Report> {
     let buf = Buffer::open(test)?;
     let (pf, truth) = predict(&model_dir.join(F32_BLOB), &buf)?;
@@ -337,12 +338,14 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
             .iter()
             .map(|&i| buf.record(i).map_or(0.0, |r| r.timestamp))
             .collect();
-        for (tag, pred) in models {
-            let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
-            crate::plot::trajectory_png(&path, &xy(&truth), &xy(pred), 800)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-            pngs.push(path.display().to_string());
-            // The predicted poses as TUM lines (evo and Foxglove read them).
+        for (tag, pred) in models.iter().chain([&("truth", &truth)]) {
+            if *tag != "truth" {
+                let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
+                crate::plot::trajectory_png(&path, &xy(&truth), &xy(pred), 800)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                pngs.push(path.display().to_string());
+            }
+            // The poses as TUM lines, the recorded ones too, for evo and Foxglove.
             let tum = model_dir.join(format!("poses-{name}-{tag}.tum"));
             let text: String = rows
                 .iter()

@@ -37,7 +37,8 @@ pub struct Trained {
 }
 
 /// Trains `model` on the buffer at `buffer_path`, writing a checkpoint to
-/// `dir/checkpoint.fmc` after every epoch, then [`export`]s the blobs into `dir`. With
+/// `dir/checkpoint.fmc` (at most every `tc.checkpoint_every`, and after the last epoch),
+/// then [`export`]s the blobs and the refine file into `dir`. With
 /// `resume` an existing checkpoint is continued (to the same result as an uninterrupted
 /// run), otherwise training starts over.
 pub fn train(

@@ -134,6 +134,25 @@ fn quick_demo_localises_the_held_out_traversal() {
     let written: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.path().join("report.json")).unwrap()).unwrap();
     assert_eq!(written, report);
+    // Beside the report, TUM pose files for evo: the recorded poses and each model's.
+    let seq_name = seqs.keys().next().unwrap();
+    let tum = |tag: &str| {
+        flashmix_host::poses::read_sequence(
+            &d.path()
+                .join("model")
+                .join(format!("poses-{seq_name}-{tag}.tum")),
+        )
+        .unwrap()
+    };
+    let recorded = tum("truth");
+    assert_eq!(recorded.len(), truth.len());
+    for (p, t) in recorded.iter().zip(&truth) {
+        let v = p.pose.translation.vector;
+        assert!((v.x - t.0[0]).abs() < 1e-6 && (v.z - t.0[2]).abs() < 1e-6);
+    }
+    for tag in ["f32", "int8", "int8+refine"] {
+        assert_eq!(tum(tag).len(), truth.len(), "{tag}");
+    }
     for blob in [
         pipeline::F32_BLOB,
         pipeline::INT8_BLOB,
@@ -392,6 +411,24 @@ fn cli_errors_name_the_file() {
         missing.to_str().unwrap(),
     ]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("nope.fmb"));
+
+    // Progress where stderr is not a terminal (a log, CI): plain lines, not nothing.
+    let tiny = d.path().join("tiny.toml");
+    std::fs::write(&tiny, "[simulate]\nworld = \"indoor\"\nmax_scans = 8\n").unwrap();
+    let o = run(&[
+        "simulate",
+        "--config",
+        tiny.to_str().unwrap(),
+        "--out",
+        d.path().join("sim").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.lines()
+            .any(|l| l.starts_with("simulate: ") && l.contains(" scans (")),
+        "{err}"
+    );
 
     // Configurations: a preset prints, a typo in a file is an error naming file and key.
     let o = run(&["config", "dcc"]);

@@ -91,6 +91,9 @@ pub struct TrainConfig {
     /// distance (xy) to each region's centre, with this many times the typical spacing of
     /// neighbouring centres as its standard deviation; 0: one-hot on the scan's region.
     pub region_smoothing: f32,
+    /// Least time between two checkpoints (the last epoch of a call always writes one);
+    /// zero: after every epoch. Not part of the run: a resumed run may use another.
+    pub checkpoint_every: std::time::Duration,
 }
 
 /// Strengths of the descriptor augmentation (see [`TrainConfig::augment`]).
@@ -151,6 +154,7 @@ impl Default for TrainConfig {
             augment: Augment::default(),
             region_weight: 1.0,
             region_smoothing: 0.0,
+            checkpoint_every: std::time::Duration::from_secs(30),
         }
     }
 }
@@ -271,9 +275,10 @@ fn run_hash(cfg: &TrainConfig, n: usize, data: u64) -> u64 {
     crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182).checksum(key.as_bytes())
 }
 
-/// [`train`] with a checkpoint written (atomically) after every epoch to `checkpoint`,
-/// resuming from it when it exists, and stopping after `stop_after` epochs in this call
-/// if given. A resumed run ends with the same weights, bit for bit, as an uninterrupted
+/// [`train`] with a checkpoint written (atomically) to `checkpoint` after the last epoch
+/// of this call and after any epoch that ends [`TrainConfig::checkpoint_every`] or more
+/// after the previous checkpoint, resuming from it when it exists, and stopping after
+/// `stop_after` epochs in this call if given. A resumed run ends with the same weights, bit for bit, as an uninterrupted
 /// one: batches are drawn from a per-epoch seed, dropout from a per-step seed.
 pub fn train_resumable(
     net: &mut Network,
@@ -358,6 +363,7 @@ pub fn train_resumable(
     let mut region_target = vec![0f32; batch * k_regions];
     let mut grad = vec![0f32; net.param_count()];
     let last = stop_after.map_or(plan.epochs, |s| (first + s).min(plan.epochs));
+    let mut saved = std::time::Instant::now();
     for epoch in first..last {
         let mut order: Vec<usize> = (0..n * passes).collect();
         order.shuffle(&mut SmallRng::seed_from_u64(
@@ -424,7 +430,9 @@ pub fn train_resumable(
         }
         let mean_loss = total / per_epoch.max(1) as f32;
         report.epoch_loss.push(mean_loss);
-        if let Some(path) = checkpoint {
+        let due = epoch + 1 == last || saved.elapsed() >= cfg.checkpoint_every;
+        if let Some(path) = checkpoint.filter(|_| due) {
+            saved = std::time::Instant::now();
             let (am, av, at) = adam.state();
             Checkpoint {
                 version: crate::checkpoint::VERSION,

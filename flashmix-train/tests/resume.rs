@@ -294,3 +294,37 @@ fn a_checkpoint_resumes_only_on_the_data_it_started_on() {
     assert!(matches!(e, CheckpointError::OtherRun { .. }), "{e}");
     run_at(&ck, &Line(40), &cfg(), None).unwrap();
 }
+
+#[test]
+fn checkpoints_wait_for_their_interval_but_the_last_epoch_always_writes_one() {
+    let d = tempfile::tempdir().unwrap();
+    for (every, written_after_first) in [
+        (std::time::Duration::from_secs(3600), false),
+        (std::time::Duration::ZERO, true),
+    ] {
+        let ck = d.path().join(format!("every-{}.fmc", every.as_secs()));
+        let c = TrainConfig {
+            checkpoint_every: every,
+            ..cfg()
+        };
+        let mut seen = Vec::new();
+        let r = train_resumable(
+            &mut Network::new(CFG, 3),
+            &Line(40),
+            &c,
+            Some(&ck),
+            None,
+            |e, _| seen.push((e, ck.exists())),
+        )
+        .unwrap();
+        let last = r.epoch_loss.len() - 1;
+        for &(e, exists) in &seen {
+            let want = e == last || written_after_first;
+            assert_eq!(exists, want, "every {every:?}, epoch {e}");
+        }
+        assert_eq!(
+            Checkpoint::load(&ck).unwrap().epochs_done as usize,
+            last + 1
+        );
+    }
+}

@@ -253,6 +253,9 @@ pub struct TrainSection {
     /// Soft region labels: a Gaussian of the distance to each region's centre, this many
     /// times the typical spacing of neighbouring centres wide (0: one-hot).
     pub region_smoothing: f32,
+    /// Least seconds between two checkpoints (the last epoch always writes one; 0: after
+    /// every epoch).
+    pub checkpoint_secs: f64,
 }
 
 impl Default for TrainSection {
@@ -282,6 +285,7 @@ impl Default for TrainSection {
             augment_jitter: 0.05,
             region_weight: 1.0,
             region_smoothing: 4.0,
+            checkpoint_secs: 30.0,
         }
     }
 }
@@ -511,6 +515,8 @@ impl Config {
             },
             region_weight: t.region_weight,
             region_smoothing: t.region_smoothing,
+            checkpoint_every: std::time::Duration::try_from_secs_f64(t.checkpoint_secs)
+                .unwrap_or_default(),
         }
     }
 

@@ -266,6 +266,12 @@ impl Config {
                 "must be a finite number >= 0",
             ),
             Check::new(
+                "train.checkpoint_secs",
+                t.checkpoint_secs,
+                t.checkpoint_secs.is_finite() && (0.0..=86_400.0).contains(&t.checkpoint_secs),
+                "must be 0..=86400 (seconds)",
+            ),
+            Check::new(
                 "eval.reloc_m",
                 e.reloc_m,
                 e.reloc_m.is_finite() && e.reloc_m > 0.0,

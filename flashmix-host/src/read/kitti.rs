@@ -1,6 +1,8 @@
 //! KITTI odometry layout: `velodyne/NNNNNN.bin` (float32 x, y, z, intensity per point),
 //! `poses.txt` (one 3x4 camera pose per scan), `calib.txt` (`Tr:` the velodyne-to-camera
-//! transform) and optionally `times.txt` (seconds per scan).
+//! transform) and optionally `times.txt` (seconds per scan). The poses may also sit where
+//! the odometry dataset ships them, two levels up: `dataset/sequences/NN/` reads
+//! `dataset/poses/NN.txt`.
 //!
 //! LiDAR poses are `Tr⁻¹ · P · Tr`: the camera poses expressed for the LiDAR, in the
 //! frame of the first scan's LiDAR. Without `calib.txt`, `Tr` is the identity (poses
@@ -50,13 +52,15 @@ pub fn read_calib(path: &Path) -> Result<Isometry3<f64>, ReadError> {
 /// Opens a KITTI sequence folder.
 pub fn open(dir: &Path) -> Result<ScanIter, ReadError> {
     let scans = list_files(&dir.join("velodyne"), "bin")?;
-    let pose_path = dir.join("poses.txt");
-    if !crate::files::present(&pose_path) {
-        return Err(ReadError::Pairing {
-            path: pose_path,
-            reason: "no poses.txt: every scan needs a pose".into(),
-        });
-    }
+    let pose_path = pose_file(dir).ok_or_else(|| ReadError::Pairing {
+        path: dir.join("poses.txt"),
+        reason: format!(
+            "no poses.txt, and no {} as the KITTI odometry dataset ships it: every scan needs a pose",
+            shipped_poses(dir).map_or("../../poses/<sequence>.txt".into(), |p| p
+                .display()
+                .to_string())
+        ),
+    })?;
     let cam = poses::read_sequence(&pose_path)?;
     if cam.len() != scans.len() {
         return Err(ReadError::Pairing {
@@ -95,6 +99,26 @@ pub fn open(dir: &Path) -> Result<ScanIter, ReadError> {
     })))
 }
 
+/// Where the dataset ships a sequence folder's poses: `<dataset>/poses/<NN>.txt` for
+/// `<dataset>/sequences/<NN>`.
+fn shipped_poses(dir: &Path) -> Option<PathBuf> {
+    // `00` given from inside `sequences/` has no parents until it is made absolute.
+    let dir = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let name = dir.file_name()?.to_str()?;
+    let dataset = dir.parent()?.parent()?;
+    Some(dataset.join("poses").join(format!("{name}.txt")))
+}
+
+/// The pose file of the sequence folder `dir`: its own `poses.txt`, else the one the
+/// dataset ships two levels up.
+fn pose_file(dir: &Path) -> Option<PathBuf> {
+    let own = dir.join("poses.txt");
+    if crate::files::present(&own) {
+        return Some(own);
+    }
+    shipped_poses(dir).filter(|p| crate::files::present(p))
+}
+
 /// `times.txt`, if present: one time per scan, increasing.
 fn read_times(path: &Path, n: usize) -> Result<Option<Vec<f64>>, ReadError> {
     if !crate::files::present(path) {
@@ -127,4 +151,53 @@ fn read_times(path: &Path, n: usize) -> Result<Option<Vec<f64>>, ReadError> {
         });
     }
     Ok(Some(out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two scans in `dataset/sequences/00` as the odometry dataset ships them, poses in
+    /// `dataset/poses/00.txt` unless `own` puts them in the sequence folder.
+    fn shipped(root: &Path) -> PathBuf {
+        let seq = root.join("dataset/sequences/00");
+        std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+        std::fs::create_dir_all(root.join("dataset/poses")).unwrap();
+        for i in 0..2 {
+            let scan = Scan::from_points(vec![[1.0 + i as f32, 2.0, 0.5]; 3], None);
+            write_bin(&seq.join(format!("velodyne/{i:06}.bin")), &scan).unwrap();
+        }
+        std::fs::write(seq.join("times.txt"), "0.0\n0.1\n").unwrap();
+        std::fs::write(
+            root.join("dataset/poses/00.txt"),
+            "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 2.5\n",
+        )
+        .unwrap();
+        seq
+    }
+
+    #[test]
+    fn a_sequence_as_the_odometry_dataset_ships_it_reads_its_poses_two_levels_up() {
+        let d = tempfile::tempdir().unwrap();
+        let seq = shipped(d.path());
+        let scans: Vec<_> = open(&seq).unwrap().collect::<Result<_, _>>().unwrap();
+        assert_eq!(scans.len(), 2);
+        // No calib.txt: the camera poses are the LiDAR's.
+        assert_eq!(scans[1].pose.translation.vector.z, 2.5);
+        // The folder of sequences reads the same way.
+        let all = crate::dataset::open(
+            &d.path().join("dataset/sequences"),
+            &crate::dataset::Format::Auto,
+        )
+        .unwrap();
+        assert_eq!(all.len(), 1);
+        assert_eq!(all[0].0, "00");
+        // Without either pose file, the message names both places.
+        std::fs::remove_file(d.path().join("dataset/poses/00.txt")).unwrap();
+        let e = open(&seq).err().unwrap().to_string();
+        assert!(
+            e.contains("poses.txt") && e.contains("dataset/poses/00.txt"),
+            "{e}"
+        );
+    }
 }
