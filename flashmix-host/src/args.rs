@@ -25,8 +25,11 @@ pub struct InputArgs {
     #[arg(long)]
     pub cloud_topic: Option<String>,
     /// Odometry or PoseStamped topic (MCAP inputs).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "poses")]
     pub pose_topic: Option<String>,
+    /// TUM pose file (MCAP inputs without a pose topic), matched to the clouds by time.
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
 }
 
 /// Which frozen backbone describes the points.
@@ -50,7 +53,8 @@ pub enum FormatArg {
     Nclt,
     /// vReLoc seq-XX folder, or a folder of them.
     Vreloc,
-    /// ROS 2 bag (.mcap): needs --cloud-topic and --pose-topic.
+    /// ROS 2 bag (.mcap file or ros2 bag folder): needs --cloud-topic and --pose-topic or
+    /// --poses.
     Mcap,
 }
 

@@ -39,13 +39,25 @@ impl InputArgs {
             FormatArg::Mulran => Format::Mulran,
             FormatArg::Nclt => Format::Nclt,
             FormatArg::Vreloc => Format::Vreloc,
-            FormatArg::Mcap => match (&self.cloud_topic, &self.pose_topic) {
-                (Some(clouds), Some(poses)) => Format::Mcap {
-                    clouds: clouds.clone(),
-                    poses: poses.clone(),
-                },
-                _ => bail!("--format mcap needs --cloud-topic and --pose-topic"),
-            },
+            FormatArg::Mcap => {
+                use flashmix_host::read::mcap::PoseSource;
+                let poses = match (&self.pose_topic, &self.poses) {
+                    (Some(t), _) => PoseSource::Topic(t.clone()),
+                    (None, Some(f)) => PoseSource::File(f.clone()),
+                    (None, None) => {
+                        bail!(
+                            "--format mcap needs a pose topic (--pose-topic) or a TUM pose file (--poses)"
+                        )
+                    }
+                };
+                match &self.cloud_topic {
+                    Some(clouds) => Format::Mcap {
+                        clouds: clouds.clone(),
+                        poses,
+                    },
+                    None => bail!("--format mcap needs --cloud-topic"),
+                }
+            }
         })
     }
 

@@ -18,12 +18,13 @@ pub enum Format {
     Nclt,
     /// vReLoc (one `seq-XX` folder, or a folder of them).
     Vreloc,
-    /// A ROS 2 bag: cloud topic and pose topic.
+    /// A ROS 2 bag (a `.mcap` file or a `ros2 bag record` folder): cloud topic and where
+    /// the poses come from.
     Mcap {
         /// PointCloud2 topic.
         clouds: String,
-        /// Odometry or PoseStamped topic.
-        poses: String,
+        /// An Odometry or PoseStamped topic, or a TUM pose file.
+        poses: read::mcap::PoseSource,
     },
 }
 
@@ -54,6 +55,16 @@ fn detect(dir: &Path) -> Option<Opener> {
     }
 }
 
+/// A `.mcap` file, or a folder `ros2 bag record` wrote.
+fn is_bag(p: &Path) -> bool {
+    if p.is_dir() {
+        p.join("metadata.yaml").is_file() && has_ext(p, "mcap")
+    } else {
+        p.extension()
+            .is_some_and(|x| x.eq_ignore_ascii_case("mcap"))
+    }
+}
+
 fn name_of(p: &Path) -> String {
     p.file_name().map_or_else(
         || p.display().to_string(),
@@ -74,17 +85,26 @@ pub fn open(path: &Path, format: &Format) -> Result<Vec<(String, ScanIter)>, Rea
         Format::Oxford => single(read::benchmarks::oxford(path, "velodyne_left")?),
         Format::Mulran => single(read::benchmarks::mulran(path)?),
         Format::Nclt => single(read::benchmarks::nclt(path)?),
-        Format::Mcap { clouds, poses } => single(read::mcap::open(
-            path,
-            clouds,
-            &read::mcap::PoseSource::Topic(poses.clone()),
-        )?),
+        Format::Mcap { clouds, poses } => single(read::mcap::open(path, clouds, poses)?),
         Format::Vreloc if has_ext(path, "bin") => single(read::benchmarks::vreloc(path)?),
         Format::Vreloc => subfolders(path)?
             .into_iter()
             .map(|d| Ok((name_of(&d), read::benchmarks::vreloc(&d)?)))
             .collect(),
         Format::Auto => {
+            if is_bag(path) {
+                let topics = read::mcap::bag_topics(path)?
+                    .into_iter()
+                    .map(|(t, s)| format!("{t} ({s})"))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                return Err(ReadError::Format {
+                    path: path.into(),
+                    reason: format!(
+                        "a ROS 2 bag: name its topics with --format mcap --cloud-topic <topic> --pose-topic <topic>; it has {topics}"
+                    ),
+                });
+            }
             if let Some(open) = detect(path) {
                 return single(open(path)?);
             }

@@ -77,6 +77,12 @@ fn pose(x: f64) -> Pose {
 }
 
 fn write_bag(path: &Path, big_cdr: bool, pose_kind: &str, cloud_times: &[f64]) {
+    write_bag_from(path, big_cdr, pose_kind, 100.0, cloud_times)
+}
+
+/// A bag with five poses 0.1 s apart from `t0` (x = 0, 1, 2, ... m from `t0 - 100` s on)
+/// and one cloud per time of `cloud_times`.
+fn write_bag_from(path: &Path, big_cdr: bool, pose_kind: &str, t0: f64, cloud_times: &[f64]) {
     let mut w = mcap::Writer::new(std::io::BufWriter::new(
         std::fs::File::create(path).unwrap(),
     ))
@@ -93,13 +99,14 @@ fn write_bag(path: &Path, big_cdr: bool, pose_kind: &str, cloud_times: &[f64]) {
     let ser = |v: &dyn erased::Ser| v.ser(big_cdr);
     let mut seq = 0;
     for k in 0..=4 {
-        let t = 100.0 + k as f64 * 0.1;
+        let t = t0 + k as f64 * 0.1;
+        let x = (t - 100.0) * 10.0;
         let bytes = if pose_kind == "Odometry" {
             let o = Odometry {
                 head: OdometryHead {
                     header: stamp(t),
                     child_frame_id: "base".into(),
-                    pose: pose(k as f64),
+                    pose: pose(x),
                     covariance: [[0.0; 6]; 6],
                 },
                 twist: [0.0; 6],
@@ -109,7 +116,7 @@ fn write_bag(path: &Path, big_cdr: bool, pose_kind: &str, cloud_times: &[f64]) {
         } else {
             ser(&PoseStamped {
                 header: stamp(t),
-                pose: pose(k as f64),
+                pose: pose(x),
             })
         };
         let h = mcap::records::MessageHeader {
@@ -223,18 +230,41 @@ fn clouds_without_a_pose_and_missing_topics_are_errors() {
         "{e}"
     );
 
-    let e = open(&bag, "/points", &PoseSource::Topic("/nope".into()))
+    // A missing or mistyped topic is refused before anything is decoded, with the list
+    // of the bag's topics and their types.
+    let listed = "the bag has /points (sensor_msgs/msg/PointCloud2), /pose (x_msgs/msg/Odometry)";
+    for (clouds, poses, want) in [
+        ("/points", "/nope", "no topic '/nope'"),
+        ("/nope", "/pose", "no topic '/nope'"),
+        (
+            "/pose",
+            "/pose",
+            "topic '/pose' is a x_msgs/msg/Odometry, not a sensor_msgs/msg/PointCloud2",
+        ),
+        (
+            "/points",
+            "/points",
+            "topic '/points' is a sensor_msgs/msg/PointCloud2, not an Odometry or a PoseStamped",
+        ),
+    ] {
+        let e = open(&bag, clouds, &PoseSource::Topic(poses.into()))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("run.mcap") && e.contains(want) && e.contains(listed),
+            "{e}"
+        );
+    }
+    // Without --format, a bag is named as one, with its topics.
+    let e = flashmix_host::dataset::open(&bag, &flashmix_host::dataset::Format::Auto)
         .err()
         .unwrap()
         .to_string();
-    assert!(e.contains("no pose messages on topic '/nope'"), "{e}");
-    let e = open(&bag, "/nope", &PoseSource::Topic("/pose".into()))
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("no messages on topic '/nope'"), "{e}");
+    assert!(
+        e.contains("a ROS 2 bag") && e.contains("--format mcap") && e.contains("/points"),
+        "{e}"
+    );
 
     std::fs::write(&bag, b"not an mcap file at all").unwrap();
     let e = open(&bag, "/points", &PoseSource::Topic("/pose".into()))
@@ -242,4 +272,42 @@ fn clouds_without_a_pose_and_missing_topics_are_errors() {
         .unwrap()
         .to_string();
     assert!(e.contains("run.mcap") && e.contains("MCAP"), "{e}");
+}
+
+#[test]
+fn a_ros2_bag_folder_reads_its_split_files_in_recording_order() {
+    for with_metadata in [true, false] {
+        let d = tempfile::tempdir().unwrap();
+        let bag = d.path().join("rosbag2_run");
+        std::fs::create_dir(&bag).unwrap();
+        // Recorded first: run_2 (poses 100.0-100.4 s), then run_10 (100.5-100.9 s); by
+        // name alone run_10 would sort first.
+        write_bag_from(&bag.join("run_2.mcap"), false, "Odometry", 100.0, &[100.05]);
+        write_bag_from(&bag.join("run_10.mcap"), true, "Odometry", 100.5, &[100.65]);
+        if with_metadata {
+            std::fs::write(
+                bag.join("metadata.yaml"),
+                "rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: mcap\n  relative_file_paths:\n    - run_2.mcap\n    - run_10.mcap\n  duration:\n    nanoseconds: 900000000\n",
+            )
+            .unwrap();
+        }
+        let scans: Vec<_> = open(&bag, "/points", &PoseSource::Topic("/pose".into()))
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        assert_eq!(scans.len(), 2, "metadata {with_metadata}");
+        assert!((scans[0].pose.translation.x - 0.5).abs() < 1e-6);
+        assert!((scans[1].pose.translation.x - 6.5).abs() < 1e-6);
+        assert!(
+            scans[1].source.contains("run_10.mcap"),
+            "{}",
+            scans[1].source
+        );
+    }
+    let empty = tempfile::tempdir().unwrap();
+    let e = open(empty.path(), "/points", &PoseSource::Topic("/pose".into()))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("no .mcap files"), "{e}");
 }

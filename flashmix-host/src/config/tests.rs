@@ -124,6 +124,9 @@ fn every_bad_value_names_its_own_key() {
         ("[train]\naugment_jitter = -0.5", "train.augment_jitter"),
         ("[eval]\nreloc_m = nan", "eval.reloc_m"),
         ("[eval]\nreloc_deg = -1.0", "eval.reloc_deg"),
+        ("[train]\ncheckpoint_secs = -1.0", "train.checkpoint_secs"),
+        ("[refine]\nvoxel = 0.0", "refine.voxel"),
+        ("[refine]\nmax_points = 10", "refine.max_points"),
     ];
     for (text, key) in cases {
         match Config::parse(text, "test.toml") {

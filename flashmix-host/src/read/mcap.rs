@@ -3,8 +3,15 @@
 //! `geometry_msgs/msg/PoseStamped` topic interpolated to each cloud's header stamp, or by
 //! an external pose file (TUM lines, matched by time the same way).
 //!
-//! The bag is memory-mapped; poses are gathered in a first pass and clouds are decoded
-//! one at a time on a reader thread, so a long bag is never held decoded in memory.
+//! A bag is one `.mcap` file or the folder `ros2 bag record` writes (`metadata.yaml` and
+//! split `.mcap` files, read in the order the metadata lists them, or by the number in
+//! their names). Before anything is decoded the topics are checked: a cloud topic that
+//! is missing or not a PointCloud2, or a pose topic that is neither Odometry nor
+//! PoseStamped, is an error that lists the topics the bag has with their types.
+//!
+//! The files are memory-mapped; poses are gathered in a first pass and clouds are
+//! decoded one at a time on a reader thread, so a long bag is never held decoded in
+//! memory.
 
 use super::ScanIter;
 use crate::error::ReadError;
@@ -112,7 +119,7 @@ pub struct OdometryHead {
 }
 
 /// Where the poses come from.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub enum PoseSource {
     /// A topic in the bag of type Odometry or PoseStamped (told apart by its schema name).
     Topic(String),
@@ -230,9 +237,173 @@ fn bag_error(path: &Path, e: impl std::fmt::Display) -> ReadError {
     }
 }
 
-/// Opens the clouds of `cloud_topic` in the bag at `path`, posed by `poses`.
+/// The `.mcap` files of the bag at `path`, in recording order: the file itself, or the
+/// files of a `ros2 bag record` folder.
+pub fn bag_files(path: &Path) -> Result<Vec<PathBuf>, ReadError> {
+    if !path.is_dir() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let meta = path.join("metadata.yaml");
+    if crate::files::present(&meta) {
+        let text = std::fs::read_to_string(&meta).map_err(|e| ReadError::io(&meta, e))?;
+        let listed = listed_files(&text);
+        if !listed.is_empty() {
+            return Ok(listed.iter().map(|f| path.join(f)).collect());
+        }
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+        .map_err(|e| ReadError::io(path, e))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension()
+                .is_some_and(|x| x.eq_ignore_ascii_case("mcap"))
+        })
+        .collect();
+    // `run_2.mcap` before `run_10.mcap`.
+    files.sort_by_key(|p| {
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let digits = stem.len() - stem.trim_end_matches(|c: char| c.is_ascii_digit()).len();
+        let (head, num) = stem.split_at(stem.len() - digits);
+        (
+            head.to_string(),
+            num.parse::<u64>().unwrap_or(0),
+            stem.clone(),
+        )
+    });
+    if files.is_empty() {
+        return Err(ReadError::Format {
+            path: path.into(),
+            reason: "no .mcap files in this folder (a ros2 bag folder holds metadata.yaml and .mcap files)".into(),
+        });
+    }
+    Ok(files)
+}
+
+/// The `relative_file_paths` a rosbag2 `metadata.yaml` lists, in order.
+fn listed_files(yaml: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut inside = None;
+    for line in yaml.lines() {
+        let indent = line.len() - line.trim_start().len();
+        let t = line.trim();
+        if t.starts_with("relative_file_paths:") {
+            inside = Some(indent);
+            continue;
+        }
+        if let Some(at) = inside {
+            match t.strip_prefix("- ") {
+                Some(f) if indent >= at => {
+                    out.push(f.trim().trim_matches(|c| c == '"' || c == '\'').to_string())
+                }
+                _ => break,
+            }
+        }
+    }
+    out
+}
+
+/// The topics of the bag bytes `bytes` and their schema names, sorted.
+fn topics(path: &Path, bytes: &[u8]) -> Result<Vec<(String, String)>, ReadError> {
+    let mut out: Vec<(String, String)> = match mcap::Summary::read(bytes) {
+        Ok(Some(summary)) if !summary.channels.is_empty() => summary
+            .channels
+            .values()
+            .map(|c| (c.topic.clone(), schema_of(c)))
+            .collect(),
+        // No summary section (a bag cut short): the channels of the messages.
+        _ => {
+            let mut seen = std::collections::BTreeMap::new();
+            for msg in mcap::MessageStream::new(bytes).map_err(|e| bag_error(path, e))? {
+                let m = msg.map_err(|e| bag_error(path, e))?;
+                seen.entry(m.channel.topic.clone())
+                    .or_insert_with(|| schema_of(&m.channel));
+            }
+            seen.into_iter().collect()
+        }
+    };
+    out.sort();
+    out.dedup();
+    Ok(out)
+}
+
+fn schema_of(c: &mcap::Channel<'_>) -> String {
+    c.schema
+        .as_ref()
+        .map(|s| s.name.clone())
+        .unwrap_or_default()
+}
+
+/// The topics of the bag at `path` (a file or a `ros2 bag record` folder) with their
+/// schema names, sorted.
+pub fn bag_topics(path: &Path) -> Result<Vec<(String, String)>, ReadError> {
+    let mut all = Vec::new();
+    for f in bag_files(path)? {
+        all.extend(topics(&f, &map(&f)?)?);
+    }
+    all.sort();
+    all.dedup();
+    Ok(all)
+}
+
+/// `topic`'s schema checked by `fits`; an error naming `what` and listing every topic
+/// otherwise.
+fn check_topic(
+    path: &Path,
+    topics: &[(String, String)],
+    topic: &str,
+    what: &str,
+    fits: impl Fn(&str) -> bool,
+) -> Result<(), ReadError> {
+    let list = || {
+        topics
+            .iter()
+            .map(|(t, s)| format!("{t} ({})", if s.is_empty() { "no schema" } else { s }))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let reason = match topics.iter().find(|(t, _)| t == topic) {
+        Some((_, schema)) if fits(schema) => return Ok(()),
+        Some((_, schema)) => format!(
+            "topic '{topic}' is a {schema}, not {what}; the bag has {}",
+            list()
+        ),
+        None => format!("no topic '{topic}'; the bag has {}", list()),
+    };
+    Err(ReadError::Pairing {
+        path: path.into(),
+        reason,
+    })
+}
+
+/// Opens the clouds of `cloud_topic` in the bag at `path` (a `.mcap` file or a
+/// `ros2 bag record` folder), posed by `poses`.
 pub fn open(path: &Path, cloud_topic: &str, poses: &PoseSource) -> Result<ScanIter, ReadError> {
-    let bytes = map(path)?;
+    let files = bag_files(path)?
+        .into_iter()
+        .map(|f| map(&f).map(|m| (f, m)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut all = Vec::new();
+    for (f, bytes) in &files {
+        all.extend(topics(f, bytes)?);
+    }
+    all.sort();
+    all.dedup();
+    check_topic(
+        path,
+        &all,
+        cloud_topic,
+        "a sensor_msgs/msg/PointCloud2",
+        |s| s.ends_with("PointCloud2"),
+    )?;
+    if let PoseSource::Topic(t) = poses {
+        check_topic(path, &all, t, "an Odometry or a PoseStamped", |s| {
+            s.ends_with("Odometry") || s.ends_with("PoseStamped")
+        })?;
+    }
     let trajectory = match poses {
         PoseSource::File(f) => {
             let entries = poses::read_sequence(f)?
@@ -250,55 +421,72 @@ pub fn open(path: &Path, cloud_topic: &str, poses: &PoseSource) -> Result<ScanIt
                 reason: e.to_string(),
             })?
         }
-        PoseSource::Topic(topic) => topic_trajectory(path, &bytes, topic)?,
+        PoseSource::Topic(topic) => {
+            let mut entries = Vec::new();
+            for (f, bytes) in &files {
+                entries.extend(topic_poses(f, bytes, topic)?);
+            }
+            if entries.is_empty() {
+                return Err(ReadError::Pairing {
+                    path: path.into(),
+                    reason: format!("no pose messages on topic '{topic}'"),
+                });
+            }
+            Trajectory::new(entries).map_err(|e| ReadError::Pairing {
+                path: path.into(),
+                reason: format!("{topic}: {e}"),
+            })?
+        }
     };
     let (tx, rx) = std::sync::mpsc::sync_channel::<Result<PosedScan, ReadError>>(4);
-    let (path, topic) = (path.to_path_buf(), cloud_topic.to_string());
+    let (bag, topic) = (path.to_path_buf(), cloud_topic.to_string());
     std::thread::spawn(move || {
-        let stream = match mcap::MessageStream::new(&bytes) {
-            Ok(s) => s,
-            Err(e) => {
-                let _ = tx.send(Err(bag_error(&path, e)));
-                return;
-            }
-        };
         let mut found = 0usize;
-        for msg in stream {
-            let item = msg.map_err(|e| bag_error(&path, e)).and_then(|m| {
-                if m.channel.topic != topic {
-                    return Ok(None);
-                }
-                found += 1;
-                let here = format!("{}#{}@{}", path.display(), topic, m.sequence);
-                let bad = |reason: String| ReadError::Format {
-                    path: path.clone(),
-                    reason: format!("{topic} message {}: {reason}", m.sequence),
-                };
-                let cloud: PointCloud2 = cdr::deserialize(&m.data)
-                    .map_err(|e| bad(format!("not a CDR PointCloud2: {e}")))?;
-                let scan = decode_cloud(&cloud).map_err(bad)?;
-                let pose = trajectory.at(scan.timestamp, MAX_POSE_GAP_S).map_err(|e| {
-                    ReadError::Pairing {
-                        path: path.clone(),
-                        reason: format!("{topic} message {}: {e}", m.sequence),
-                    }
-                })?;
-                Ok(Some(PosedScan {
-                    scan,
-                    pose,
-                    source: here,
-                }))
-            });
-            let stop = item.is_err();
-            if let Some(i) = item.transpose() {
-                if tx.send(i).is_err() || stop {
+        for (path, bytes) in &files {
+            let stream = match mcap::MessageStream::new(bytes) {
+                Ok(s) => s,
+                Err(e) => {
+                    let _ = tx.send(Err(bag_error(path, e)));
                     return;
+                }
+            };
+            for msg in stream {
+                let item = msg.map_err(|e| bag_error(path, e)).and_then(|m| {
+                    if m.channel.topic != topic {
+                        return Ok(None);
+                    }
+                    found += 1;
+                    let here = format!("{}#{}@{}", path.display(), topic, m.sequence);
+                    let bad = |reason: String| ReadError::Format {
+                        path: path.clone(),
+                        reason: format!("{topic} message {}: {reason}", m.sequence),
+                    };
+                    let cloud: PointCloud2 = cdr::deserialize(&m.data)
+                        .map_err(|e| bad(format!("not a CDR PointCloud2: {e}")))?;
+                    let scan = decode_cloud(&cloud).map_err(bad)?;
+                    let pose = trajectory.at(scan.timestamp, MAX_POSE_GAP_S).map_err(|e| {
+                        ReadError::Pairing {
+                            path: path.clone(),
+                            reason: format!("{topic} message {}: {e}", m.sequence),
+                        }
+                    })?;
+                    Ok(Some(PosedScan {
+                        scan,
+                        pose,
+                        source: here,
+                    }))
+                });
+                let stop = item.is_err();
+                if let Some(i) = item.transpose() {
+                    if tx.send(i).is_err() || stop {
+                        return;
+                    }
                 }
             }
         }
         if found == 0 {
             let _ = tx.send(Err(ReadError::Pairing {
-                path: path.clone(),
+                path: bag,
                 reason: format!("no messages on topic '{topic}'"),
             }));
         }
@@ -306,7 +494,12 @@ pub fn open(path: &Path, cloud_topic: &str, poses: &PoseSource) -> Result<ScanIt
     Ok(Box::new(rx.into_iter()))
 }
 
-fn topic_trajectory(path: &Path, bytes: &[u8], topic: &str) -> Result<Trajectory, ReadError> {
+/// The poses on `topic` in one file of a bag, as `(seconds, pose)`.
+fn topic_poses(
+    path: &Path,
+    bytes: &[u8],
+    topic: &str,
+) -> Result<Vec<(f64, Isometry3<f64>)>, ReadError> {
     let mut entries = Vec::new();
     for msg in mcap::MessageStream::new(bytes).map_err(|e| bag_error(path, e))? {
         let m = msg.map_err(|e| bag_error(path, e))?;
@@ -338,14 +531,5 @@ fn topic_trajectory(path: &Path, bytes: &[u8], topic: &str) -> Result<Trajectory
         };
         entries.push((stamp.seconds(), iso(&pose).map_err(bad)?));
     }
-    if entries.is_empty() {
-        return Err(ReadError::Pairing {
-            path: path.into(),
-            reason: format!("no pose messages on topic '{topic}'"),
-        });
-    }
-    Trajectory::new(entries).map_err(|e| ReadError::Pairing {
-        path: path.into(),
-        reason: format!("{topic}: {e}"),
-    })
+    Ok(entries)
 }
