@@ -56,12 +56,14 @@ pub fn preprocess_hash(p: &PreprocessConfig) -> u64 {
 #[derive(Debug, thiserror::Error)]
 pub enum FrontEndError {
     /// Nothing is left after preprocessing.
-    #[error("{source_name}: no points left after preprocessing ({input} points read)")]
+    #[error("{source_name}: no points left after preprocessing: {why}")]
     EmptyScan {
         /// The scan.
         source_name: String,
         /// Points read.
         input: usize,
+        /// Which step removed them, in a sentence.
+        why: String,
     },
     /// Farthest point sampling refused the points.
     #[error("{source_name}: sampling failed: {error}")]
@@ -163,11 +165,26 @@ impl std::fmt::Debug for FrontEnd<'_> {
 impl FrontEnd<'_> {
     /// The scan's voxel points; an error if none are left.
     pub fn voxels(&self, scan: &PosedScan) -> Result<Vec<[f32; 3]>, FrontEndError> {
-        let (pts, _) = preprocess(&scan.scan.points, &self.preprocess);
+        let (pts, stats) = preprocess(&scan.scan.points, &self.preprocess);
         if pts.is_empty() {
+            let p = &self.preprocess;
+            let why = if stats.input == 0 {
+                "the scan holds no points".to_string()
+            } else if stats.range == stats.input {
+                format!(
+                    "all {} points read lie outside the range band {} m to {} m ([preprocess] min_range, max_range), or at the origin",
+                    stats.input, p.min_range, p.max_range
+                )
+            } else {
+                format!(
+                    "{} points read, {} outside the range band {} m to {} m, the other {} cut as ground ([preprocess] ground)",
+                    stats.input, stats.range, p.min_range, p.max_range, stats.ground
+                )
+            };
             return Err(FrontEndError::EmptyScan {
                 source_name: scan.source.clone(),
                 input: scan.scan.points.len(),
+                why,
             });
         }
         Ok(pts)

@@ -387,9 +387,15 @@ fn an_empty_scan_is_named() {
     };
     flashmix_host::read::kitti::write_bin(&k.join("velodyne/000000.bin"), &scan).unwrap();
     std::fs::write(k.join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
-    let e = build(&k, &d.path().join("e.fmb"), &cfg(16, 2)).unwrap_err();
+    let e = build(&k, &d.path().join("e.fmb"), &cfg(16, 2))
+        .unwrap_err()
+        .to_string();
+    // The message says which limit removed the points.
     assert!(
-        e.to_string().contains("000000.bin") && e.to_string().contains("no points left"),
+        e.contains("000000.bin")
+            && e.contains("no points left")
+            && e.contains("all 2 points read lie outside the range band")
+            && e.contains("max_range"),
         "{e}"
     );
 }

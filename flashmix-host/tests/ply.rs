@@ -87,7 +87,26 @@ fn truncated_and_fieldless_ply_name_the_file() {
         .unwrap()
         .unwrap_err()
         .to_string();
-    assert!(e.contains("0.ply") && e.contains("'x'"), "{e}");
+    assert!(e.contains("0.ply") && e.contains("'x'"), "{e}"); // A line the header does not describe: one line naming the file, the line and what
+    // it held, not the parser's nested dump.
+    fs::write(
+        d.path().join("0.ply"),
+        "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 five 6\n",
+    )
+    .unwrap();
+    let e = ply::open(d.path())
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("0.ply")
+            && e.contains("line 9")
+            && e.contains("'4 five 6'")
+            && !e.contains('\n'),
+        "{e}"
+    );
 }
 
 #[test]

@@ -77,8 +77,37 @@ pub fn decode(path: &Path, bytes: &[u8], layout: BinLayout) -> Result<Scan, Read
             })
             .unzip(),
     };
+    if layout != BinLayout::Nclt {
+        check_intensity(path, &intensity, bytes.len())?;
+    }
     let scan = Scan::from_points(points, Some(intensity));
     Ok(scan)
+}
+
+/// Share of negative intensities above which a scan is not `x y z i` at all.
+pub const MAX_NEGATIVE_INTENSITY: f64 = 0.02;
+
+/// Fails when more than [`MAX_NEGATIVE_INTENSITY`] of the intensities are negative: no
+/// sensor returns those, but an `x y z`-only file (12 bytes a point) whose size happens
+/// to be a multiple of 16 reads as `x y z i` with other points' coordinates as
+/// intensities, about half of them negative.
+fn check_intensity(path: &Path, intensity: &[f32], len: usize) -> Result<(), ReadError> {
+    let negative = intensity.iter().filter(|v| **v < 0.0).count();
+    if intensity.len() >= 16 && negative as f64 > MAX_NEGATIVE_INTENSITY * intensity.len() as f64 {
+        return Err(ReadError::Format {
+            path: path.into(),
+            reason: format!(
+                "{negative} of {} intensities are negative: this looks like x y z only (12 bytes a point{}), not x y z intensity (16 bytes a point)",
+                intensity.len(),
+                if len % 12 == 0 {
+                    format!(", {} points", len / 12)
+                } else {
+                    String::new()
+                }
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Reads and decodes one binary scan file.
@@ -132,6 +161,37 @@ pub fn encode(scan: &Scan, layout: BinLayout) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_xyz_only_file_is_not_taken_for_xyz_intensity() {
+        // 48 points of x y z (576 bytes, also a multiple of 16), around the sensor.
+        let mut bytes = Vec::new();
+        for k in 0..48 {
+            let a = k as f32 * 0.4;
+            for v in [20.0 * a.cos(), 15.0 * a.sin(), -1.5 + 0.1 * k as f32] {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        for layout in [BinLayout::XyziInterleaved, BinLayout::XyziPlanar] {
+            let e = decode(Path::new("x.bin"), &bytes, layout)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("x.bin") && e.contains("x y z only") && e.contains("48 points"),
+                "{e}"
+            );
+        }
+        // Real x y z i with non-negative intensities reads.
+        let scan = Scan::from_points(vec![[1.0, -2.0, 3.0]; 40], Some(vec![0.25; 40]));
+        let ok = encode(&scan, BinLayout::XyziInterleaved);
+        assert_eq!(
+            decode(Path::new("k.bin"), &ok, BinLayout::XyziInterleaved)
+                .unwrap()
+                .points
+                .len(),
+            40
+        );
+    }
 
     #[test]
     fn every_layout_round_trips() {

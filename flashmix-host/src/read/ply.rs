@@ -41,7 +41,7 @@ pub fn read_ply(path: &Path) -> Result<Scan, ReadError> {
                 .and_then(|b| non_finite_stand_ins(&String::from_utf8_lossy(&b)));
             match retry.map(|text| parser.read_ply(&mut text.as_bytes())) {
                 Some(Ok(ply)) => ply,
-                _ => return Err(bad(format!("not a readable PLY file: {e}"))),
+                _ => return Err(bad(format!("not a readable PLY file: {}", sentence(&e)))),
             }
         }
     };
@@ -72,6 +72,28 @@ pub fn read_ply(path: &Path) -> Result<Scan, ReadError> {
     }
     let scan = Scan::from_points(points, intensity);
     Ok(scan)
+}
+
+/// The parser's error (several lines: where, then each nested cause with the text it
+/// read) as one sentence: where, and the text quoted once.
+fn sentence(e: &dyn std::fmt::Display) -> String {
+    let text = e.to_string();
+    let first = text
+        .lines()
+        .next()
+        .unwrap_or("")
+        .trim()
+        .trim_end_matches('.');
+    let read = text
+        .split("String: '")
+        .nth(1)
+        .and_then(|rest| rest.split('\'').next())
+        .map(|s| s.trim());
+    let mut out = first.replacen("Line ", "line ", 1);
+    if let Some(s) = read.filter(|s| !s.is_empty()) {
+        out.push_str(&format!(" ('{}')", super::quote(s)));
+    }
+    out
 }
 
 /// An ascii PLY's text with each `nan` or `inf` word of the body (any case and sign)
