@@ -150,6 +150,25 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
         (scans - s.resumed_from) as f64 / secs.max(1e-9),
         s.path.display()
     );
+    let c = s.counts;
+    if c.scans > 0 {
+        let per = |v: usize| v as f64 / c.scans as f64;
+        println!(
+            "  points per scan ({} scans built in this run): {:.0} read, {:.0} non-finite dropped, {:.0} outside the range band, {:.0} cut as ground, {:.0} voxel points kept",
+            c.scans,
+            per(c.read + c.non_finite),
+            per(c.non_finite),
+            per(c.range),
+            per(c.ground),
+            per(c.voxels)
+        );
+    }
+    if c.sparse > 0 {
+        eprintln!(
+            "warning: {} of {} scans kept fewer voxel points than M = {} (their samples repeat points; check the range and ground settings)",
+            c.sparse, c.scans, build.points
+        );
+    }
     Ok(())
 }
 

@@ -8,7 +8,7 @@
 //! came from another backbone or another preprocessing than the ones about to feed it.
 
 use crate::backbone::{Backbone, hash64};
-use crate::preprocess::{PreprocessConfig, preprocess};
+use crate::preprocess::{PreprocessConfig, PreprocessStats, preprocess};
 use crate::scan::PosedScan;
 use flashmix_core::blob::InputSource;
 use flashmix_core::fps::farthest_point_sample;
@@ -129,6 +129,8 @@ pub struct Sampled {
     pub idx: Vec<u32>,
     /// The backbone's descriptors of the sampled points, `M x d`.
     pub descriptors: Vec<f32>,
+    /// What preprocessing removed.
+    pub stats: PreprocessStats,
 }
 
 impl Sampled {
@@ -165,6 +167,14 @@ impl std::fmt::Debug for FrontEnd<'_> {
 impl FrontEnd<'_> {
     /// The scan's voxel points; an error if none are left.
     pub fn voxels(&self, scan: &PosedScan) -> Result<Vec<[f32; 3]>, FrontEndError> {
+        self.voxels_counted(scan).map(|(v, _)| v)
+    }
+
+    /// The scan's voxel points and what preprocessing removed; an error if none are left.
+    pub fn voxels_counted(
+        &self,
+        scan: &PosedScan,
+    ) -> Result<(Vec<[f32; 3]>, PreprocessStats), FrontEndError> {
         let (pts, stats) = preprocess(&scan.scan.points, &self.preprocess);
         if pts.is_empty() {
             let p = &self.preprocess;
@@ -187,12 +197,12 @@ impl FrontEnd<'_> {
                 why,
             });
         }
-        Ok(pts)
+        Ok((pts, stats))
     }
 
     /// The whole front end on scan `index` of its input.
     pub fn process(&self, scan: &PosedScan, index: u64) -> Result<Sampled, FrontEndError> {
-        let voxels = self.voxels(scan)?;
+        let (voxels, stats) = self.voxels_counted(scan)?;
         let start = self.start.start(index, voxels.len());
         let mut idx = vec![0u32; self.points];
         let mut md = vec![0f32; voxels.len()];
@@ -207,6 +217,7 @@ impl FrontEnd<'_> {
             voxels,
             idx,
             descriptors,
+            stats,
         })
     }
 

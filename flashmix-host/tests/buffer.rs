@@ -493,3 +493,39 @@ fn extra_passes_turn_the_scan_and_its_pose_together_and_resume() {
         std::fs::read(&three).unwrap()
     );
 }
+
+#[test]
+fn a_build_counts_what_each_scan_held_and_lost() {
+    let d = tempfile::tempdir().unwrap();
+    let k = d.path().join("seq");
+    std::fs::create_dir_all(k.join("velodyne")).unwrap();
+    // Per scan: 3 points in range on distinct voxels, one beyond 100 m, one non-finite.
+    for i in 0..2 {
+        let scan = flashmix_host::scan::Scan {
+            points: vec![
+                [5.0, 0.0, 1.0],
+                [0.0, 7.0, 1.0],
+                [-6.0, -6.0, 1.0],
+                [150.0, 0.0, 1.0],
+                [f32::NAN, 0.0, 0.0],
+            ],
+            ..Default::default()
+        };
+        let path = k.join(format!("velodyne/{i:06}.bin"));
+        flashmix_host::read::kitti::write_bin(&path, &scan).unwrap();
+    }
+    std::fs::write(
+        k.join("poses.txt"),
+        "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 1 0 1 0 0 0 0 1 0\n",
+    )
+    .unwrap();
+    let s = build(&k, &d.path().join("c.fmb"), &cfg(8, 2)).unwrap();
+    let c = s.counts;
+    assert_eq!(
+        (c.scans, c.read, c.non_finite, c.range, c.voxels),
+        (2, 8, 2, 2, 6),
+        "{c:?}"
+    );
+    // Three voxel points for M = 8: both scans are sparse.
+    assert_eq!(c.sparse, 2);
+}

@@ -24,8 +24,40 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 
-/// Encoded records of one batch, or the first error.
-type BatchResult = Vec<Result<Vec<u8>, BufferError>>;
+/// Encoded records of one batch with what each scan lost on the way, or the first error.
+type BatchResult = Vec<Result<(Vec<u8>, ScanCounts), BufferError>>;
+
+/// What the scans of a build held and lost, summed over the scans this run processed
+/// (not those a resumed build found done).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ScanCounts {
+    /// Scans.
+    pub scans: usize,
+    /// Points read (finite ones).
+    pub read: usize,
+    /// Points the reader dropped as non-finite.
+    pub non_finite: usize,
+    /// Points outside the range band.
+    pub range: usize,
+    /// Points cut as ground.
+    pub ground: usize,
+    /// Voxel points kept.
+    pub voxels: usize,
+    /// Scans that kept fewer voxel points than M (their samples repeat points).
+    pub sparse: usize,
+}
+
+impl ScanCounts {
+    fn add(&mut self, o: &ScanCounts) {
+        self.scans += o.scans;
+        self.read += o.read;
+        self.non_finite += o.non_finite;
+        self.range += o.range;
+        self.ground += o.ground;
+        self.voxels += o.voxels;
+        self.sparse += o.sparse;
+    }
+}
 
 /// Settings of a build.
 #[derive(Clone, Debug, PartialEq)]
@@ -103,6 +135,8 @@ pub struct BuildSummary {
     pub resumed_from: usize,
     /// The finished buffer.
     pub path: PathBuf,
+    /// What the scans processed in this run held and lost.
+    pub counts: ScanCounts,
 }
 
 /// What a partial build was started with; resuming requires an exact match.
@@ -149,10 +183,11 @@ fn process(
     index: u64,
     front: &FrontEnd<'_>,
     cfg: &BuildConfig,
-) -> Result<Vec<u8>, BufferError> {
+) -> Result<(Vec<u8>, ScanCounts), BufferError> {
     let (m, d) = (front.points, front.backbone.channels());
     let passes = cfg.passes.max(1) as u64;
     let mut out = Vec::with_capacity(passes as usize * record_size(m, d));
+    let mut counts = ScanCounts::default();
     for pass in 0..passes {
         let changed;
         let scan = if pass == 0 {
@@ -163,6 +198,17 @@ fn process(
         };
         // Pass 0 samples as a one-pass build does; the others from starts of their own.
         let s = front.process(scan, index ^ (pass << 40))?;
+        if pass == 0 {
+            counts = ScanCounts {
+                scans: 1,
+                read: s.stats.input,
+                non_finite: scan.scan.dropped_non_finite,
+                range: s.stats.range,
+                ground: s.stats.ground,
+                voxels: s.voxels.len(),
+                sparse: usize::from(s.voxels.len() < m),
+            };
+        }
         Record {
             sequence,
             voxel_points: s.voxels.len() as u32,
@@ -173,7 +219,7 @@ fn process(
         }
         .encode(&mut out);
     }
-    Ok(out)
+    Ok((out, counts))
 }
 
 /// Scans already complete in a partial file (`per_scan` records of `rs` bytes each);
@@ -257,8 +303,10 @@ pub fn build(
     progress.set_position(resumed_from as u64);
 
     // Reading (on this thread) overlaps with processing the previous batch (rayon).
+    let mut counts = ScanCounts::default();
     let written = std::thread::scope(|scope| -> Result<usize, BufferError> {
         let mut written = resumed_from;
+        let counts = &mut counts;
         let mut pending: Option<std::thread::ScopedJoinHandle<'_, BatchResult>> = None;
         let mut write = |handle: std::thread::ScopedJoinHandle<'_, BatchResult>,
                          written: &mut usize| {
@@ -267,7 +315,9 @@ pub fn build(
                 what: "a worker thread panicked".into(),
             })?;
             for r in recs {
-                file.write_all(&r?)
+                let (bytes, c) = r?;
+                counts.add(&c);
+                file.write_all(&bytes)
                     .map_err(|e| BufferError::io(&partial, e))?;
                 *written += 1;
                 progress.inc(1);
@@ -344,6 +394,7 @@ pub fn build(
         scans: records,
         resumed_from,
         path: out.to_path_buf(),
+        counts,
     })
 }
 
