@@ -341,7 +341,28 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
         for (tag, pred) in models.iter().chain([&("truth", &truth)]) {
             if *tag != "truth" {
                 let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
-                crate::plot::trajectory_png(&path, &xy(&truth), &xy(pred), 800)
+                let t_err: Vec<f64> = rows
+                    .iter()
+                    .map(|&i| flashmix_train::eval::translation_error(&pred[i], &truth[i]))
+                    .collect();
+                let r_err: Vec<f64> = rows
+                    .iter()
+                    .map(|&i| pred[i].1.angle_deg(&truth[i].1) as f64)
+                    .collect();
+                let m = ModelMetrics::of(&pick(pred), &t, th).0;
+                let title = format!(
+                    "{name}, {tag}: median {:.3} m / {:.2} deg",
+                    m.t_median_m, m.r_median_deg
+                );
+                let plot = crate::plot::TrajectoryPlot {
+                    title: &title,
+                    model: tag,
+                    truth: &xy(&truth),
+                    predicted: &xy(pred),
+                    t_err: &t_err,
+                    r_err: &r_err,
+                };
+                crate::plot::trajectory_png(&path, &plot, 800)
                     .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
                 pngs.push(path.display().to_string());
             }
