@@ -217,7 +217,8 @@ fn f32s(bytes: &[u8]) -> impl Iterator<Item = f32> + '_ {
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
 }
 
-/// Every stored value finite; standard deviations, the translation scale and the int8
+/// Every stored value finite; standard deviations non-negative (a constant input channel
+/// has 0, and standardisation adds a small epsilon), the translation scale and the int8
 /// scales positive (an int8 input scale may be 0: dynamic). The payload length was
 /// checked before.
 fn check_values(config: &ModelConfig, p: Precision, payload: &[u8]) -> Result<(), BlobError> {
@@ -229,12 +230,16 @@ fn check_values(config: &ModelConfig, p: Precision, payload: &[u8]) -> Result<()
         let bad = |index| BlobError::BadStatistic { tensor: id, index };
         match spec {
             TensorSpec::Vector { .. } => {
-                let positive = matches!(id, TensorId::InputStd | TensorId::TranslationScale);
                 for (i, v) in f32s(bytes).enumerate() {
                     if !v.is_finite() {
                         return Err(nonfinite(i));
                     }
-                    if positive && v <= 0.0 {
+                    let out_of_range = match id {
+                        TensorId::InputStd => v < 0.0,
+                        TensorId::TranslationScale => v <= 0.0,
+                        _ => false,
+                    };
+                    if out_of_range {
                         return Err(bad(i));
                     }
                 }

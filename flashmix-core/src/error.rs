@@ -32,7 +32,7 @@ impl Display for BlobError {
             ),
             BlobError::BadStatistic { tensor, index } => write!(
                 f,
-                "the model's {tensor} value {index} is not a positive finite number"
+                "the model's {tensor} value {index} is out of range (a standard deviation must be at least 0, a scale above 0)"
             ),
             BlobError::Config => f.write_str("the model's shape exceeds this build's limits"),
         }

@@ -79,14 +79,14 @@ fn the_input_source_round_trips() {
 
 #[test]
 fn values_are_checked_not_only_bytes() {
-    // NaN in a LayerNorm gain, a zero standard deviation, a negative translation scale:
-    // each has a valid checksum and is refused, naming the tensor.
+    // NaN in a LayerNorm gain, a negative standard deviation, a negative translation
+    // scale: each has a valid checksum and is refused, naming the tensor.
     let cases = [
         (
             TensorId::AggregateNorm(flashmix_core::model::NormPart::Gain),
             f32::NAN,
         ),
-        (TensorId::InputStd, 0.0),
+        (TensorId::InputStd, -1.0),
         (TensorId::TranslationScale, -1.0),
         (TensorId::Head, f32::INFINITY),
     ];
@@ -122,6 +122,19 @@ fn values_are_checked_not_only_bytes() {
             );
             assert!(e.to_string().contains(&id.to_string()), "{e}");
         }
+    }
+    // A constant input channel (standard deviation 0) is a valid model: its standardised
+    // input is 0, and the pose stays finite.
+    for p in [Precision::F32, Precision::F16, Precision::Int8] {
+        let mut w = params(&TINY);
+        w[offset_of(&TINY, TensorId::InputStd)] = 0.0;
+        let bytes = encode(&TINY, p, &w);
+        let b = Blob::new_checked(&bytes).unwrap();
+        let r = flashmix_core::Regressor::new(&b).unwrap();
+        let tokens = vec![0.5f32; TINY.m() * TINY.d()];
+        let mut scratch = vec![0.0f32; TINY.forward_scratch_len()];
+        let e = r.forward(&tokens, &mut scratch, &mut ()).unwrap();
+        assert!(e.pose.translation.iter().all(|v| v.is_finite()), "{p:?}");
     }
     // A NaN patched into the stored bytes of an f32 blob (checksum recomputed).
     let mut bytes = blob_of(&TINY, Precision::F32);
