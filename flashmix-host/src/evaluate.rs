@@ -320,53 +320,28 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
                 .collect::<Vec<_>>()
         };
         let t = pick(&truth);
-        per_sequence.insert(
-            name.clone(),
-            PairMetrics {
-                float: ModelMetrics::of(&pick(&pf), &t, th).0,
-                int8: ModelMetrics::of(&pick(&pq), &t, th).0,
-                int8_refine: refined
-                    .as_ref()
-                    .map(|r| ModelMetrics::of(&pick(&r.poses), &t, th).0),
-            },
-        );
         let mut models = vec![("f32", &pf), ("int8", &pq)];
         if let Some(r) = &refined {
             models.push(("int8+refine", &r.poses));
         }
+        let metrics: Vec<ModelMetrics> = models
+            .iter()
+            .map(|(_, pred)| ModelMetrics::of(&pick(pred), &t, th).0)
+            .collect();
+        per_sequence.insert(
+            name.clone(),
+            PairMetrics {
+                float: metrics[0].clone(),
+                int8: metrics[1].clone(),
+                int8_refine: metrics.get(2).cloned(),
+            },
+        );
         let times: Vec<f64> = rows
             .iter()
             .map(|&i| buf.record(i).map_or(0.0, |r| r.timestamp))
             .collect();
-        for (tag, pred) in models.iter().chain([&("truth", &truth)]) {
-            if *tag != "truth" {
-                let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
-                let t_err: Vec<f64> = rows
-                    .iter()
-                    .map(|&i| flashmix_train::eval::translation_error(&pred[i], &truth[i]))
-                    .collect();
-                let r_err: Vec<f64> = rows
-                    .iter()
-                    .map(|&i| pred[i].1.angle_deg(&truth[i].1) as f64)
-                    .collect();
-                let m = ModelMetrics::of(&pick(pred), &t, th).0;
-                let title = format!(
-                    "{name}, {tag}: median {:.3} m / {:.2} deg",
-                    m.t_median_m, m.r_median_deg
-                );
-                let plot = crate::plot::TrajectoryPlot {
-                    title: &title,
-                    model: tag,
-                    truth: &xy(&truth),
-                    predicted: &xy(pred),
-                    t_err: &t_err,
-                    r_err: &r_err,
-                };
-                crate::plot::trajectory_png(&path, &plot, 800)
-                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-                pngs.push(path.display().to_string());
-            }
-            // The poses as TUM lines, the recorded ones too, for evo and Foxglove.
+        // The poses as TUM lines, the recorded ones too, for evo and Foxglove.
+        let write_tum = |tag: &str, pred: &Poses| -> Result<()> {
             let tum = model_dir.join(format!("poses-{name}-{tag}.tum"));
             let text: String = rows
                 .iter()
@@ -374,8 +349,36 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
                 .map(|(&i, &t)| crate::poses::write_tum_line(t, &to_isometry(&pred[i])) + "\n")
                 .collect();
             crate::atomic::write(&tum, text.as_bytes())
-                .map_err(|e| anyhow::anyhow!("writing {}: {e}", tum.display()))?;
+                .map_err(|e| anyhow::anyhow!("writing {}: {e}", tum.display()))
+        };
+        for ((tag, pred), m) in models.iter().zip(&metrics) {
+            let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
+            let t_err: Vec<f64> = rows
+                .iter()
+                .map(|&i| flashmix_train::eval::translation_error(&pred[i], &truth[i]))
+                .collect();
+            let r_err: Vec<f64> = rows
+                .iter()
+                .map(|&i| pred[i].1.angle_deg(&truth[i].1) as f64)
+                .collect();
+            let title = format!(
+                "{name}, {tag}: median {:.3} m / {:.2} deg",
+                m.t_median_m, m.r_median_deg
+            );
+            let plot = crate::plot::TrajectoryPlot {
+                title: &title,
+                model: tag,
+                truth: &xy(&truth),
+                predicted: &xy(pred),
+                t_err: &t_err,
+                r_err: &r_err,
+            };
+            crate::plot::trajectory_png(&path, &plot, 800)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            pngs.push(path.display().to_string());
+            write_tum(tag, pred)?;
         }
+        write_tum("truth", &truth)?;
     }
     let blob_len = |n: &str| {
         std::fs::metadata(model_dir.join(n))

@@ -4,6 +4,7 @@
 //! points of the refine file beside the model ([`crate::refine`]); one pose line per
 //! scan.
 
+use crate::evaluate::to_isometry;
 use crate::frontend::{FrontEnd, check_source};
 use crate::model::ModelFile;
 use crate::read::ScanIter;
@@ -65,14 +66,7 @@ pub fn localize(
             let e = model
                 .forward(&s.descriptors, &mut scratch, &mut ())
                 .map_err(|e| anyhow::anyhow!("{}: {e}", scan.source))?;
-            let t = e.pose.translation;
-            let q = e.pose.rotation;
-            let mut iso = nalgebra::Isometry3::from_parts(
-                nalgebra::Translation3::new(t[0] as f64, t[1] as f64, t[2] as f64),
-                nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
-                    q.w as f64, q.x as f64, q.y as f64, q.z as f64,
-                )),
-            );
+            let mut iso = to_isometry(&(e.pose.translation.map(f64::from), e.pose.rotation));
             if let Some(r) = &refiner {
                 let done = r.refine(&s.points(), &iso);
                 *outcomes.entry(done.outcome).or_insert(0) += 1;

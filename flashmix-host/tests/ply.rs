@@ -69,37 +69,32 @@ fn truncated_and_fieldless_ply_name_the_file() {
     let d = tempfile::tempdir().unwrap();
     binary_ply(&d.path().join("0.ply"), false, &[[1.0, 2.0, 3.0]], 3);
     fs::write(d.path().join("poses.txt"), "0 0 0 0 0 0 0 1\n").unwrap();
-    let e = ply::open(d.path())
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap_err()
-        .to_string();
+    // The error of the folder's first (only) scan.
+    let first_error = || {
+        ply::open(d.path())
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap_err()
+            .to_string()
+    };
+    let e = first_error();
     assert!(e.contains("0.ply"), "{e}");
     fs::write(
         d.path().join("0.ply"),
         "ply\nformat ascii 1.0\nelement vertex 1\nproperty float a\nend_header\n1\n",
     )
     .unwrap();
-    let e = ply::open(d.path())
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("0.ply") && e.contains("'x'"), "{e}"); // A line the header does not describe: one line naming the file, the line and what
+    let e = first_error();
+    assert!(e.contains("0.ply") && e.contains("'x'"), "{e}");
+    // A line the header does not describe: one line naming the file, the line and what
     // it held, not the parser's nested dump.
     fs::write(
         d.path().join("0.ply"),
         "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 five 6\n",
     )
     .unwrap();
-    let e = ply::open(d.path())
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap_err()
-        .to_string();
+    let e = first_error();
     assert!(
         e.contains("0.ply")
             && e.contains("line 9")

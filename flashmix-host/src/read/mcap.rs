@@ -306,9 +306,9 @@ fn listed_files(yaml: &str) -> Vec<String> {
     out
 }
 
-/// The topics of the bag bytes `bytes` and their schema names, sorted.
+/// The topics of one bag file's bytes and their schema names, in no order.
 fn topics(path: &Path, bytes: &[u8]) -> Result<Vec<(String, String)>, ReadError> {
-    let mut out: Vec<(String, String)> = match mcap::Summary::read(bytes) {
+    Ok(match mcap::Summary::read(bytes) {
         Ok(Some(summary)) if !summary.channels.is_empty() => summary
             .channels
             .values()
@@ -324,10 +324,7 @@ fn topics(path: &Path, bytes: &[u8]) -> Result<Vec<(String, String)>, ReadError>
             }
             seen.into_iter().collect()
         }
-    };
-    out.sort();
-    out.dedup();
-    Ok(out)
+    })
 }
 
 fn schema_of(c: &mcap::Channel<'_>) -> String {
@@ -340,9 +337,22 @@ fn schema_of(c: &mcap::Channel<'_>) -> String {
 /// The topics of the bag at `path` (a file or a `ros2 bag record` folder) with their
 /// schema names, sorted.
 pub fn bag_topics(path: &Path) -> Result<Vec<(String, String)>, ReadError> {
+    all_topics(&mapped(path)?)
+}
+
+/// The files of the bag at `path`, each memory-mapped.
+fn mapped(path: &Path) -> Result<Vec<(PathBuf, Arc<memmap2::Mmap>)>, ReadError> {
+    bag_files(path)?
+        .into_iter()
+        .map(|f| map(&f).map(|m| (f, m)))
+        .collect()
+}
+
+/// The topics of every file of a bag with their schema names, sorted, each once.
+fn all_topics(files: &[(PathBuf, Arc<memmap2::Mmap>)]) -> Result<Vec<(String, String)>, ReadError> {
     let mut all = Vec::new();
-    for f in bag_files(path)? {
-        all.extend(topics(&f, &map(&f)?)?);
+    for (f, bytes) in files {
+        all.extend(topics(f, bytes)?);
     }
     all.sort();
     all.dedup();
@@ -382,16 +392,8 @@ fn check_topic(
 /// Opens the clouds of `cloud_topic` in the bag at `path` (a `.mcap` file or a
 /// `ros2 bag record` folder), posed by `poses`.
 pub fn open(path: &Path, cloud_topic: &str, poses: &PoseSource) -> Result<ScanIter, ReadError> {
-    let files = bag_files(path)?
-        .into_iter()
-        .map(|f| map(&f).map(|m| (f, m)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut all = Vec::new();
-    for (f, bytes) in &files {
-        all.extend(topics(f, bytes)?);
-    }
-    all.sort();
-    all.dedup();
+    let files = mapped(path)?;
+    let all = all_topics(&files)?;
     check_topic(
         path,
         &all,
