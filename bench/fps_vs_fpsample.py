@@ -5,8 +5,10 @@
     python3 bench/fps_vs_fpsample.py
 
 Builds the `fps_time` example in release mode, then for 1024 of 30 k and 4096 of 50 k
-LiDAR-like points prints the best of five runs of each, the ratio, and whether the
-vanilla samplers picked the same indices.
+LiDAR-like points, and 1024 of 4 186 (a voxelised scan's size), prints the best of
+five runs of each (flashmix's plain loop and bucketed sampler, which the example checks
+pick the same points; fpsample's vanilla and kd-line samplers), the ratios, and whether
+all four picked the same first indices.
 """
 import os
 import subprocess
@@ -42,9 +44,9 @@ def main():
     subprocess.run(["cargo", "build", "--release", "-q", "-p", "flashmix-core", "--example", "fps_time"],
                    cwd=ROOT, check=True)
     exe = os.path.join(ROOT, "target", "release", "examples", "fps_time")
-    print(f"{'size':<16}{'flashmix ms':>12}{'fpsample vanilla ms':>21}{'fpsample kdline ms':>20}"
-          f"{'vanilla/flashmix':>18}{'kdline/flashmix':>17}  same picks")
-    for n, m in [(30_000, 1024), (50_000, 4096)]:
+    print(f"{'size':<16}{'plain ms':>10}{'bucketed ms':>13}{'fpsample vanilla ms':>21}"
+          f"{'fpsample kdline ms':>20}{'vanilla/plain':>15}{'kdline/bucketed':>17}  same picks")
+    for n, m in [(30_000, 1024), (50_000, 4096), (4_186, 1024)]:
         pts = cloud(n)
         with tempfile.NamedTemporaryFile(suffix=".f32", delete=False) as f:
             f.write(pts.astype("<f4").tobytes())
@@ -54,11 +56,13 @@ def main():
         finally:
             os.unlink(path)
         ours = float(res.stdout.split("best_ms=")[1].split()[0])
+        buck = float(res.stdout.split("bucketed_ms=")[1].split()[0])
         first = res.stdout.split("first ")[1].strip()
         van, idx = best_ms(lambda: fpsample.fps_sampling(pts, m, start_idx=0))
-        kd, _ = best_ms(lambda: fpsample.bucket_fps_kdline_sampling(pts, m, h=7, start_idx=0))
-        same = str(list(int(i) for i in idx[:8])) == first
-        print(f"{m} of {n:<9}{ours:>12.1f}{van:>21.1f}{kd:>20.1f}{van / ours:>18.2f}{kd / ours:>17.2f}  {same}")
+        kd, kidx = best_ms(lambda: fpsample.bucket_fps_kdline_sampling(pts, m, h=7, start_idx=0))
+        same = all(str(list(int(i) for i in x[:8])) == first for x in (idx, kidx))
+        print(f"{m} of {n:<9}{ours:>10.1f}{buck:>13.2f}{van:>21.1f}{kd:>20.2f}"
+              f"{van / ours:>15.2f}{kd / buck:>17.2f}  {same}")
 
 
 if __name__ == "__main__":

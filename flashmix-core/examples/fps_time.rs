@@ -2,9 +2,11 @@
 //! implementations (`bench/fps_vs_fpsample.py`).
 //!
 //! `fps_time <points.f32> <M> <start> <repeats>`: the file is little-endian f32 x, y, z
-//! triples. Prints `fps n=<N> m=<M> best_ms=<float>` and the first 8 indices.
+//! triples. Prints `fps n=<N> m=<M> best_ms=<float> bucketed_ms=<float>` (the plain loop
+//! and the bucketed sampler, best of the repeats) and the first 8 indices, after checking
+//! that both samplers picked the same points.
 
-use flashmix_core::fps::farthest_point_sample;
+use flashmix_core::fps::{BucketScratch, Node, bucketed_sample, farthest_point_sample, tree_len};
 use std::time::Instant;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -34,10 +36,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut best = f64::INFINITY;
     for _ in 0..reps.max(1) {
         let t = Instant::now();
-        farthest_point_sample(&pts, start, &mut out, &mut md).map_err(|e| format!("{e:?}"))?;
+        farthest_point_sample(&pts, start, &mut out, &mut md).map_err(|e| e.to_string())?;
         best = best.min(t.elapsed().as_secs_f64() * 1e3);
     }
-    println!("fps n={} m={} best_ms={best:.3}", pts.len(), m);
+    let n = pts.len();
+    let (mut sorted, mut order) = (vec![[0f32; 3]; n], vec![0u64; n]);
+    let mut buckets = vec![Node::default(); tree_len(n)];
+    let mut out_b = vec![0u32; m];
+    let mut best_b = f64::INFINITY;
+    for _ in 0..reps.max(1) {
+        let t = Instant::now();
+        let scratch = BucketScratch {
+            points: &mut sorted,
+            order: &mut order,
+            min_dist: &mut md,
+            nodes: &mut buckets,
+        };
+        bucketed_sample(&pts, start, &mut out_b, scratch).map_err(|e| e.to_string())?;
+        best_b = best_b.min(t.elapsed().as_secs_f64() * 1e3);
+    }
+    if out_b != out {
+        return Err("the bucketed sampler picked other points than the plain loop".into());
+    }
+    println!("fps n={n} m={m} best_ms={best:.3} bucketed_ms={best_b:.3}");
     println!("first {:?}", &out[..m.min(8)]);
     Ok(())
 }

@@ -107,6 +107,10 @@ impl Display for InferError {
                 "point or descriptor {index} holds a NaN or infinite value"
             ),
             InferError::Sampling(e) => write!(f, "sampling failed: {e}"),
+            InferError::SampleOutOfRange { index, points } => write!(
+                f,
+                "sampled index {index} is not one of the scan's {points} points"
+            ),
         }
     }
 }

@@ -45,6 +45,13 @@ pub enum InferError {
     },
     /// Sampling failed (for example, no points).
     Sampling(FpsError),
+    /// A sampled index names no point of the scan.
+    SampleOutOfRange {
+        /// The index given.
+        index: usize,
+        /// The scan's points.
+        points: usize,
+    },
 }
 
 impl From<FpsError> for InferError {
@@ -344,15 +351,50 @@ impl<'a> Regressor<'a> {
         let (min_dist, idx) = tail.split_at_mut(n);
         let idx: &mut [u32] = bytemuck::cast_slice_mut(idx);
         fps::farthest_point_sample(points, start, idx, min_dist)?;
-        for (xr, &i) in x.chunks_exact_mut(d).zip(idx.iter()) {
+        self.gather(descriptors, idx, x)?;
+        Ok(self.run(x, rest, obs))
+    }
+
+    /// [`Regressor::localize`] with the sampling done by the caller (for example by
+    /// [`fps::bucketed_sample`] on scratch of its own): the descriptors of the M points
+    /// `idx` names, rows of `descriptors` (`N x d`, raw), then the network. `scratch`
+    /// needs [`ModelConfig::forward_scratch_len`] values.
+    pub fn localize_sampled(
+        &self,
+        descriptors: &[f32],
+        idx: &[u32],
+        scratch: &mut [f32],
+        obs: &mut impl Observer,
+    ) -> Result<PoseEstimate, InferError> {
+        let m = self.config.m();
+        if idx.len() != m {
+            return Err(InferError::InputLength {
+                expected: m,
+                given: idx.len(),
+            });
+        }
+        let (x, rest) = self.split_scratch(scratch, 0)?;
+        self.gather(descriptors, idx, x)?;
+        Ok(self.run(x, rest, obs))
+    }
+
+    /// Standardises the descriptor rows `idx` names into the token rows of `x`.
+    fn gather(&self, descriptors: &[f32], idx: &[u32], x: &mut [f32]) -> Result<(), InferError> {
+        let d = self.config.d();
+        for (xr, &i) in x.chunks_exact_mut(d).zip(idx) {
             let i = i as usize;
-            let desc = &descriptors[i * d..(i + 1) * d];
+            let desc = descriptors
+                .get(i * d..(i + 1) * d)
+                .ok_or(InferError::SampleOutOfRange {
+                    index: i,
+                    points: descriptors.len() / d,
+                })?;
             if desc.iter().any(|v| !v.is_finite()) {
                 return Err(InferError::NonFinite { index: i });
             }
             self.standardize(desc, xr);
         }
-        Ok(self.run(x, rest, obs))
+        Ok(())
     }
 
     fn split_scratch<'s>(
@@ -384,14 +426,16 @@ impl<'a> Regressor<'a> {
         let (m, d) = (cfg.m(), cfg.d());
         let p = cfg.predictor_max();
         let (a, rest) = rest.split_at_mut(m * d);
-        let hidden_len = rest.len() - 2 * p - cfg.quant_bytes().div_ceil(4) - cfg.max_batch();
+        let hidden_len = rest.len() - 2 * p - cfg.code_slots() - cfg.max_batch();
         let (h, rest) = rest.split_at_mut(hidden_len);
         let (v0, rest) = rest.split_at_mut(p);
         let (v1, rest) = rest.split_at_mut(p);
-        let (scales, values) = rest.split_at_mut(cfg.max_batch());
+        let (scales, codes) = rest.split_at_mut(cfg.max_batch());
+        let (values, row) = codes.split_at_mut(cfg.quant_codes().div_ceil(2));
         let q = &mut QuantBuf {
             values: bytemuck::cast_slice_mut(values),
             scales,
+            row: bytemuck::cast_slice_mut(row),
         };
         obs.stage(Stage::Standardized, x);
         let mut work = Work { a, h, q };

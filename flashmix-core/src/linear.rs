@@ -65,13 +65,16 @@ pub enum Weights<'a> {
     },
 }
 
-/// Working memory of the int8 path: the quantised inputs and one scale per input row.
+/// Working memory of the int8 path: the quantised inputs, one scale per input row, and
+/// one weight row widened to 16 bits.
 #[derive(Debug, Default)]
 pub struct QuantBuf<'s> {
     /// `n x cols` quantised inputs.
-    pub values: &'s mut [i8],
+    pub values: &'s mut [i16],
     /// Scale of each of the `n` input rows.
     pub scales: &'s mut [f32],
+    /// `cols` entries: the weight row the batch is multiplied by.
+    pub row: &'s mut [i16],
 }
 
 /// A linear layer view.
@@ -156,8 +159,8 @@ impl<'a> Linear<'a> {
 
     /// `y[i] = W x[i] + b` for each of the `n = x.len() / cols` rows of `x`.
     ///
-    /// `y` must hold `n * rows` values and `q` (int8 only) `n * cols` values and `n`
-    /// scales; the caller (the network, which sized the scratch from the config)
+    /// `y` must hold `n * rows` values and `q` (int8 only) `n * cols` values, `n`
+    /// scales and a row of `cols`; the caller (the network, which sized the scratch from the config)
     /// guarantees both, and shorter slices only shorten the batch.
     pub fn forward(&self, x: &[f32], y: &mut [f32], q: &mut QuantBuf<'_>) {
         let (rows, cols) = (self.rows, self.cols);
@@ -177,6 +180,9 @@ impl<'a> Linear<'a> {
                 input_scale,
             } => {
                 let n = n.min(q.values.len() / cols).min(q.scales.len());
+                if q.row.len() < cols {
+                    return;
+                }
                 let (qx, scales) = (&mut q.values[..n * cols], &mut q.scales[..n]);
                 // The calibrated input scale (signed codes), or each input row's own when it
                 // is 0 (unsigned codes if the whole batch is non-negative).
@@ -194,33 +200,43 @@ impl<'a> Linear<'a> {
                     };
                     codes.quantize_slice(xr, *s, qr);
                 }
-                let (qx, scales) = (&*qx, &*scales);
-                match codes {
-                    Codes::Signed => self.int8_rows::<false>(wq, row_scale, qx, scales, y),
-                    Codes::Unsigned => self.int8_rows::<true>(wq, row_scale, qx, scales, y),
-                }
+                self.int8_rows(wq, row_scale, qx, scales, &mut q.row[..cols], y);
             }
         }
     }
 
-    /// The int8 path after quantisation: for each weight row and batch row, an exact dot
-    /// product of the codes (read as `u8` when `UNSIGNED`), scaled back.
+    /// The int8 path after quantisation: for each weight row and batch row an exact dot
+    /// product with the codes, scaled back. For a batch of [`WIDEN_BATCH`] rows or more
+    /// the weight row is first widened to 16 bits, once, so that every product of the
+    /// batch pairs two 16-bit lanes (the M7's `SMLAD`); a shorter batch (the predictor's
+    /// one vector) reads the i8 weights directly, where widening would cost more than
+    /// it saves.
     #[inline(always)]
-    fn int8_rows<const UNSIGNED: bool>(
+    fn int8_rows(
         &self,
         wq: &[u8],
         row_scale: F32s<'_>,
-        qx: &[i8],
+        qx: &[i16],
         scales: &[f32],
+        wide: &mut [i16],
         y: &mut [f32],
     ) {
         let (rows, cols) = (self.rows, self.cols);
+        let widen = scales.len() >= WIDEN_BATCH;
         for (r, wr) in wq.chunks_exact(cols).enumerate().take(rows) {
             let sr = row_scale.get(r);
             let b = self.bias.get(r);
-            for (i, (xr, s)) in qx.chunks_exact(cols).zip(scales).enumerate() {
-                let acc = dot_i8::<UNSIGNED>(wr, xr);
-                y[i * rows + r] = acc as f32 * (sr * s) + b;
+            if widen {
+                for (o, &w) in wide.iter_mut().zip(wr) {
+                    *o = w as i8 as i16;
+                }
+            }
+            // Output r of every batch row: y[i * rows + r].
+            let outs = y.get_mut(r..).unwrap_or_default();
+            if widen {
+                batch_dots(wide, qx, scales, sr, b, outs, rows, dot_i16);
+            } else {
+                batch_dots(wr, qx, scales, sr, b, outs, rows, dot_i8_i16);
             }
         }
     }
@@ -273,20 +289,69 @@ fn dot_f32(w: &[u8], x: &[f32], width: usize, dec: impl Fn(&[u8]) -> f32) -> f32
     (a[0] + a[2]) + (a[1] + a[3])
 }
 
-/// Exact dot product in i32 of i8 weights with input codes, read as `i8` or, when
-/// `UNSIGNED`, as `u8` (see [`Codes`]); no overflow below 66 k inputs. Each product fits
-/// i16 (`128 * 255 < 2^15`), which lets the compiler use 16-bit multiplies.
+/// One weight row `w` against every batch row of codes `qx` (rows of `w.len()`), each
+/// exact dot scaled back by `row_scale * scales[i]` plus `bias` into `out[i * stride]`.
+/// Out of line on 32-bit Arm: alone, the loop keeps its pointers in registers, which on
+/// a Cortex-M7 saves a third of a short (32-wide) dot product's instructions; inlined
+/// elsewhere, where the x86 vectoriser does better with the caller's context.
+#[cfg_attr(target_arch = "arm", inline(never))]
+#[cfg_attr(not(target_arch = "arm"), inline(always))]
+#[allow(clippy::too_many_arguments)]
+fn batch_dots<W>(
+    w: &[W],
+    qx: &[i16],
+    scales: &[f32],
+    row_scale: f32,
+    bias: f32,
+    out: &mut [f32],
+    stride: usize,
+    dot: impl Fn(&[W], &[i16]) -> i32,
+) {
+    if w.is_empty() {
+        return;
+    }
+    let outs = out.iter_mut().step_by(stride);
+    for ((yo, xr), s) in outs.zip(qx.chunks_exact(w.len())).zip(scales) {
+        *yo = dot(w, xr) as f32 * (row_scale * s) + bias;
+    }
+}
+
+/// Batch rows from which the int8 kernel widens each weight row to 16 bits first.
+pub const WIDEN_BATCH: usize = 4;
+
+/// Exact dot product in i32 of i8 weights (as stored) with input codes, for short
+/// batches; the same sum as [`dot_i16`] of the widened weights.
 #[inline(always)]
-fn dot_i8<const UNSIGNED: bool>(w: &[u8], x: &[i8]) -> i32 {
-    let codes = if UNSIGNED {
-        Codes::Unsigned
-    } else {
-        Codes::Signed
-    };
+fn dot_i8_i16(w: &[u8], x: &[i16]) -> i32 {
     w.iter()
         .zip(x)
-        .map(|(&a, &b)| (a as i8 as i16 * codes.read(b)) as i32)
+        .map(|(&a, &b)| a as i8 as i32 * b as i32)
         .sum()
+}
+
+/// Exact dot product in i32 of widened i8 weights with input codes (at most 255 in
+/// magnitude, see [`Codes`]); no overflow below 66 k inputs. A sum of 16-bit products is
+/// the pattern the compiler turns into `SMLAD` on a Cortex-M7 (two multiply-adds an
+/// instruction) and `pmaddwd` on x86.
+#[inline(always)]
+fn dot_i16(w: &[i16], x: &[i16]) -> i32 {
+    const BLOCK: usize = 8;
+    let mul = |a: i16, b: i16| a as i32 * b as i32;
+    let (wc, xc) = (w.chunks_exact(BLOCK), x.chunks_exact(BLOCK));
+    let tail: i32 = wc
+        .remainder()
+        .iter()
+        .zip(xc.remainder())
+        .map(|(&a, &b)| mul(a, b))
+        .sum();
+    // Blocks of adjacent pairs: the shape the M7's dual multiply-accumulate is matched
+    // from, unrolled so that the loop's own instructions are spread over eight.
+    wc.zip(xc).fold(tail, |mut acc, (a, b)| {
+        for k in (0..BLOCK).step_by(2) {
+            acc += mul(a[k], b[k]) + mul(a[k + 1], b[k + 1]);
+        }
+        acc
+    })
 }
 
 #[cfg(test)]
@@ -321,6 +386,26 @@ mod tests {
         assert!(Linear::parse(&[0u8; 26], 2, 3, Precision::Int8, 0).is_some());
         assert!(Linear::parse(&[0u8; 26], 0, 3, Precision::Int8, 0).is_none());
         assert!(Linear::parse(&[0u8; 26], 2, 0, Precision::F32, 0).is_none());
+    }
+
+    #[test]
+    fn both_int8_dots_are_the_exact_sum() {
+        for len in [0usize, 1, 7, 8, 9, 31, 32, 33, 257] {
+            let w: std::vec::Vec<u8> = (0..len).map(|i| ((i * 37 + 11) % 256) as u8).collect();
+            let x: std::vec::Vec<i16> = (0..len).map(|i| ((i * 53) % 511) as i16 - 255).collect();
+            let exact: i64 = w
+                .iter()
+                .zip(&x)
+                .map(|(&a, &b)| a as i8 as i64 * b as i64)
+                .sum();
+            let wide: std::vec::Vec<i16> = w.iter().map(|&a| a as i8 as i16).collect();
+            assert_eq!(dot_i8_i16(&w, &x) as i64, exact, "{len}");
+            assert_eq!(dot_i16(&wide, &x) as i64, exact, "{len}");
+        }
+        // The extremes: -127 weights against 255 codes.
+        let (w, x) = ([0x81u8; 40], [255i16; 40]);
+        assert_eq!(dot_i8_i16(&w, &x), -127 * 255 * 40);
+        assert_eq!(dot_i16(&[-127; 40], &x), -127 * 255 * 40);
     }
 
     #[test]

@@ -37,8 +37,8 @@
 //!
 //! The parameter count is for inference, BatchNorm folded (the reference's 8.45 M counts
 //! BatchNorm's 12,288 separately). `COMPACT` fits a 2 MB-flash Cortex-M7 with room to spare
-//! (1.5 MB budget) and needs [`ModelConfig::scratch_len`] floats of RAM: 112 KB for the
-//! forward pass plus 4 bytes per input point and per sampled point (`PAPER`: 438 KB).
+//! (1.5 MB budget) and needs [`ModelConfig::scratch_len`] floats of RAM: 121 KB for the
+//! forward pass plus 4 bytes per input point and per sampled point (`PAPER`: 473 KB).
 
 use serde::{Deserialize, Serialize};
 
@@ -486,14 +486,26 @@ impl ModelConfig {
         )
     }
 
-    /// Bytes of int8 inputs the widest linear call sees (`batch x cols`).
-    pub(crate) const fn quant_bytes(&self) -> usize {
+    /// Input codes (i16 each) the widest linear call sees (`batch x cols`).
+    pub(crate) const fn quant_codes(&self) -> usize {
         let (m, d) = (self.points as usize, self.channels as usize);
         let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
         max(
             max(d * m, d * th),
             max(max(m * ch, AGG_BLOCK * d), self.predictor_max()),
         )
+    }
+
+    /// Widest input of any linear layer: the int8 kernel's widened weight row.
+    pub(crate) const fn widest_input(&self) -> usize {
+        let (m, d) = (self.points as usize, self.channels as usize);
+        let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
+        max(max(max(m, th), max(d, ch)), self.predictor_max())
+    }
+
+    /// f32 slots of the int8 kernel's 16-bit lanes: the input codes and one weight row.
+    pub(crate) const fn code_slots(&self) -> usize {
+        self.quant_codes().div_ceil(2) + self.widest_input().div_ceil(2)
     }
 
     /// Most input rows one linear call sees: d (token mixing), M (channel mixing) or an
@@ -507,14 +519,10 @@ impl ModelConfig {
         let (m, d) = (self.points as usize, self.channels as usize);
         let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
         // Residual stream x and LayerNorm output a (M x d each); hidden activations or an
-        // aggregation block; the predictor's two vectors; int8 input scales and inputs
-        // (four to a slot).
+        // aggregation block; the predictor's two vectors; int8 input scales, and the
+        // 16-bit input codes and weight row (two to a slot).
         let hidden = max(max(d * th, m * ch), AGG_BLOCK * self.descriptor as usize);
-        2 * m * d
-            + hidden
-            + 2 * self.predictor_max()
-            + self.max_batch()
-            + self.quant_bytes().div_ceil(4)
+        2 * m * d + hidden + 2 * self.predictor_max() + self.max_batch() + self.code_slots()
     }
 
     /// f32 entries of all working memory for a scan of `n_points` voxel points: the
@@ -544,7 +552,7 @@ mod tests {
         assert_eq!(c.multiply_adds(), 109_058_048);
         assert_eq!(c.payload_len(Precision::Int8), 8_504_944);
         assert_eq!(ModelConfig::PAPER_INDOOR.multiply_adds(), 40_900_608);
-        assert_eq!(4 * c.forward_scratch_len(), 438_272);
+        assert_eq!(4 * c.forward_scratch_len(), 473_088);
         let indoor = ModelConfig::PAPER_INDOOR;
         assert_eq!(indoor.param_count() + 12_288 - 68, 6_877_446);
     }
@@ -556,7 +564,7 @@ mod tests {
         assert_eq!(c.param_count(), 1_204_554);
         assert_eq!(c.multiply_adds(), 9_964_544);
         assert_eq!(c.payload_len(Precision::Int8), 1_227_368);
-        assert_eq!(4 * c.forward_scratch_len(), 111_616);
+        assert_eq!(4 * c.forward_scratch_len(), 120_832);
         assert!(c.payload_len(Precision::Int8) < 1_500_000);
         // 8 k voxel points of input sampling scratch included, still under 512 KB.
         assert!(4 * c.scratch_len(8192) < 512 * 1024);

@@ -7,9 +7,13 @@
 //!
 //! A layer input with no negative value (the output of a ReLU, or of the pooling of one)
 //! wastes the negative half of that range, so a dynamically scaled input that is all
-//! non-negative takes [`Codes::Unsigned`]: `q = clamp(round(v / s), 0, 255)`, stored in
-//! the byte of an `i8` and read back as `u8`, which halves the step for the same largest
-//! value.
+//! non-negative takes [`Codes::Unsigned`]: `q = clamp(round(v / s), 0, 255)`, which
+//! halves the step for the same largest value.
+//!
+//! Input codes are kept in `i16` lanes (either kind fits), so that the kernel's dot
+//! product is a plain sum of 16-bit products: what a Cortex-M7 does two at a time with
+//! `SMLAD` and x86 eight or more at a time with `pmaddwd`, both emitted by the compiler
+//! from safe Rust.
 //!
 //! Error bound of one int8 linear layer (checked by the property tests): with per-row
 //! weight scale `s_r`, input scale `s_x` and no input clipping,
@@ -54,8 +58,7 @@ pub fn max_abs(v: &[f32]) -> f32 {
 pub enum Codes {
     /// `q = round(v / s)` in `[-127, 127]`.
     Signed,
-    /// For inputs that are all `>= 0`: `q = round(v / s)` in `[0, 255]`, its byte stored
-    /// as an `i8` (read it with `as u8`).
+    /// For inputs that are all `>= 0`: `q = round(v / s)` in `[0, 255]`.
     Unsigned,
 }
 
@@ -78,24 +81,16 @@ impl Codes {
         }
     }
 
-    /// The value a stored code stands for, in steps of the scale.
-    #[inline(always)]
-    pub fn read(self, q: i8) -> i16 {
-        match self {
-            Codes::Signed => q as i16,
-            Codes::Unsigned => q as u8 as i16,
-        }
-    }
-
-    /// Quantises `x` with `scale` into `out` (same length).
-    pub fn quantize_slice(self, x: &[f32], scale: f32, out: &mut [i8]) {
+    /// Quantises `x` with `scale` into `out` (same length), each code as its value in
+    /// steps of the scale.
+    pub fn quantize_slice(self, x: &[f32], scale: f32, out: &mut [i16]) {
         let inv = inverse(scale);
         for (o, &v) in out.iter_mut().zip(x) {
             *o = match self {
-                Codes::Signed => quantize(v, inv),
+                Codes::Signed => quantize(v, inv) as i16,
                 Codes::Unsigned => {
                     let r = (v * inv + 0.5) as i32; // v >= 0: half away from zero
-                    r.clamp(0, 255) as u8 as i8
+                    r.clamp(0, 255) as i16
                 }
             };
         }
@@ -147,10 +142,11 @@ mod tests {
         assert_eq!(Codes::of(&[1.0, f32::NAN]), Codes::Signed);
         let s = c.scale_for(2.55);
         assert!((s - 0.01).abs() < 1e-8);
-        let mut q = [0i8; 6];
+        let mut q = [0i16; 6];
         c.quantize_slice(&x, s, &mut q);
-        let read: [i16; 6] = q.map(|v| c.read(v));
-        assert_eq!(read, [0, 100, 255, 0, 1, 255]);
+        assert_eq!(q, [0, 100, 255, 0, 1, 255]);
+        Codes::Signed.quantize_slice(&[-2.0, 0.5, 9.0], 0.01, &mut q[..3]);
+        assert_eq!(q[..3], [-127, 50, 127]);
     }
 
     #[test]

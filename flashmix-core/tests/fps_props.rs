@@ -1,6 +1,9 @@
 //! Farthest point sampling against its brute-force definition.
 
-use flashmix_core::fps::{Fixed3, SamplePoint, farthest_point_sample, quantize_points};
+use flashmix_core::fps::{
+    Bounded, BucketScratch, Fixed3, Node, SamplePoint, bucketed_sample, farthest_point_sample,
+    quantize_points,
+};
 use proptest::prelude::*;
 
 /// The definition, recomputed from scratch at every step: the unpicked point whose
@@ -28,6 +31,34 @@ fn brute_force<P: SamplePoint>(points: &[P], start: usize, m: usize) -> Vec<u32>
     }
     let k = picked.len();
     (0..m).map(|s| picked[s % k] as u32).collect()
+}
+
+/// The bucketed sampler with `buckets` buckets of scratch.
+fn bucketed<P: Bounded>(points: &[P], start: usize, m: usize, buckets: usize) -> Vec<u32> {
+    let n = points.len();
+    let mut out = vec![0u32; m];
+    let (mut sorted, mut order) = (vec![P::default(); n], vec![0u64; n]);
+    let mut md = vec![P::FAR; n];
+    let mut b = vec![Node::default(); buckets];
+    let scratch = BucketScratch {
+        points: &mut sorted,
+        order: &mut order,
+        min_dist: &mut md,
+        nodes: &mut b,
+    };
+    let k = bucketed_sample(points, start, &mut out, scratch).unwrap();
+    assert_eq!(k, m.min(n));
+    out
+}
+
+/// Continuous coordinates of a LiDAR-like scene: rounding, not ties, is what a box bound
+/// could get wrong here.
+fn scene() -> impl Strategy<Value = Vec<[f32; 3]>> {
+    prop::collection::vec(
+        (0.5f32..60.0, 0.0f32..std::f32::consts::TAU, -3.0f32..3.0)
+            .prop_map(|(r, a, z)| [r * a.cos(), r * a.sin(), z]),
+        1..600,
+    )
 }
 
 fn cloud() -> impl Strategy<Value = Vec<[f32; 3]>> {
@@ -78,6 +109,33 @@ proptest! {
     }
 
     #[test]
+    fn bucketed_equals_brute_force(
+        pts in cloud(), m in 1usize..40, start_seed in any::<usize>(), buckets in 1usize..70,
+    ) {
+        let start = start_seed % pts.len();
+        prop_assert_eq!(bucketed(&pts, start, m, buckets), brute_force(&pts, start, m));
+        let mut q = vec![Fixed3::default(); pts.len()];
+        quantize_points(&pts, 0.01, &mut q).unwrap();
+        prop_assert_eq!(bucketed(&q, start, m, buckets), brute_force(&q, start, m));
+    }
+
+    #[test]
+    fn bucketed_equals_exact_on_scenes(
+        pts in scene(), m in 1usize..200, start_seed in any::<usize>(), buckets in 1usize..40,
+    ) {
+        let start = start_seed % pts.len();
+        let mut out = vec![0u32; m];
+        let mut md = vec![0f32; pts.len()];
+        farthest_point_sample(&pts, start, &mut out, &mut md).unwrap();
+        prop_assert_eq!(&bucketed(&pts, start, m, buckets), &out);
+        let mut q = vec![Fixed3::default(); pts.len()];
+        quantize_points(&pts, 0.01, &mut q).unwrap();
+        let mut mdq = vec![0i32; q.len()];
+        farthest_point_sample(&q, start, &mut out, &mut mdq).unwrap();
+        prop_assert_eq!(bucketed(&q, start, m, buckets), out);
+    }
+
+    #[test]
     fn fixed_point_extremes_do_not_overflow(n in 2usize..50) {
         // Opposite corners of the representable cube: the largest squared distance.
         let pts: Vec<Fixed3> = (0..n)
@@ -86,7 +144,8 @@ proptest! {
         let mut out = vec![0u32; 2];
         let mut md = vec![0i32; n];
         farthest_point_sample(&pts, 0, &mut out, &mut md).unwrap();
-        prop_assert_eq!(out, vec![0, 1]);
+        prop_assert_eq!(&out, &vec![0, 1]);
+        prop_assert_eq!(bucketed(&pts, 0, 2, 4), out);
         prop_assert_eq!(pts[0].dist2(&pts[1]), 3 * 16382 * 16382);
     }
 }

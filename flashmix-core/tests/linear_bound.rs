@@ -65,9 +65,9 @@ proptest! {
         prop_assert_eq!(input_scale, s_x);
         let mut yf = vec![0.0; n * rows];
         let mut yq = vec![0.0; n * rows];
-        let (mut qv, mut qs) = (vec![0i8; n * cols], vec![0.0f32; n]);
+        let (mut qv, mut qs, mut row) = (vec![0i16; n * cols], vec![0.0f32; n], vec![0i16; cols]);
         lf.forward(x, &mut yf, &mut QuantBuf::default());
-        lq.forward(x, &mut yq, &mut QuantBuf { values: &mut qv, scales: &mut qs });
+        lq.forward(x, &mut yq, &mut QuantBuf { values: &mut qv, scales: &mut qs, row: &mut row });
         for i in 0..n {
             for r in 0..rows {
                 let wr = &w[r * cols..(r + 1) * cols];

@@ -6,6 +6,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use flashmix_core::fps::farthest_point_sample;
 use flashmix_host::backbone::{Backbone, Geometric};
+use flashmix_host::frontend::sample;
 use flashmix_host::preprocess::{PreprocessConfig, preprocess};
 use flashmix_host::sim::{self, SimConfig, world::World};
 use std::hint::black_box;
@@ -29,8 +30,12 @@ fn bench(c: &mut Criterion) {
     });
     let mut idx = vec![0u32; 1024];
     let mut md = vec![0f32; pts.len()];
-    g.bench_function("fps_1024", |b| {
+    g.bench_function("fps_1024_plain", |b| {
         b.iter(|| farthest_point_sample(black_box(&pts), 0, &mut idx, &mut md).unwrap())
+    });
+    // What a build runs: the bucketed sampler, scratch allocated per scan.
+    g.bench_function("fps_1024", |b| {
+        b.iter(|| sample(black_box(&pts), 0, 1024).unwrap())
     });
     let mut out = vec![0f32; 1024 * 32];
     // One thread, as in a build (scans run in parallel, not the points of one scan).
@@ -45,8 +50,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             pool.install(|| {
                 let (p, _) = preprocess(black_box(&raw), &PreprocessConfig::default());
-                let mut md = vec![0f32; p.len()];
-                farthest_point_sample(&p, 0, &mut idx, &mut md).unwrap();
+                let idx = sample(&p, 0, 1024).unwrap();
                 bb.describe(&p, &idx, &mut out);
             })
         })

@@ -3,4 +3,4 @@
 //! written through, and a directory or device refused. (One implementation
 //! for the whole project, in `flashmix-train`, which writes checkpoints.)
 
-pub use flashmix_train::checkpoint::{write_atomic as write, write_target};
+pub use flashmix_train::checkpoint::{make_parent, write_atomic as write, write_target};

@@ -133,14 +133,21 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
         inputs: flashmix_host::dataset::fingerprint(&a.input)?,
         ..cfg.build_config(!a.test)
     };
-    let s = buffer::build(
-        inputs,
-        backbone.as_ref(),
-        &build,
-        &a.out,
-        &progress("buffer"),
-    )
-    .with_context(|| format!("building {}", a.out.display()))?;
+    let bar = progress("buffer");
+    // Readers that list their scans up front know the total; a bag is read as a stream.
+    let total: Option<usize> = inputs
+        .iter()
+        .map(|(_, it)| match it.size_hint() {
+            (lo, Some(hi)) if lo == hi => Some(lo),
+            _ => None,
+        })
+        .sum();
+    match total {
+        Some(t) => bar.set_length(t as u64),
+        None => crate::progress::unknown_length(&bar, "scans"),
+    }
+    let s = buffer::build(inputs, backbone.as_ref(), &build, &a.out, &bar)
+        .with_context(|| format!("building {}", a.out.display()))?;
     let secs = t.elapsed().as_secs_f64();
     let passes = build.passes.max(1);
     let scans = s.scans / passes;
@@ -292,7 +299,14 @@ pub fn localize(a: LocalizeArgs) -> Result<()> {
         a.refine,
         &bar,
     )?;
-    println!("localize scans={} poses={}", done.scans, a.out.display());
+    println!(
+        "localize scans={} seconds={:.2} scans_per_s={:.1} threads={} poses={}",
+        done.scans,
+        done.seconds,
+        done.scans_per_s(),
+        rayon::current_num_threads(),
+        a.out.display()
+    );
     for (outcome, n) in &done.outcomes {
         println!("  {n} scans: {outcome}");
     }

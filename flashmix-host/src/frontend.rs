@@ -11,7 +11,7 @@ use crate::backbone::{Backbone, hash64};
 use crate::preprocess::{PreprocessConfig, PreprocessStats, preprocess};
 use crate::scan::PosedScan;
 use flashmix_core::blob::InputSource;
-use flashmix_core::fps::farthest_point_sample;
+use flashmix_core::fps::{BucketScratch, FpsError, Node, bucketed_sample, tree_len};
 use std::path::Path;
 
 /// Where farthest point sampling starts on each scan.
@@ -204,13 +204,9 @@ impl FrontEnd<'_> {
     pub fn process(&self, scan: &PosedScan, index: u64) -> Result<Sampled, FrontEndError> {
         let (voxels, stats) = self.voxels_counted(scan)?;
         let start = self.start.start(index, voxels.len());
-        let mut idx = vec![0u32; self.points];
-        let mut md = vec![0f32; voxels.len()];
-        farthest_point_sample(&voxels, start, &mut idx, &mut md).map_err(|error| {
-            FrontEndError::Sampling {
-                source_name: scan.source.clone(),
-                error,
-            }
+        let idx = sample(&voxels, start, self.points).map_err(|error| FrontEndError::Sampling {
+            source_name: scan.source.clone(),
+            error,
         })?;
         let descriptors = self.describe(&voxels, &idx);
         Ok(Sampled {
@@ -236,6 +232,23 @@ impl FrontEnd<'_> {
             preprocess_hash(&self.preprocess),
         )
     }
+}
+
+/// Farthest point sampling of `m` of `points` from `start`: the core's bucketed sampler
+/// on freshly allocated scratch, with the exact sampler's picks.
+pub fn sample(points: &[[f32; 3]], start: usize, m: usize) -> Result<Vec<u32>, FpsError> {
+    let n = points.len();
+    let mut idx = vec![0u32; m];
+    let (mut sorted, mut order, mut md) = (vec![[0f32; 3]; n], vec![0u64; n], vec![0f32; n]);
+    let mut nodes = vec![Node::default(); tree_len(n)];
+    let scratch = BucketScratch {
+        points: &mut sorted,
+        order: &mut order,
+        min_dist: &mut md,
+        nodes: &mut nodes,
+    };
+    bucketed_sample(points, start, &mut idx, scratch)?;
+    Ok(idx)
 }
 
 /// Fails unless the model at `model` (whose blob records `recorded`) reads descriptors

@@ -10,7 +10,8 @@ use std::time::{Duration, Instant};
 /// The least time between two progress lines in a log.
 pub const LOG_EVERY: Duration = Duration::from_secs(5);
 
-/// A progress bar for `what`, counted in `unit`s.
+/// A progress bar for `what`, counted in `unit`s; give it its length with
+/// `set_length`, or call [`unknown_length`] where the count is not known ahead.
 pub fn bar(what: &str, unit: &str) -> ProgressBar {
     let bar = ProgressBar::new(0);
     let terminal = std::io::stderr().is_terminal();
@@ -19,10 +20,7 @@ pub fn bar(what: &str, unit: &str) -> ProgressBar {
     } else {
         format!("{{msg}}: {{pos}}/{{len}} {unit} ({{per_sec}}, eta {{eta}})")
     };
-    let style = ProgressStyle::with_template(&template)
-        .map(|s| s.progress_chars("=> "))
-        .unwrap_or_else(|_| ProgressStyle::default_bar());
-    bar.set_style(style);
+    set_template(&bar, &template);
     bar.set_message(what.to_string());
     if !terminal {
         bar.set_draw_target(ProgressDrawTarget::term_like_with_hz(
@@ -31,6 +29,19 @@ pub fn bar(what: &str, unit: &str) -> ProgressBar {
         ));
     }
     bar
+}
+
+fn set_template(bar: &ProgressBar, template: &str) {
+    let style = ProgressStyle::with_template(template)
+        .map(|s| s.progress_chars("=> "))
+        .unwrap_or_else(|_| ProgressStyle::default_bar());
+    bar.set_style(style);
+}
+
+/// Shows `bar` as a count (`done`, rate) without a total or time to go, for inputs read
+/// as a stream.
+pub fn unknown_length(bar: &ProgressBar, unit: &str) {
+    set_template(bar, &format!("{{msg}}: {{pos}} {unit} ({{per_sec}})"));
 }
 
 /// A draw target that writes whole lines to stderr, at most one per [`LOG_EVERY`].

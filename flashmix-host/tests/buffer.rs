@@ -145,7 +145,8 @@ fn a_torn_partial_file_resumes_from_its_complete_records() {
 fn nuscenes_sample_builds() {
     let data = common::real_data("nuscenes-39");
     let d = tempfile::tempdir().unwrap();
-    let out = d.path().join("nuscenes.fmb");
+    // Folders above the output that do not exist yet are made.
+    let out = d.path().join("new/folder/nuscenes.fmb");
     let inputs = dataset::open(&data, &Format::Auto).unwrap();
     let s = buffer::build(
         inputs,

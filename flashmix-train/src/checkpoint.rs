@@ -137,10 +137,19 @@ pub fn write_target(path: &Path) -> std::io::Result<PathBuf> {
     ))
 }
 
+/// Makes the folders above `path` that do not exist yet.
+pub fn make_parent(path: &Path) -> std::io::Result<()> {
+    match path.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => std::fs::create_dir_all(dir),
+        _ => Ok(()),
+    }
+}
+
 /// Writes `bytes` to `path` through `<path>.tmp`, synced, and a rename; a symbolic link
-/// is written through ([`write_target`]).
+/// is written through ([`write_target`]), and missing folders above the file are made.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let path = &write_target(path)?;
+    make_parent(path)?;
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = PathBuf::from(tmp);

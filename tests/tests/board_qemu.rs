@@ -207,6 +207,21 @@ fn qemu_cortex_m7_poses_match_the_host_bit_for_bit() {
         // than multiply-adds, nor (at this model size) a billion.
         let macs = flashmix_core::ModelConfig::COMPACT.multiply_adds() as u64;
         assert!(instructions > macs && instructions < 1_000_000_000, "{b}");
+        // The stage breakdown accounts for the whole count (each stage's clock reads and
+        // the tick rounding are the difference).
+        let index = b.split_whitespace().nth(1).unwrap();
+        let stages = text
+            .lines()
+            .find(|l| l.split_whitespace().take(2).eq(["stages", index]))
+            .unwrap_or_else(|| panic!("no stage line for scan {index}: {text}"));
+        let sum: u64 = stages
+            .split_whitespace()
+            .filter_map(|w| w.split_once('=').and_then(|(_, v)| v.parse::<u64>().ok()))
+            .sum();
+        assert!(
+            sum.abs_diff(instructions) < 2_000,
+            "{stages} against {instructions}"
+        );
     }
     assert!(text.contains("done scans=4"), "{text}");
 

@@ -5,7 +5,10 @@
 //! firmware needs for them:
 //!
 //! ```text
-//! pub const SCRATCH_LEN: usize;   // f32s: ModelConfig::scratch_len(largest scan)
+//! pub const SCRATCH_LEN: usize;   // f32s: ModelConfig::forward_scratch_len()
+//! pub const MAX_POINTS: usize;    // points of the largest scan (the sampler's buffers)
+//! pub const TREE_LEN: usize;      // the sampler's kd-tree nodes: fps::tree_len(MAX_POINTS)
+//! pub const SAMPLES: usize;       // M, the points sampled per scan
 //! pub const SCANS: usize;         // scans in the set
 //! pub const MULTIPLY_ADDS: u64;   // of the regressor, per scan
 //! ```
@@ -56,10 +59,16 @@ pub fn embed() -> Result<(), String> {
     }
     let largest = set.iter().map(|s| s.points.len()).max().unwrap_or(0);
     let sizes = format!(
-        "/// f32s of working memory for the largest scan.\npub const SCRATCH_LEN: usize = {};\n\
+        "/// f32s of the regressor's working memory.\npub const SCRATCH_LEN: usize = {};\n\
+         /// Points of the largest scan.\npub const MAX_POINTS: usize = {};\n\
+         /// Nodes of the sampler's kd-tree.\npub const TREE_LEN: usize = {};\n\
+         /// Points sampled per scan (M).\npub const SAMPLES: usize = {};\n\
          /// Scans in the set.\npub const SCANS: usize = {};\n\
          /// Multiply-adds of the regressor per scan.\npub const MULTIPLY_ADDS: u64 = {};\n",
-        blob.config.scratch_len(largest),
+        blob.config.forward_scratch_len(),
+        largest,
+        flashmix_core::fps::tree_len(largest),
+        blob.config.m(),
         set.count,
         blob.config.multiply_adds()
     );

@@ -7,13 +7,17 @@
 //! the clock reading around it.
 //!
 //! A board supplies the bytes (embedded with [`Aligned`] so that the scan set can be
-//! borrowed as `f32`s), one scratch buffer sized by `board-build` at compile time, a clock
-//! and a way to report. `#![no_std]`, no allocator, no `unsafe`.
+//! borrowed as `f32`s), the regressor's scratch and the sampler's [`FpsBuffers`], both
+//! sized by `board-build` at compile time, a clock and a way to report. Sampling is the
+//! core's bucketed farthest point sampling (the same picks as the plain loop the host's
+//! `localize` runs, in a fraction of the distance updates). `#![no_std]`, no allocator,
+//! no `unsafe`.
 #![no_std]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
-use flashmix_core::fps;
+use flashmix_core::fps::{self, BucketScratch, Node};
+use flashmix_core::infer::{Observer, Stage};
 use flashmix_core::scans::{ScanSet, ScanSetError};
 use flashmix_core::{Blob, BlobError, InferError, PoseEstimate, Regressor};
 
@@ -24,7 +28,8 @@ pub struct Aligned<B: ?Sized>(pub B);
 
 /// Declares, in a board crate whose build script runs `board_build::build_script`, the
 /// embedded data: `MODEL` and `SCANS` (the blob and the scan set, aligned, in flash) and
-/// the module `sizes` (`SCRATCH_LEN`, `SCANS`, `MULTIPLY_ADDS`).
+/// the module `sizes` (`SCRATCH_LEN`, `MAX_POINTS`, `TREE_LEN`, `SAMPLES`, `SCANS`,
+/// `MULTIPLY_ADDS`), and the type `Sampler`, the [`FpsBuffers`] those sizes need.
 #[macro_export]
 macro_rules! embed_board_data {
     () => {
@@ -35,7 +40,39 @@ macro_rules! embed_board_data {
             &$crate::Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/model.fmx")));
         static SCANS: &$crate::Aligned<[u8]> =
             &$crate::Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/scans.fms")));
+        /// The sampler's buffers, sized for the embedded scans and model.
+        type Sampler =
+            $crate::FpsBuffers<{ sizes::MAX_POINTS }, { sizes::TREE_LEN }, { sizes::SAMPLES }>;
     };
+}
+
+/// The sampler's working memory for scans of up to `N` points: a tree of `T` nodes
+/// (`flashmix_core::fps::tree_len(N)`) and `M` picks.
+pub struct FpsBuffers<const N: usize, const T: usize, const M: usize> {
+    points: [[f32; 3]; N],
+    order: [u64; N],
+    min_dist: [f32; N],
+    nodes: [Node<[f32; 3]>; T],
+    picks: [u32; M],
+}
+
+impl<const N: usize, const T: usize, const M: usize> FpsBuffers<N, T, M> {
+    /// Zeroed buffers (place them in a static: `cortex_m::singleton!`).
+    pub fn new() -> Self {
+        FpsBuffers {
+            points: [[0.0; 3]; N],
+            order: [0; N],
+            min_dist: [0.0; N],
+            nodes: [Node::default(); T],
+            picks: [0; M],
+        }
+    }
+}
+
+impl<const N: usize, const T: usize, const M: usize> Default for FpsBuffers<N, T, M> {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 /// Why the firmware stopped.
@@ -87,16 +124,69 @@ pub struct Localized {
     pub estimate: PoseEstimate,
     /// Clock ticks the localisation took (FPS, gather, regressor).
     pub ticks: u64,
-    /// Clock ticks of the farthest point sampling alone (measured in a separate pass).
+    /// Clock ticks of the farthest point sampling.
     pub fps_ticks: u64,
+    /// Clock ticks of each stage of the localisation, in its order.
+    pub stages: StageTicks,
+}
+
+/// Where a localisation's ticks went, stage by stage (each includes the clock reads at
+/// its end, a few instructions).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StageTicks {
+    /// Sampling, gathering and standardising the descriptors.
+    pub sample: u64,
+    /// Token-mixing MLPs, all Mixer layers.
+    pub token_mixing: u64,
+    /// Channel-mixing MLPs, all Mixer layers.
+    pub channel_mixing: u64,
+    /// LayerNorm, Linear, ReLU and pooling into the global descriptor.
+    pub aggregation: u64,
+    /// The pose predictor's layers.
+    pub predictor: u64,
+    /// The head, and decoding its output into a pose.
+    pub head: u64,
+}
+
+/// An [`Observer`] that reads the clock at the end of every stage.
+struct StageClock<'c, C: FnMut() -> u64> {
+    clock: &'c mut C,
+    last: u64,
+    ticks: StageTicks,
+}
+
+impl<C: FnMut() -> u64> StageClock<'_, C> {
+    /// Ticks since the previous reading.
+    fn lap(&mut self) -> u64 {
+        let now = (self.clock)();
+        let d = now.wrapping_sub(self.last);
+        self.last = now;
+        d
+    }
+}
+
+impl<C: FnMut() -> u64> Observer for StageClock<'_, C> {
+    fn stage(&mut self, stage: Stage, _values: &[f32]) {
+        let d = self.lap();
+        let t = &mut self.ticks;
+        *match stage {
+            Stage::Standardized => &mut t.sample,
+            Stage::TokenMixed(_) => &mut t.token_mixing,
+            Stage::ChannelMixed(_) => &mut t.channel_mixing,
+            Stage::Pooled => &mut t.aggregation,
+            Stage::Predictor(_) => &mut t.predictor,
+            Stage::Head => &mut t.head,
+        } += d;
+    }
 }
 
 /// Checks `model` and `scans`, then localises every scan; `clock` is read before and
-/// after each, `report` gets each result. Returns the number of scans.
-pub fn run(
+/// after each stage, `report` gets each result. Returns the number of scans.
+pub fn run<const N: usize, const T: usize, const M: usize>(
     model: &[u8],
     scans: &[u8],
     scratch: &mut [f32],
+    fps_buffers: &mut FpsBuffers<N, T, M>,
     mut clock: impl FnMut() -> u64,
     mut report: impl FnMut(&Localized),
 ) -> Result<usize, FirmwareError> {
@@ -110,31 +200,46 @@ pub fn run(
         });
     }
     let m = blob.config.m();
+    let b = fps_buffers;
     for (i, s) in set.iter().enumerate() {
         let infer = |error| FirmwareError::Infer { scan: i, error };
-        // FPS alone first, in the scratch that localisation then reuses, for the
-        // breakdown (skipped when the scratch is short: localisation reports that).
-        let n = s.points.len();
-        let mut fps_ticks = 0;
-        if scratch.len() >= n + m {
-            let (min_dist, rest) = scratch.split_at_mut(n);
-            let idx: &mut [u32] = bytemuck::cast_slice_mut(&mut rest[..m]);
-            let t = clock();
-            fps::farthest_point_sample(s.points, 0, idx, min_dist)
-                .map_err(|e| infer(InferError::from(e)))?;
-            fps_ticks = clock().wrapping_sub(t);
-        }
+        let picks = b
+            .picks
+            .get_mut(..m)
+            .ok_or(infer(InferError::ScratchTooSmall {
+                needed: m,
+                given: M,
+            }))?;
         let t0 = clock();
+        let sampler = BucketScratch {
+            points: &mut b.points,
+            order: &mut b.order,
+            min_dist: &mut b.min_dist,
+            nodes: &mut b.nodes,
+        };
+        fps::bucketed_sample(s.points, 0, picks, sampler)
+            .map_err(|e| infer(InferError::from(e)))?;
+        let t1 = clock();
+        let mut obs = StageClock {
+            clock: &mut clock,
+            last: t1,
+            ticks: StageTicks::default(),
+        };
         let estimate = reg
-            .localize(s.points, s.descriptors, 0, scratch, &mut ())
+            .localize_sampled(s.descriptors, picks, scratch, &mut obs)
             .map_err(infer)?;
-        let ticks = clock().wrapping_sub(t0);
+        let tail = obs.lap();
+        let mut stages = obs.ticks;
+        stages.head += tail;
+        let fps_ticks = t1.wrapping_sub(t0);
+        stages.sample += fps_ticks;
         report(&Localized {
             scan: i,
             points: s.points.len(),
             estimate,
-            ticks,
+            ticks: obs.last.wrapping_sub(t0),
             fps_ticks,
+            stages,
         });
     }
     Ok(set.count)

@@ -5,7 +5,10 @@
 //!
 //! ```text
 //! pose <i> <7 x 8-digit hex: f32 bits of t x y z, q w x y z> points=<n> instructions=<k> fps_instructions=<f>
+//! stages <i> sample=<a> token_mixing=<b> channel_mixing=<c> aggregation=<d> predictor=<e> head=<f>
 //! ```
+//!
+//! (the second line in instructions, where the first line's count went).
 //!
 //! then a `done` line, and exits with status 0 (1 on any error). Under
 //! `-icount shift=0` QEMU's virtual time advances one nanosecond per instruction, so
@@ -97,15 +100,20 @@ fn run() -> Result<(), ()> {
         hprintln!("error: scratch already taken");
         return Err(());
     };
+    let Some(fps_buffers) = cortex_m::singleton!(: Sampler = Sampler::new()) else {
+        hprintln!("error: sampler buffers already taken");
+        return Err(());
+    };
     hprintln!(
-        "flashmix qemu-mps2-an500: model {} bytes, scans {} bytes ({} scans), scratch {} bytes, {} instructions per tick",
+        "flashmix qemu-mps2-an500: model {} bytes, scans {} bytes ({} scans), scratch {} bytes, sampler {} bytes, {} instructions per tick",
         MODEL.0.len(),
         SCANS.0.len(),
         sizes::SCANS,
         sizes::SCRATCH_LEN * 4,
+        core::mem::size_of::<Sampler>(),
         per_tick
     );
-    let result = flashmix_firmware::run(&MODEL.0, &SCANS.0, scratch, ticks, |l| {
+    let result = flashmix_firmware::run(&MODEL.0, &SCANS.0, scratch, fps_buffers, ticks, |l| {
         let instructions = (l.ticks as f64 * per_tick) as u64;
         let fps = (l.fps_ticks as f64 * per_tick) as u64;
         hprintln!(
@@ -115,6 +123,18 @@ fn run() -> Result<(), ()> {
             l.points,
             instructions,
             fps
+        );
+        let st = l.stages;
+        let ins = |t: u64| (t as f64 * per_tick) as u64;
+        hprintln!(
+            "stages {} sample={} token_mixing={} channel_mixing={} aggregation={} predictor={} head={}",
+            l.scan,
+            ins(st.sample),
+            ins(st.token_mixing),
+            ins(st.channel_mixing),
+            ins(st.aggregation),
+            ins(st.predictor),
+            ins(st.head)
         );
     });
     match result {

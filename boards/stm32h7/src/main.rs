@@ -26,6 +26,9 @@ fn main() -> ! {
     else {
         defmt::panic!("scratch already taken");
     };
+    let Some(fps_buffers) = cortex_m::singleton!(: Sampler = Sampler::new()) else {
+        defmt::panic!("sampler buffers already taken");
+    };
     defmt::info!(
         "flashmix stm32h7: model {=usize} bytes, {=usize} scans, scratch {=usize} bytes",
         MODEL.0.len(),
@@ -43,7 +46,7 @@ fn main() -> ! {
         last = now;
         high | now as u64
     };
-    match flashmix_firmware::run(&MODEL.0, &SCANS.0, scratch, clock, |l| {
+    match flashmix_firmware::run(&MODEL.0, &SCANS.0, scratch, fps_buffers, clock, |l| {
         let b = l.estimate.bits().0;
         defmt::info!(
             "pose {=usize} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} points={=usize} cycles={=u64} fps_cycles={=u64}",
@@ -58,6 +61,17 @@ fn main() -> ! {
             l.points,
             l.ticks,
             l.fps_ticks
+        );
+        let st = l.stages;
+        defmt::info!(
+            "stages {=usize} sample={=u64} token_mixing={=u64} channel_mixing={=u64} aggregation={=u64} predictor={=u64} head={=u64}",
+            l.scan,
+            st.sample,
+            st.token_mixing,
+            st.channel_mixing,
+            st.aggregation,
+            st.predictor,
+            st.head
         );
     }) {
         Ok(n) => defmt::info!(

@@ -274,6 +274,7 @@ pub fn build(
     // A symbolic link as `out` is written through; the partial file lives beside the
     // target.
     let out = &crate::atomic::write_target(out).map_err(|e| BufferError::io(out, e))?;
+    crate::atomic::make_parent(out).map_err(|e| BufferError::io(out, e))?;
     let (partial, meta_path) = partial_paths(out);
     // The partial file is locked before anything is decided about it, so that a second
     // build of the same `out` neither truncates nor appends to a running one's.

@@ -13,8 +13,16 @@
 //! FPS order, and the list is padded by repeating that order from the start
 //! (`out[k] = out[k % N]`), which is deterministic where the reference draws at random.
 //!
-//! The only working memory is the caller's `min_dist` slice (one entry per point);
-//! time is `O(N * M)`.
+//! Two samplers give these picks:
+//! - [`farthest_point_sample`], the plain loop: its only working memory is the caller's
+//!   `min_dist` slice (one entry per point), and its time is `O(N * M)`;
+//! - [`bucketed_sample`], which skips whole kd-tree buckets a pick cannot change
+//!   ([`bucketed`]): several times faster on LiDAR scans, for four scratch slices of the
+//!   caller's.
+
+pub mod bucketed;
+
+pub use bucketed::{Bounded, BucketScratch, Node, bucketed_sample, tree_len};
 
 /// Why sampling could not run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
