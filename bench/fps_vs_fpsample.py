@@ -8,7 +8,8 @@ Builds the `fps_time` example in release mode, then for 1024 of 30 k and 4096 of
 LiDAR-like points, and 1024 of 4 186 (a voxelised scan's size), prints the best of
 five runs of each (flashmix's plain loop and bucketed sampler, which the example checks
 pick the same points; fpsample's vanilla and kd-line samplers), the ratios, and whether
-all four picked the same first indices.
+fpsample's two picked the same first indices as ours (its kd-line sampler does not start
+from `start_idx`, so its picks differ from the exact ones).
 """
 import os
 import subprocess
@@ -45,7 +46,7 @@ def main():
                    cwd=ROOT, check=True)
     exe = os.path.join(ROOT, "target", "release", "examples", "fps_time")
     print(f"{'size':<16}{'plain ms':>10}{'bucketed ms':>13}{'fpsample vanilla ms':>21}"
-          f"{'fpsample kdline ms':>20}{'vanilla/plain':>15}{'kdline/bucketed':>17}  same picks")
+          f"{'fpsample kdline ms':>20}{'vanilla/plain':>15}{'kdline/bucketed':>17}  same first picks: vanilla, kdline")
     for n, m in [(30_000, 1024), (50_000, 4096), (4_186, 1024)]:
         pts = cloud(n)
         with tempfile.NamedTemporaryFile(suffix=".f32", delete=False) as f:
@@ -60,9 +61,9 @@ def main():
         first = res.stdout.split("first ")[1].strip()
         van, idx = best_ms(lambda: fpsample.fps_sampling(pts, m, start_idx=0))
         kd, kidx = best_ms(lambda: fpsample.bucket_fps_kdline_sampling(pts, m, h=7, start_idx=0))
-        same = all(str(list(int(i) for i in x[:8])) == first for x in (idx, kidx))
+        same = [str(list(int(i) for i in x[:8])) == first for x in (idx, kidx)]
         print(f"{m} of {n:<9}{ours:>10.1f}{buck:>13.2f}{van:>21.1f}{kd:>20.2f}"
-              f"{van / ours:>15.2f}{kd / buck:>17.2f}  {same}")
+              f"{van / ours:>15.2f}{kd / buck:>17.2f}  {same[0]}, {same[1]}")
 
 
 if __name__ == "__main__":

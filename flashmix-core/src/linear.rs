@@ -208,9 +208,9 @@ impl<'a> Linear<'a> {
     /// The int8 path after quantisation: for each weight row and batch row an exact dot
     /// product with the codes, scaled back. For a batch of [`WIDEN_BATCH`] rows or more
     /// the weight row is first widened to 16 bits, once, so that every product of the
-    /// batch pairs two 16-bit lanes (the M7's `SMLAD`); a shorter batch (the predictor's
-    /// one vector) reads the i8 weights directly, where widening would cost more than
-    /// it saves.
+    /// batch pairs two 16-bit lanes (the M7's `SMLAD`, x86's `pmaddwd`); on the M7 a
+    /// shorter batch (the predictor's one vector) reads the i8 weights directly, where
+    /// widening would cost more than it saves.
     #[inline(always)]
     fn int8_rows(
         &self,
@@ -316,8 +316,10 @@ fn batch_dots<W>(
     }
 }
 
-/// Batch rows from which the int8 kernel widens each weight row to 16 bits first.
-pub const WIDEN_BATCH: usize = 4;
+/// Batch rows from which the int8 kernel widens each weight row to 16 bits first: four
+/// on 32-bit Arm, where a widened row costs about three instructions a weight; one
+/// elsewhere, where widening vectorises and the mixed-width dot product does not.
+pub const WIDEN_BATCH: usize = if cfg!(target_arch = "arm") { 4 } else { 1 };
 
 /// Exact dot product in i32 of i8 weights (as stored) with input codes, for short
 /// batches; the same sum as [`dot_i16`] of the widened weights.

@@ -225,6 +225,23 @@ fn localize_is_sampling_then_forward() {
         .collect();
     let mut fwd_scratch = vec![0.0; cfg.forward_scratch_len()];
     assert_eq!(est, r.forward(&tokens, &mut fwd_scratch, &mut ()).unwrap());
+    // Sampling done by the caller (the boards' bucketed sampler) gives the same pose.
+    let (mut sorted, mut order) = (vec![[0f32; 3]; n], vec![0u64; n]);
+    let mut nodes = vec![flashmix_core::fps::Node::default(); flashmix_core::fps::tree_len(n)];
+    let mut picks = vec![0u32; cfg.m()];
+    let sampler = flashmix_core::fps::BucketScratch {
+        points: &mut sorted,
+        order: &mut order,
+        min_dist: &mut md,
+        nodes: &mut nodes,
+    };
+    flashmix_core::fps::bucketed_sample(&points, 3, &mut picks, sampler).unwrap();
+    assert_eq!(picks, idx);
+    assert_eq!(
+        est,
+        r.localize_sampled(&desc, &picks, &mut fwd_scratch, &mut ())
+            .unwrap()
+    );
 
     // Fewer points than M pads by repetition and still runs.
     let few = &points[..5];
@@ -266,6 +283,22 @@ fn bad_inputs_are_typed_errors() {
         r.localize(&pts, &desc, 0, &mut scratch[..short], &mut ()),
         Err(InferError::ScratchTooSmall { .. })
     ));
+    let mut picks = vec![0u32; cfg.m()];
+    picks[1] = 10;
+    assert_eq!(
+        r.localize_sampled(&desc, &picks, &mut scratch, &mut ()),
+        Err(InferError::SampleOutOfRange {
+            index: 10,
+            points: 10
+        })
+    );
+    assert_eq!(
+        r.localize_sampled(&desc, &picks[1..], &mut scratch, &mut ()),
+        Err(InferError::InputLength {
+            expected: cfg.m(),
+            given: cfg.m() - 1
+        })
+    );
     let mut tokens = vec![0.5f32; cfg.m() * d];
     tokens[2] = f32::INFINITY;
     assert_eq!(
