@@ -134,17 +134,12 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
         ..cfg.build_config(!a.test)
     };
     let bar = progress("buffer");
-    // Readers that list their scans up front know the total; a bag is read as a stream.
-    let total: Option<usize> = inputs
+    // A bag is read as a stream: no total to show (the build sets it where known).
+    if inputs
         .iter()
-        .map(|(_, it)| match it.size_hint() {
-            (lo, Some(hi)) if lo == hi => Some(lo),
-            _ => None,
-        })
-        .sum();
-    match total {
-        Some(t) => bar.set_length(t as u64),
-        None => crate::progress::unknown_length(&bar, "scans"),
+        .any(|(_, it)| it.size_hint().1 != Some(it.size_hint().0))
+    {
+        crate::progress::unknown_length(&bar, "scans");
     }
     let s = buffer::build(inputs, backbone.as_ref(), &build, &a.out, &bar)
         .with_context(|| format!("building {}", a.out.display()))?;
