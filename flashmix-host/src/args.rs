@@ -30,6 +30,10 @@ pub struct InputArgs {
     /// TUM pose file (MCAP inputs without a pose topic), matched to the clouds by time.
     #[arg(long)]
     pub poses: Option<PathBuf>,
+    /// Only these sequences of the input, by name (`--sequences 00,02` on a KITTI
+    /// `dataset/` root or a folder of sequences).
+    #[arg(long, value_delimiter = ',')]
+    pub sequences: Vec<String>,
 }
 
 /// Which frozen backbone describes the points.

@@ -64,13 +64,7 @@ impl InputArgs {
     /// The named sequences of every input.
     fn open(&self, inputs: &[PathBuf]) -> Result<Inputs> {
         let format = self.format()?;
-        let mut out = Vec::new();
-        for i in inputs {
-            out.extend(
-                dataset::open(i, &format).with_context(|| format!("opening {}", i.display()))?,
-            );
-        }
-        Ok(out)
+        Ok(dataset::open_all(inputs, &format, &self.sequences)?)
     }
 }
 

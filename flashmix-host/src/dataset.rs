@@ -108,6 +108,11 @@ pub fn open(path: &Path, format: &Format) -> Result<Vec<(String, ScanIter)>, Rea
             if let Some(open) = detect(path) {
                 return single(open(path)?);
             }
+            // The KITTI odometry dataset's root: its sequences are in `sequences/`.
+            let sequences = path.join("sequences");
+            if sequences.is_dir() && path.join("poses").is_dir() {
+                return self::open(&sequences, format);
+            }
             let subs: Vec<_> = subfolders(path)?
                 .into_iter()
                 .filter_map(|d| detect(&d).map(|o| (d, o)))
@@ -123,6 +128,34 @@ pub fn open(path: &Path, format: &Format) -> Result<Vec<(String, ScanIter)>, Rea
                 .collect()
         }
     }
+}
+
+/// The sequences of every input, in order; with `only` non-empty, just the sequences
+/// named there (`--sequences 00,02`), each of which must exist.
+pub fn open_all(
+    inputs: &[std::path::PathBuf],
+    format: &Format,
+    only: &[String],
+) -> Result<Vec<(String, ScanIter)>, ReadError> {
+    let mut out = Vec::new();
+    for i in inputs {
+        out.extend(open(i, format)?);
+    }
+    if only.is_empty() {
+        return Ok(out);
+    }
+    if let Some(missing) = only.iter().find(|n| !out.iter().any(|(s, _)| s == *n)) {
+        let held: Vec<&str> = out.iter().map(|(s, _)| s.as_str()).collect();
+        return Err(ReadError::Format {
+            path: inputs.first().cloned().unwrap_or_default(),
+            reason: format!(
+                "no sequence named {missing} (--sequences); the input holds {}",
+                held.join(", ")
+            ),
+        });
+    }
+    out.retain(|(s, _)| only.contains(s));
+    Ok(out)
 }
 
 fn subfolders(path: &Path) -> Result<Vec<std::path::PathBuf>, ReadError> {

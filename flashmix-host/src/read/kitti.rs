@@ -192,6 +192,20 @@ mod tests {
         .unwrap();
         assert_eq!(all.len(), 1);
         assert_eq!(all[0].0, "00");
+        // So does the dataset root, and --sequences picks by name.
+        let auto = crate::dataset::Format::Auto;
+        let root = d.path().join("dataset");
+        let picked =
+            crate::dataset::open_all(std::slice::from_ref(&root), &auto, &["00".into()]).unwrap();
+        assert_eq!(picked.len(), 1);
+        let e = crate::dataset::open_all(&[root], &auto, &["00".into(), "07".into()])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("no sequence named 07") && e.contains("holds 00"),
+            "{e}"
+        );
         // Without either pose file, the message names both places.
         std::fs::remove_file(d.path().join("dataset/poses/00.txt")).unwrap();
         let e = open(&seq).err().unwrap().to_string();
