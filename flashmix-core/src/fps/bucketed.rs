@@ -162,19 +162,15 @@ pub struct BucketScratch<'a, P: Bounded> {
 /// points, large enough that the tree stays shallow.
 pub const BUCKET_POINTS: usize = 32;
 
-/// The node count to allocate for `n` points: `2 L - 1` for `L` buckets, `L` the power
-/// of two nearest `n /` [`BUCKET_POINTS`], at least one.
+/// The node count to allocate for `n` points: `2 L - 1` for `L` buckets, `L` the largest
+/// power of two not above `n /` [`BUCKET_POINTS`] (so 32 to 63 points a bucket), at least
+/// one.
 pub const fn tree_len(n: usize) -> usize {
     let target = n / BUCKET_POINTS;
     if target <= 1 {
         return 1;
     }
-    let below = 1usize << (usize::BITS - 1 - target.leading_zeros());
-    let leaves = if target - below < below {
-        below
-    } else {
-        below * 2
-    };
+    let leaves = 1usize << (usize::BITS - 1 - target.leading_zeros());
     2 * leaves - 1
 }
 
@@ -436,7 +432,7 @@ mod tests {
     }
 
     #[test]
-    fn trees_have_a_power_of_two_of_buckets_near_the_target() {
+    fn trees_have_a_power_of_two_of_buckets_of_32_to_63_points() {
         assert_eq!(tree_len(0), 1);
         assert_eq!(tree_len(100), 3);
         assert_eq!(tree_len(30_000), 1023);
