@@ -1,10 +1,13 @@
-//! Farthest point sampling: 1024 of 30 k points, 4096 of 50 k points and a voxelised scan's
-//! 1024 of 4 186, f32 and fixed point, the plain loop and the bucketed sampler. `cargo bench -p flashmix-core --bench fps`; `bench/fps_vs_fpsample.py` runs the
-//! same sizes against the `fpsample` Python package in one go.
+//! Farthest point sampling: 1024 of 30 k points, 4096 of 50 k points and a voxelised
+//! scan's 1024 of 4 186, f32 and fixed point, the plain loop and the bucketed sampler.
+//! `cargo bench -p flashmix-core --bench fps`; `bench/fps_vs_fpsample.py` runs the same
+//! sizes against the `fpsample` Python package in one go.
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::measurement::WallTime;
+use criterion::{BenchmarkGroup, Criterion, criterion_group, criterion_main};
 use flashmix_core::fps::{
-    BucketScratch, Fixed3, Node, bucketed_sample, farthest_point_sample, quantize_points, tree_len,
+    Bounded, BucketScratch, Fixed3, Node, bucketed_sample, farthest_point_sample, quantize_points,
+    tree_len,
 };
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -24,6 +27,30 @@ fn cloud(n: usize) -> Vec<[f32; 3]> {
         .collect()
 }
 
+/// The bucketed sampler picking `m` of `pts`, its scratch allocated once.
+fn bench_bucketed<P: Bounded>(
+    g: &mut BenchmarkGroup<'_, WallTime>,
+    name: &str,
+    pts: &[P],
+    m: usize,
+) {
+    let n = pts.len();
+    let (mut sorted, mut order) = (vec![P::default(); n], vec![0u64; n]);
+    let (mut md, mut nodes) = (vec![P::FAR; n], vec![Node::default(); tree_len(n)]);
+    let mut out = vec![0u32; m];
+    g.bench_function(name, |b| {
+        b.iter(|| {
+            let scratch = BucketScratch {
+                points: &mut sorted,
+                order: &mut order,
+                min_dist: &mut md,
+                nodes: &mut nodes,
+            };
+            bucketed_sample(black_box(pts), 0, &mut out, scratch).unwrap()
+        })
+    });
+}
+
 fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("fps");
     g.sample_size(10);
@@ -40,32 +67,8 @@ fn bench(c: &mut Criterion) {
         g.bench_function(format!("fixed/{m}_of_{n}"), |b| {
             b.iter(|| farthest_point_sample(black_box(&q), 0, &mut out, &mut mdq).unwrap())
         });
-        let (mut sorted, mut order) = (vec![[0f32; 3]; n], vec![0u64; n]);
-        let mut nodes = vec![Node::default(); tree_len(n)];
-        g.bench_function(format!("f32-bucketed/{m}_of_{n}"), |b| {
-            b.iter(|| {
-                let scratch = BucketScratch {
-                    points: &mut sorted,
-                    order: &mut order,
-                    min_dist: &mut md,
-                    nodes: &mut nodes,
-                };
-                bucketed_sample(black_box(&pts), 0, &mut out, scratch).unwrap()
-            })
-        });
-        let mut sorted_q = vec![Fixed3::default(); n];
-        let mut nodes_q = vec![Node::default(); tree_len(n)];
-        g.bench_function(format!("fixed-bucketed/{m}_of_{n}"), |b| {
-            b.iter(|| {
-                let scratch = BucketScratch {
-                    points: &mut sorted_q,
-                    order: &mut order,
-                    min_dist: &mut mdq,
-                    nodes: &mut nodes_q,
-                };
-                bucketed_sample(black_box(&q), 0, &mut out, scratch).unwrap()
-            })
-        });
+        bench_bucketed(&mut g, &format!("f32-bucketed/{m}_of_{n}"), &pts, m);
+        bench_bucketed(&mut g, &format!("fixed-bucketed/{m}_of_{n}"), &q, m);
     }
     g.finish();
 }

@@ -15,7 +15,7 @@
 //! node count to allocate. The tree is built in `O(N log N)`; each pick then visits the
 //! nodes near it (a recursion as deep as the tree, `log2(N / 32)` levels).
 
-use super::{Fixed3, FpsError, SamplePoint};
+use super::{Fixed3, FpsError, SamplePoint, check, pad};
 
 /// A point type whose boxes sampling can bound.
 pub trait Bounded: SamplePoint + Default {
@@ -180,6 +180,13 @@ fn boundary(n: usize, k: usize, leaves: usize) -> usize {
     ((n as u64 * k as u64) / leaves as u64) as usize
 }
 
+/// The bounding box (per-axis minimum and maximum) of a non-empty run of points; the
+/// default point for an empty one.
+fn bounds<P: Bounded>(mut points: impl Iterator<Item = P>) -> (P, P) {
+    let first = points.next().unwrap_or_default();
+    points.fold((first, first), |(lo, hi), p| (lo.lower(&p), hi.upper(&p)))
+}
+
 /// Splits `order` (the identity on entry) into `leaves` kd-tree leaves of `points`, each
 /// leaf's indices ascending. Each split puts the segment's coordinate along its box's
 /// widest axis above the index, so one `u64` selection orders by coordinate, then index.
@@ -194,11 +201,7 @@ fn split<P: Bounded>(points: &[P], order: &mut [u64], leaves: usize) {
                 boundary(n, k + width, leaves),
             );
             let seg = &mut order[a..b];
-            let first = points[seg[0] as u32 as usize];
-            let (lo, hi) = seg.iter().fold((first, first), |(lo, hi), &i| {
-                let p = &points[i as u32 as usize];
-                (lo.lower(p), hi.upper(p))
-            });
+            let (lo, hi) = bounds(seg.iter().map(|&i| points[i as u32 as usize]));
             let axis = P::widest_axis(&lo, &hi);
             for i in seg.iter_mut() {
                 let index = *i as u32;
@@ -299,29 +302,12 @@ pub fn bucketed_sample<P: Bounded>(
     scratch: BucketScratch<'_, P>,
 ) -> Result<usize, FpsError> {
     let n = points.len();
-    if n == 0 {
-        return Err(FpsError::Empty);
-    }
-    if start >= n {
-        return Err(FpsError::StartOutOfRange { start, points: n });
-    }
-    if u32::try_from(n).is_err() {
-        return Err(FpsError::TooManyPoints);
-    }
-    let short = [
-        scratch.points.len(),
-        scratch.order.len(),
-        scratch.min_dist.len(),
-    ]
-    .into_iter()
-    .min()
-    .unwrap_or(0);
-    if short < n {
-        return Err(FpsError::ScratchTooSmall {
-            needed: n,
-            given: short,
-        });
-    }
+    let shortest = scratch
+        .points
+        .len()
+        .min(scratch.order.len())
+        .min(scratch.min_dist.len());
+    check(n, start, shortest)?;
     if scratch.nodes.is_empty() {
         return Err(FpsError::ScratchTooSmall {
             needed: 1,
@@ -344,11 +330,7 @@ pub fn bucketed_sample<P: Bounded>(
     let nodes = &mut scratch.nodes[..2 * leaves - 1];
     for (k, node) in nodes[leaves - 1..].iter_mut().enumerate() {
         let (s, e) = (boundary(n, k, leaves), boundary(n, k + 1, leaves));
-        let (lo, hi) = sorted[s..e]
-            .iter()
-            .fold((sorted[s], sorted[s]), |(lo, hi), p| {
-                (lo.lower(p), hi.upper(p))
-            });
+        let (lo, hi) = bounds(sorted[s..e].iter().copied());
         *node = Node {
             lo,
             hi,
@@ -396,9 +378,7 @@ pub fn bucketed_sample<P: Bounded>(
         last = tree.points[at];
         *slot = tree.order[at] as u32;
     }
-    for k in picked..out.len() {
-        out[k] = out[k % picked];
-    }
+    pad(out, picked);
     Ok(picked)
 }
 

@@ -172,21 +172,7 @@ pub fn farthest_point_sample<P: SamplePoint>(
     min_dist: &mut [P::Dist],
 ) -> Result<usize, FpsError> {
     let n = points.len();
-    if n == 0 {
-        return Err(FpsError::Empty);
-    }
-    if start >= n {
-        return Err(FpsError::StartOutOfRange { start, points: n });
-    }
-    if min_dist.len() < n {
-        return Err(FpsError::ScratchTooSmall {
-            needed: n,
-            given: min_dist.len(),
-        });
-    }
-    if u32::try_from(n).is_err() {
-        return Err(FpsError::TooManyPoints);
-    }
+    check(n, start, min_dist.len())?;
     let Some((first, rest)) = out.split_first_mut() else {
         return Ok(0);
     };
@@ -202,10 +188,35 @@ pub fn farthest_point_sample<P: SamplePoint>(
         last = points[best];
         *slot = best as u32;
     }
+    pad(out, picked);
+    Ok(picked)
+}
+
+/// The checks both samplers make of `n` points, a start and `scratch` entries per point.
+fn check(n: usize, start: usize, scratch: usize) -> Result<(), FpsError> {
+    if n == 0 {
+        return Err(FpsError::Empty);
+    }
+    if start >= n {
+        return Err(FpsError::StartOutOfRange { start, points: n });
+    }
+    if scratch < n {
+        return Err(FpsError::ScratchTooSmall {
+            needed: n,
+            given: scratch,
+        });
+    }
+    if u32::try_from(n).is_err() {
+        return Err(FpsError::TooManyPoints);
+    }
+    Ok(())
+}
+
+/// Fills `out` past the first `picked` entries by repeating them in order.
+fn pad(out: &mut [u32], picked: usize) {
     for k in picked..out.len() {
         out[k] = out[k % picked];
     }
-    Ok(picked)
 }
 
 #[cfg(test)]
