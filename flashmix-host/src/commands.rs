@@ -129,10 +129,7 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
     };
     let bar = progress("buffer");
     // A bag is read as a stream: no total to show (the build sets it where known).
-    if inputs
-        .iter()
-        .any(|(_, it)| it.size_hint().1 != Some(it.size_hint().0))
-    {
+    if dataset::known_scans(&inputs).is_none() {
         crate::progress::unknown_length(&bar, "scans");
     }
     let s = buffer::build(inputs, backbone.as_ref(), &build, &a.out, &bar)

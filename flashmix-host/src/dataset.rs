@@ -130,6 +130,18 @@ pub fn open(path: &Path, format: &Format) -> Result<Vec<(String, ScanIter)>, Rea
     }
 }
 
+/// How many scans `inputs` hold, where every reader knows its count up front (`None`
+/// for a stream, such as a bag).
+pub fn known_scans(inputs: &[(String, ScanIter)]) -> Option<usize> {
+    inputs
+        .iter()
+        .map(|(_, it)| match it.size_hint() {
+            (lo, Some(hi)) if lo == hi => Some(lo),
+            _ => None,
+        })
+        .sum()
+}
+
 /// The sequences of every input, in order; with `only` non-empty, just the sequences
 /// named there (`--sequences 00,02`), each of which must exist.
 pub fn open_all(

@@ -301,15 +301,7 @@ pub fn build(
         crate::atomic::write(&meta_path, &bytes).map_err(|e| BufferError::io(&meta_path, e))?;
         0
     };
-    // Readers that list their scans up front know the total (a bag is read as a stream).
-    let total: Option<usize> = inputs
-        .iter()
-        .map(|(_, it)| match it.size_hint() {
-            (lo, Some(hi)) if lo == hi => Some(lo),
-            _ => None,
-        })
-        .sum();
-    if let Some(t) = total {
+    if let Some(t) = crate::dataset::known_scans(&inputs) {
         progress.set_length(t as u64);
     }
     progress.set_position(resumed_from as u64);
