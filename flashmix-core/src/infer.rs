@@ -336,16 +336,8 @@ impl<'a> Regressor<'a> {
         scratch: &mut [f32],
         obs: &mut impl Observer,
     ) -> Result<PoseEstimate, InferError> {
-        let (m, d, n) = (self.config.m(), self.config.d(), points.len());
-        if descriptors.len() != n * d {
-            return Err(InferError::InputLength {
-                expected: n * d,
-                given: descriptors.len(),
-            });
-        }
-        if let Some(index) = points.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
-            return Err(InferError::NonFinite { index });
-        }
+        let (m, n) = (self.config.m(), points.len());
+        self.check_scan(points, descriptors)?;
         let (x, rest) = self.split_scratch(scratch, n + m)?;
         let (rest, tail) = rest.split_at_mut(rest.len() - (n + m));
         let (min_dist, idx) = tail.split_at_mut(n);
@@ -356,17 +348,19 @@ impl<'a> Regressor<'a> {
     }
 
     /// [`Regressor::localize`] with the sampling done by the caller (for example by
-    /// [`fps::bucketed_sample`] on scratch of its own): the descriptors of the M points
-    /// `idx` names, rows of `descriptors` (`N x d`, raw), then the network. `scratch`
-    /// needs [`ModelConfig::forward_scratch_len`] values.
+    /// [`fps::bucketed_sample`] on scratch of its own): the same checks of the scan, then
+    /// the descriptors of the M points `idx` names, rows of `descriptors` (`N x d`, raw),
+    /// then the network. `scratch` needs [`ModelConfig::forward_scratch_len`] values.
     pub fn localize_sampled(
         &self,
+        points: &[[f32; 3]],
         descriptors: &[f32],
         idx: &[u32],
         scratch: &mut [f32],
         obs: &mut impl Observer,
     ) -> Result<PoseEstimate, InferError> {
         let m = self.config.m();
+        self.check_scan(points, descriptors)?;
         if idx.len() != m {
             return Err(InferError::InputLength {
                 expected: m,
@@ -376,6 +370,21 @@ impl<'a> Regressor<'a> {
         let (x, rest) = self.split_scratch(scratch, 0)?;
         self.gather(descriptors, idx, x)?;
         Ok(self.run(x, rest, obs))
+    }
+
+    /// A scan's descriptors are `N x d` for its `N` points, and its points are finite.
+    fn check_scan(&self, points: &[[f32; 3]], descriptors: &[f32]) -> Result<(), InferError> {
+        let expected = points.len() * self.config.d();
+        if descriptors.len() != expected {
+            return Err(InferError::InputLength {
+                expected,
+                given: descriptors.len(),
+            });
+        }
+        if let Some(index) = points.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+            return Err(InferError::NonFinite { index });
+        }
+        Ok(())
     }
 
     /// Standardises the descriptor rows `idx` names into the token rows of `x`.

@@ -239,7 +239,7 @@ fn localize_is_sampling_then_forward() {
     assert_eq!(picks, idx);
     assert_eq!(
         est,
-        r.localize_sampled(&desc, &picks, &mut fwd_scratch, &mut ())
+        r.localize_sampled(&points, &desc, &picks, &mut fwd_scratch, &mut ())
             .unwrap()
     );
 
@@ -286,18 +286,23 @@ fn bad_inputs_are_typed_errors() {
     let mut picks = vec![0u32; cfg.m()];
     picks[1] = 10;
     assert_eq!(
-        r.localize_sampled(&desc, &picks, &mut scratch, &mut ()),
+        r.localize_sampled(&pts, &desc, &picks, &mut scratch, &mut ()),
         Err(InferError::SampleOutOfRange {
             index: 10,
             points: 10
         })
     );
     assert_eq!(
-        r.localize_sampled(&desc, &picks[1..], &mut scratch, &mut ()),
+        r.localize_sampled(&pts, &desc, &picks[1..], &mut scratch, &mut ()),
         Err(InferError::InputLength {
             expected: cfg.m(),
             given: cfg.m() - 1
         })
+    );
+    // The scan's own checks come first, as in localize.
+    assert_eq!(
+        r.localize_sampled(&nan_pts, &desc, &picks, &mut scratch, &mut ()),
+        Err(InferError::NonFinite { index: 4 })
     );
     let mut tokens = vec![0.5f32; cfg.m() * d];
     tokens[2] = f32::INFINITY;

@@ -226,7 +226,7 @@ pub fn run<const N: usize, const T: usize, const M: usize>(
             ticks: StageTicks::default(),
         };
         let estimate = reg
-            .localize_sampled(s.descriptors, picks, scratch, &mut obs)
+            .localize_sampled(s.points, s.descriptors, picks, scratch, &mut obs)
             .map_err(infer)?;
         let tail = obs.lap();
         let mut stages = obs.ticks;
