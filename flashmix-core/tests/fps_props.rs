@@ -7,10 +7,16 @@ use flashmix_core::fps::{
 use proptest::prelude::*;
 
 /// The definition, recomputed from scratch at every step: the unpicked point whose
-/// nearest picked point is farthest, lowest index on ties.
-fn brute_force<P: SamplePoint>(points: &[P], start: usize, m: usize) -> Vec<u32> {
+/// nearest picked point is farthest, lowest index on ties. With fewer points than `m`
+/// there is nothing to choose: every point in input order, then the sampler's draws with
+/// replacement, which only the sampler knows (`pad`).
+fn brute_force<P: SamplePoint>(points: &[P], start: usize, m: usize, pad: &[u32]) -> Vec<u32> {
+    if points.len() < m {
+        let n = points.len() as u32;
+        return (0..n).chain(pad[n as usize..].iter().copied()).collect();
+    }
     let mut picked = vec![start];
-    while picked.len() < m.min(points.len()) {
+    while picked.len() < m {
         let mut best: Option<(usize, P::Dist)> = None;
         for (i, p) in points.iter().enumerate() {
             if picked.contains(&i) {
@@ -29,8 +35,7 @@ fn brute_force<P: SamplePoint>(points: &[P], start: usize, m: usize) -> Vec<u32>
         }
         picked.push(best.unwrap().0);
     }
-    let k = picked.len();
-    (0..m).map(|s| picked[s % k] as u32).collect()
+    picked.into_iter().map(|i| i as u32).collect()
 }
 
 /// The bucketed sampler with `buckets` buckets of scratch.
@@ -79,16 +84,14 @@ proptest! {
         let mut md = vec![0f32; pts.len()];
         let k = farthest_point_sample(&pts, start, &mut out, &mut md).unwrap();
         prop_assert_eq!(k, m.min(pts.len()));
-        prop_assert_eq!(&out, &brute_force(&pts, start, m));
+        prop_assert_eq!(&out, &brute_force(&pts, start, m, &out));
         if pts.len() >= m {
             let mut sorted = out.clone();
             sorted.sort_unstable();
             sorted.dedup();
             prop_assert_eq!(sorted.len(), m, "indices must be distinct when N >= M");
         } else {
-            for (s, &i) in out.iter().enumerate() {
-                prop_assert_eq!(i, out[s % pts.len()], "padding repeats the FPS order");
-            }
+            prop_assert!(out.iter().all(|&i| (i as usize) < pts.len()), "draws are points");
         }
     }
 
@@ -100,7 +103,7 @@ proptest! {
         let mut out = vec![0u32; m];
         let mut md = vec![0i32; q.len()];
         farthest_point_sample(&q, start, &mut out, &mut md).unwrap();
-        prop_assert_eq!(&out, &brute_force(&q, start, m));
+        prop_assert_eq!(&out, &brute_force(&q, start, m, &out));
         // Half-metre grid points are exact in centimetres: same picks as f32.
         let mut out_f = vec![0u32; m];
         let mut md_f = vec![0f32; pts.len()];
@@ -113,10 +116,13 @@ proptest! {
         pts in cloud(), m in 1usize..40, start_seed in any::<usize>(), buckets in 1usize..70,
     ) {
         let start = start_seed % pts.len();
-        prop_assert_eq!(bucketed(&pts, start, m, buckets), brute_force(&pts, start, m));
+        // The padding of too few points is the plain sampler's, draw for draw.
+        let mut pad = vec![0u32; m];
+        farthest_point_sample(&pts, start, &mut pad, &mut vec![0f32; pts.len()]).unwrap();
+        prop_assert_eq!(bucketed(&pts, start, m, buckets), brute_force(&pts, start, m, &pad));
         let mut q = vec![Fixed3::default(); pts.len()];
         quantize_points(&pts, 0.01, &mut q).unwrap();
-        prop_assert_eq!(bucketed(&q, start, m, buckets), brute_force(&q, start, m));
+        prop_assert_eq!(bucketed(&q, start, m, buckets), brute_force(&q, start, m, &pad));
     }
 
     #[test]

@@ -142,6 +142,25 @@ pub fn known_scans(inputs: &[(String, ScanIter)]) -> Option<usize> {
         .sum()
 }
 
+/// Keeps of one sequence's scans the first and then each one at least `min_spacing`
+/// metres from the last kept (the reference trains on Oxford one scan per metre);
+/// errors pass through. `min_spacing <= 0` keeps every scan.
+pub fn thin(scans: ScanIter, min_spacing: f64) -> ScanIter {
+    if min_spacing <= 0.0 {
+        return scans;
+    }
+    let mut last: Option<nalgebra::Vector3<f64>> = None;
+    Box::new(scans.filter(move |r| {
+        let Ok(s) = r else { return true };
+        let at = s.pose.translation.vector;
+        let keep = last.is_none_or(|l| (at - l).norm() >= min_spacing);
+        if keep {
+            last = Some(at);
+        }
+        keep
+    }))
+}
+
 /// The sequences of every input, in order; with `only` non-empty, just the sequences
 /// named there (`--sequences 00,02`), each of which must exist.
 pub fn open_all(
@@ -181,12 +200,34 @@ fn subfolders(path: &Path) -> Result<Vec<std::path::PathBuf>, ReadError> {
     Ok(v)
 }
 
-/// Fingerprint of what `paths` hold: every file under them (relative name, size and
-/// modification time), in name order, hashed. A partial buffer build records it, so that
-/// a build resumes only on the very files it started on (two worlds with the same folder
-/// names used to be mixed into one buffer). Links to folders are not followed.
-pub fn fingerprint(paths: &[std::path::PathBuf]) -> Result<u64, ReadError> {
-    fn walk(root: &Path, at: &Path, out: &mut Vec<String>) -> Result<(), ReadError> {
+/// What the input files of a build were: one `[name, entry]` pair of hashes per file
+/// under the inputs (the path; the path, size and modification time), in walk order.
+/// A partial build resumes only on the same files, or, after a failed read, on files
+/// that differ only in the one whose read failed ([`InputFiles::differ_only_in`]).
+/// Empty: not known.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct InputFiles(pub Vec<[u64; 2]>);
+
+impl InputFiles {
+    /// The name hash of `path` as [`fingerprint`] records it.
+    pub fn name_hash(path: &Path) -> u64 {
+        crate::backbone::hash64(path.display().to_string().as_bytes())
+    }
+
+    /// Whether `self` and `other` list the same files but for those named `name` (a
+    /// [`InputFiles::name_hash`]): changed, removed or added.
+    pub fn differ_only_in(&self, other: &InputFiles, name: u64) -> bool {
+        let (a, b): (std::collections::HashSet<_>, std::collections::HashSet<_>) =
+            (self.0.iter().collect(), other.0.iter().collect());
+        a.symmetric_difference(&b).all(|e| e[0] == name)
+    }
+}
+
+/// The [`InputFiles`] under `paths` (files, and folders walked in name order; links to
+/// folders are not followed). A partial buffer build records it, so that two worlds with
+/// the same folder names are never mixed into one buffer.
+pub fn fingerprint(paths: &[std::path::PathBuf]) -> Result<InputFiles, ReadError> {
+    fn walk(at: &Path, out: &mut Vec<[u64; 2]>) -> Result<(), ReadError> {
         let m = std::fs::symlink_metadata(at).map_err(|e| ReadError::io(at, e))?;
         if m.is_dir() {
             let mut names: Vec<_> = std::fs::read_dir(at)
@@ -195,7 +236,7 @@ pub fn fingerprint(paths: &[std::path::PathBuf]) -> Result<u64, ReadError> {
                 .collect::<Result<_, _>>()?;
             names.sort();
             for n in names {
-                walk(root, &n, out)?;
+                walk(&n, out)?;
             }
             return Ok(());
         }
@@ -207,14 +248,58 @@ pub fn fingerprint(paths: &[std::path::PathBuf]) -> Result<u64, ReadError> {
                 .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok());
             (m.len(), t.map_or(0, |d| d.as_nanos()))
         });
-        let name = at.strip_prefix(root).unwrap_or(at).display();
-        out.push(format!("{name} {len} {modified}"));
+        let name = at.display().to_string();
+        let entry = format!("{name} {len} {modified}");
+        out.push([
+            crate::backbone::hash64(name.as_bytes()),
+            crate::backbone::hash64(entry.as_bytes()),
+        ]);
         Ok(())
     }
-    let mut lines = Vec::new();
+    let mut files = Vec::new();
     for p in paths {
-        lines.push(format!("input {}", p.display()));
-        walk(p, p, &mut lines)?;
+        walk(p, &mut files)?;
     }
-    Ok(crate::backbone::hash64(lines.join("\n").as_bytes()))
+    Ok(InputFiles(files))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scan::{PosedScan, Scan};
+
+    #[test]
+    fn thinning_keeps_one_scan_per_spacing_and_passes_errors() {
+        // Scans every 0.3 m along x, one unreadable among them.
+        let scans = (0..12).map(|i| {
+            if i == 5 {
+                return Err(ReadError::Format {
+                    path: "scan5.bin".into(),
+                    reason: "damaged".into(),
+                });
+            }
+            Ok(PosedScan {
+                scan: Scan::from_points(vec![[1.0, 0.0, 0.0]], None),
+                pose: nalgebra::Isometry3::translation(i as f64 * 0.3, 0.0, 0.0),
+                source: format!("scan{i}.bin"),
+            })
+        });
+        let kept: Vec<String> = thin(Box::new(scans), 1.0)
+            .map(|r| r.map_or_else(|e| e.to_string(), |s| s.source))
+            .collect();
+        // 0, 1.2 and 2.4 m: each at least 1 m past the last kept (3.3 m is 0.9 m on).
+        assert_eq!(kept.len(), 4, "{kept:?}");
+        assert_eq!(kept[0], "scan0.bin");
+        assert_eq!(kept[1], "scan4.bin");
+        assert!(kept[2].contains("damaged"));
+        assert_eq!(kept[3], "scan8.bin");
+        let all = (0..3).map(|i| {
+            Ok(PosedScan {
+                scan: Scan::from_points(vec![[1.0, 0.0, 0.0]], None),
+                pose: nalgebra::Isometry3::translation(0.0, 0.0, i as f64 * 0.01),
+                source: String::new(),
+            })
+        });
+        assert_eq!(thin(Box::new(all), 0.0).count(), 3);
+    }
 }

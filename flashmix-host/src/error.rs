@@ -53,6 +53,17 @@ pub enum ReadError {
 }
 
 impl ReadError {
+    /// The file the error is about.
+    pub fn path(&self) -> &std::path::Path {
+        match self {
+            ReadError::Io { path, .. }
+            | ReadError::Truncated { path, .. }
+            | ReadError::Format { path, .. }
+            | ReadError::Pose { path, .. }
+            | ReadError::Pairing { path, .. } => path,
+        }
+    }
+
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         ReadError::Io {

@@ -210,7 +210,7 @@ pub fn export_checkpoint(
         input_mean: &f.mean,
         input_std: &f.std,
         translation_mean: [m[0] as f32, m[1] as f32, m[2] as f32],
-        translation_scale: 1.0,
+        translation_scale: 1.0 / ck.translation_factor,
         region_poses: &ck.region_poses,
     });
     let source = buffer_source(buf);

@@ -378,6 +378,46 @@ fn a_partial_build_resumes_only_on_the_files_it_started_on() {
 }
 
 #[test]
+fn a_build_stopped_by_an_unreadable_scan_keeps_the_scans_before_it() {
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 6);
+    let clean = d.path().join("clean.fmb");
+    build(&world, &clean, &cfg(64, 2)).unwrap();
+    let with = || BuildConfig {
+        inputs: dataset::fingerprint(std::slice::from_ref(&world)).unwrap(),
+        ..cfg(64, 2)
+    };
+    // The fourth scan is cut mid-point: the build stops there, naming it.
+    let scan = world.join("outdoor-0/velodyne/000003.bin");
+    let good = std::fs::read(&scan).unwrap();
+    std::fs::write(&scan, &good[..good.len() - 5]).unwrap();
+    let out = d.path().join("b.fmb");
+    let e = build(&world, &out, &with()).unwrap_err();
+    assert!(e.to_string().contains("000003.bin"), "{e}");
+    assert!(!out.exists());
+    // The three scans before it are kept: a rerun on the same files resumes after them
+    // and stops at the same scan again.
+    let e = build(&world, &out, &with()).unwrap_err();
+    assert!(e.to_string().contains("000003.bin"), "{e}");
+    // Fixed, the rerun resumes there, and the buffer is the clean build's, byte for byte.
+    std::fs::write(&scan, &good).unwrap();
+    let s = build(&world, &out, &with()).unwrap();
+    assert_eq!((s.resumed_from, s.scans), (3, 12), "{s:?}");
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&clean).unwrap());
+    // A failure licenses a change of the failed file only: after another failure, a
+    // change of a scan already in the partial file starts over.
+    std::fs::remove_file(&out).unwrap();
+    std::fs::write(&scan, &good[..good.len() - 5]).unwrap();
+    build(&world, &out, &with()).unwrap_err();
+    std::fs::write(&scan, &good).unwrap();
+    let first = world.join("outdoor-0/velodyne/000000.bin");
+    let bytes = std::fs::read(&first).unwrap();
+    std::fs::write(&first, &bytes[..bytes.len() - 16]).unwrap();
+    let s = build(&world, &out, &with()).unwrap();
+    assert_eq!(s.resumed_from, 0, "{s:?}");
+}
+
+#[test]
 fn an_empty_scan_is_named() {
     let d = tempfile::tempdir().unwrap();
     let k = d.path().join("seq");

@@ -13,7 +13,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Format version of checkpoints.
-pub const VERSION: u16 = 4;
+pub const VERSION: u16 = 5;
 /// Largest checkpoint read (the paper's model with its projector and Adam's moments is
 /// about 150 MB).
 pub const MAX_BYTES: u64 = 1 << 30;
@@ -46,6 +46,8 @@ pub struct Checkpoint {
     pub epoch_loss: Vec<f32>,
     /// Mean training translation.
     pub translation_mean: [f64; 3],
+    /// Factor of the translation targets (the exported model divides by it).
+    pub translation_factor: f32,
     /// Region anchor poses: centre relative to the translation mean, then orientation
     /// (w, x, y, z); empty without regions.
     pub region_poses: Vec<[f64; 7]>,
@@ -275,6 +277,12 @@ impl Checkpoint {
         finite("Adam first moment", &self.adam_m)?;
         finite("Adam second moment", &self.adam_v)?;
         finite("translation mean", &self.translation_mean)?;
+        if !(self.translation_factor.is_finite() && self.translation_factor > 0.0) {
+            return Err(format!(
+                "its translation factor {} is not a positive number",
+                self.translation_factor
+            ));
+        }
         finite("region anchor", &self.region_poses.concat())?;
         Ok(())
     }

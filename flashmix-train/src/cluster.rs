@@ -1,6 +1,9 @@
 //! KMeans on the training positions (xy), which defines the regulariser's positives
 //! (same cluster) and negatives (other clusters), as in the reference (K = 1000 outdoor,
-//! 50 indoor). k-means++ seeding, then Lloyd iterations; seeded, deterministic.
+//! 50 indoor; xy standardised per axis, k-means++ seeding, at most 300 Lloyd iterations:
+//! [`position_clusters`]). The regions of a model with regions cluster metric xy instead
+//! ([`crate::region`]): their anchors' spacing is what the soft labels measure.
+//! Seeded, deterministic.
 
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
@@ -8,6 +11,24 @@ use rand::{Rng, SeedableRng};
 /// Squared distance of two xy positions.
 pub(crate) fn d2(a: &[f64; 2], b: &[f64; 2]) -> f64 {
     (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
+}
+
+/// The regulariser's clusters of training positions as the reference makes them (its
+/// scikit-learn KMeans): each axis standardised to zero mean and unit variance, then
+/// k-means++ and at most 300 iterations.
+pub fn position_clusters(xy: &[[f64; 2]], k: usize, seed: u64) -> Vec<u32> {
+    let n = xy.len().max(1) as f64;
+    let mean = [0, 1].map(|a| xy.iter().map(|p| p[a]).sum::<f64>() / n);
+    let std = [0, 1].map(|a| {
+        let var = xy.iter().map(|p| (p[a] - mean[a]).powi(2)).sum::<f64>() / n;
+        // A constant axis (a straight corridor) stays as it is, centred.
+        if var > 0.0 { var.sqrt() } else { 1.0 }
+    });
+    let z: Vec<[f64; 2]> = xy
+        .iter()
+        .map(|p| [0, 1].map(|a| (p[a] - mean[a]) / std[a]))
+        .collect();
+    kmeans(&z, k, seed, 300)
 }
 
 /// Cluster label of each of `points`, with at most `k` clusters (fewer when there are
@@ -72,6 +93,27 @@ pub fn kmeans(points: &[[f64; 2]], k: usize, seed: u64, iterations: usize) -> Ve
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn position_clusters_ignore_each_axis_scale() {
+        // Standardised per axis: stretching one axis 50 times (and shifting both) leaves
+        // the clusters as they were; metric k-means would cut the long axis only.
+        let pts: Vec<[f64; 2]> = (0..200)
+            .map(|i| {
+                let i = i as f64;
+                [(i * 0.37).sin() * 10.0, (i * 0.91).cos() * 10.0]
+            })
+            .collect();
+        let stretched: Vec<[f64; 2]> = pts
+            .iter()
+            .map(|p| [p[0] * 50.0 + 7.0, p[1] - 3.0])
+            .collect();
+        let a = position_clusters(&pts, 6, 4);
+        assert_eq!(a, position_clusters(&stretched, 6, 4));
+        assert_ne!(a, kmeans(&stretched, 6, 4, 300));
+        assert!(position_clusters(&[], 3, 1).is_empty());
+        assert_eq!(position_clusters(&[[1.0, 2.0]; 5], 3, 1), vec![0; 5]);
+    }
 
     #[test]
     fn separates_blobs_and_is_deterministic() {

@@ -8,7 +8,7 @@
 //! and config give the same model.
 
 use crate::checkpoint::{Checkpoint, CheckpointError};
-use crate::cluster::kmeans;
+use crate::cluster::position_clusters;
 use crate::loss::{pose_l1, region_cross_entropy};
 use crate::network::Network;
 use crate::optim::{Adam, OneCycle, clip_grad_norm};
@@ -62,6 +62,10 @@ pub struct TrainConfig {
     pub final_lr: f32,
     /// Weight of the rotation term [100 Oxford, 50 DCC, 20 vReLoc].
     pub rot_weight: f32,
+    /// Factor of the translation targets: the network regresses `(t - mean) * factor`
+    /// and the exported model divides by it [5 vReLoc, whose rooms are a few metres
+    /// across; 1 outdoors].
+    pub translation_factor: f32,
     /// Gradient-norm clip [1.0 DCC, vReLoc; none Oxford].
     pub clip: Option<f32>,
     /// Predictor dropout [0.08].
@@ -143,6 +147,7 @@ impl Default for TrainConfig {
             warmup: 0.1,
             final_lr: 1e-5,
             rot_weight: 50.0,
+            translation_factor: 1.0,
             clip: Some(1.0),
             dropout: 0.08,
             seed: 0,
@@ -199,6 +204,8 @@ impl TrainConfig {
 pub struct TrainReport {
     /// Mean training translation, subtracted from the targets (the model adds it back).
     pub translation_mean: [f64; 3],
+    /// [`TrainConfig::translation_factor`] of the run (the model divides by it).
+    pub translation_factor: f32,
     /// Region anchor poses: centre relative to the translation mean, then orientation
     /// (w, x, y, z); empty without regions.
     pub region_poses: Vec<[f64; 7]>,
@@ -206,12 +213,12 @@ pub struct TrainReport {
     pub epoch_loss: Vec<f32>,
 }
 
-/// Translation target, centred on the mean (for a model with regions [`soft_anchor`]
-/// then takes the anchor off), and log-quaternion target, of the rotation relative to the
-/// orientation `r` of the scan's region anchor (`conj(r) q`).
-fn target(t: [f64; 3], q: [f64; 4], mean: [f64; 3], a: [f64; 7], out: &mut [f32]) {
+/// Translation target, centred on the mean and multiplied by `factor` (for a model with
+/// regions [`soft_anchor`] then takes the anchor off), and log-quaternion target, of the
+/// rotation relative to the orientation `r` of the scan's region anchor (`conj(r) q`).
+fn target(t: [f64; 3], q: [f64; 4], mean: [f64; 3], factor: f32, a: [f64; 7], out: &mut [f32]) {
     for k in 0..3 {
-        out[k] = (t[k] - mean[k]) as f32;
+        out[k] = (t[k] - mean[k]) as f32 * factor;
     }
     let quat = |v: &[f64]| Quat::new(v[0] as f32, v[1] as f32, v[2] as f32, v[3] as f32);
     let rel = quat(&a[3..]).conjugate().mul(&quat(&q));
@@ -221,15 +228,15 @@ fn target(t: [f64; 3], q: [f64; 4], mean: [f64; 3], a: [f64; 7], out: &mut [f32]
 /// Takes from each row's translation target the anchor position the exported model adds
 /// back: the region centres weighted by the softmax of the row's own region logits (the
 /// network's current output, held constant), as the core's [`region::soft_centre`]
-/// computes it.
-fn soft_anchor(out: &[f32], stride: usize, anchors: &[[f64; 7]], tgt: &mut [f32]) {
+/// computes it, in the targets' units (metres times `factor`).
+fn soft_anchor(out: &[f32], stride: usize, anchors: &[[f64; 7]], factor: f32, tgt: &mut [f32]) {
     if anchors.is_empty() {
         return;
     }
     for (row, t) in out.chunks_exact(stride).zip(tgt.chunks_exact_mut(6)) {
         let c = region::soft_centre(&row[HEAD_OUT..], |k| {
             let a = &anchors[k];
-            [a[0] as f32, a[1] as f32, a[2] as f32]
+            [a[0] as f32, a[1] as f32, a[2] as f32].map(|v| v * factor)
         });
         (0..3).for_each(|i| t[i] -= c[i]);
     }
@@ -252,7 +259,7 @@ pub fn train(
 /// Hash of what makes two runs the same: the settings and the data size.
 fn run_hash(cfg: &TrainConfig, n: usize, data: u64) -> u64 {
     let key = format!(
-        "{} {} {} {} {} {} {} {:?} {} {} {:?} {} {} {:?} {} {:?} {} {} {n} {data}",
+        "{} {} {} {} {} {} {} {:?} {} {} {:?} {} {} {:?} {} {:?} {} {} {} {n} {data}",
         cfg.epochs,
         cfg.min_steps,
         cfg.batch,
@@ -270,7 +277,8 @@ fn run_hash(cfg: &TrainConfig, n: usize, data: u64) -> u64 {
         cfg.passes,
         cfg.augment,
         cfg.region_weight,
-        cfg.region_smoothing
+        cfg.region_smoothing,
+        cfg.translation_factor
     );
     crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182).checksum(key.as_bytes())
 }
@@ -306,7 +314,7 @@ pub fn train_resumable(
                 [t[0], t[1]]
             })
             .collect();
-        kmeans(&xy, cfg.clusters, cfg.seed, 50)
+        position_clusters(&xy, cfg.clusters, cfg.seed)
     } else {
         Vec::new()
     };
@@ -326,6 +334,7 @@ pub fn train_resumable(
     let mut adam = Adam::new(net.param_count());
     let mut report = TrainReport {
         translation_mean: mean,
+        translation_factor: cfg.translation_factor,
         region_poses: anchors.clone(),
         epoch_loss: Vec::new(),
     };
@@ -386,14 +395,27 @@ pub fn train_resumable(
                     soft.fill(r, [t[0] - mean[0], t[1] - mean[1]], q);
                     anchors[r as usize]
                 });
-                target(t, q, mean, anchor, &mut tgt[j * 6..(j + 1) * 6]);
+                target(
+                    t,
+                    q,
+                    mean,
+                    cfg.translation_factor,
+                    anchor,
+                    &mut tgt[j * 6..(j + 1) * 6],
+                );
                 if regularised {
                     batch_labels[j] = labels[i];
                 }
             }
             let step = adam.steps();
             let cache = net.forward(&x, batch, true, cfg.seed ^ step.wrapping_mul(0x9E37_79B9));
-            soft_anchor(&cache.out, stride, &anchors, &mut tgt);
+            soft_anchor(
+                &cache.out,
+                stride,
+                &anchors,
+                cfg.translation_factor,
+                &mut tgt,
+            );
             let (mut loss, mut d_out) = pose_l1(&cache.out, &tgt, stride, cfg.rot_weight);
             if !anchors.is_empty() {
                 loss += region_cross_entropy(
@@ -447,6 +469,7 @@ pub fn train_resumable(
                 adam_t: at,
                 epoch_loss: report.epoch_loss.clone(),
                 translation_mean: mean,
+                translation_factor: cfg.translation_factor,
                 region_poses: anchors.clone(),
             }
             .save(path)?;

@@ -251,54 +251,59 @@ fn exported_network_equals_core_inference() {
         [-4.0, 0.0, 1.0, h, 0.0, 0.0, h],
         [0.0, 5.0, -2.0, h, h, 0.0, 0.0],
     ];
-    let params = net.export_params(&DataStats {
-        input_mean: &mean,
-        input_std: &std,
-        translation_mean: t_mean,
-        translation_scale: 1.0,
-        region_poses: &anchors,
-    });
-    assert_eq!(params.len(), TINY_REGIONS.param_count());
-    let src = Default::default();
-    let cfg = TINY_REGIONS;
-    let mut bytes = vec![0u8; blob::encoded_len(&cfg, Precision::F32, &src).unwrap()];
-    blob::encode(&cfg, Precision::F32, &src, &params, &[], &mut bytes).unwrap();
-    let b = Blob::new_checked(&bytes).unwrap();
-    let core = Regressor::new(&b).unwrap();
-    let mut scratch = vec![0.0; cfg.forward_scratch_len()];
-    let mut regions = std::collections::HashSet::new();
-    for s in 0..batch {
-        let est = core
-            .forward(&x[s * 24..(s + 1) * 24], &mut scratch, &mut ())
-            .unwrap();
-        let o = &eval.out[s * 9..(s + 1) * 9];
-        // The region of the largest logit; the centres weighted by the softmax of the
-        // logits added to the translation, the top region's orientation composed with the
-        // rotation.
-        let region = (0..3)
-            .max_by(|&a, &b| o[6 + a].total_cmp(&o[6 + b]))
-            .unwrap();
-        assert_eq!(est.region, Some(region as u16));
-        regions.insert(region);
-        let w: Vec<f64> = (0..3)
-            .map(|j| ((o[6 + j] - o[6 + region]) as f64).exp())
-            .collect();
-        let centre =
-            |k: usize| (0..3).map(|j| w[j] * anchors[j][k]).sum::<f64>() / w.iter().sum::<f64>();
-        let a = anchors[region].map(|v| v as f32);
-        for k in 0..3 {
-            let want = o[k] + centre(k) as f32 + t_mean[k];
-            assert!(
-                (est.pose.translation[k] - want).abs() < 1e-4,
-                "{:?} vs {want}",
-                est.pose.translation
-            );
-            assert!((est.log_q[k] - o[3 + k]).abs() < 1e-4);
+    // A trainer's translation factor f (targets (t - mean) * f) is exported as the scale
+    // 1 / f; the exporter divides the anchors by the scale, so in metres they stay put.
+    for scale in [1.0f32, 0.2] {
+        let params = net.export_params(&DataStats {
+            input_mean: &mean,
+            input_std: &std,
+            translation_mean: t_mean,
+            translation_scale: scale,
+            region_poses: &anchors,
+        });
+        assert_eq!(params.len(), TINY_REGIONS.param_count());
+        let src = Default::default();
+        let cfg = TINY_REGIONS;
+        let mut bytes = vec![0u8; blob::encoded_len(&cfg, Precision::F32, &src).unwrap()];
+        blob::encode(&cfg, Precision::F32, &src, &params, &[], &mut bytes).unwrap();
+        let b = Blob::new_checked(&bytes).unwrap();
+        let core = Regressor::new(&b).unwrap();
+        let mut scratch = vec![0.0; cfg.forward_scratch_len()];
+        let mut regions = std::collections::HashSet::new();
+        for s in 0..batch {
+            let est = core
+                .forward(&x[s * 24..(s + 1) * 24], &mut scratch, &mut ())
+                .unwrap();
+            let o = &eval.out[s * 9..(s + 1) * 9];
+            // The region of the largest logit; the centres weighted by the softmax of the
+            // logits added to the translation, the top region's orientation composed with the
+            // rotation.
+            let region = (0..3)
+                .max_by(|&a, &b| o[6 + a].total_cmp(&o[6 + b]))
+                .unwrap();
+            assert_eq!(est.region, Some(region as u16));
+            regions.insert(region);
+            let w: Vec<f64> = (0..3)
+                .map(|j| ((o[6 + j] - o[6 + region]) as f64).exp())
+                .collect();
+            let centre = |k: usize| {
+                (0..3).map(|j| w[j] * anchors[j][k]).sum::<f64>() / w.iter().sum::<f64>()
+            };
+            let a = anchors[region].map(|v| v as f32);
+            for k in 0..3 {
+                let want = o[k] * scale + centre(k) as f32 + t_mean[k];
+                assert!(
+                    (est.pose.translation[k] - want).abs() < 1e-4,
+                    "{:?} vs {want}",
+                    est.pose.translation
+                );
+                assert!((est.log_q[k] - o[3 + k]).abs() < 1e-4);
+            }
+            let anchor = Quat::new(a[3], a[4], a[5], a[6]);
+            let want = anchor.mul(&Quat::exp([o[3], o[4], o[5]]));
+            assert!(est.pose.rotation.angle_deg(&want) < 1e-2);
         }
-        let anchor = Quat::new(a[3], a[4], a[5], a[6]);
-        let want = anchor.mul(&Quat::exp([o[3], o[4], o[5]]));
-        assert!(est.pose.rotation.angle_deg(&want) < 1e-2);
+        // More than one region is chosen, so the anchors are told apart.
+        assert!(regions.len() > 1, "{regions:?}");
     }
-    // More than one region is chosen, so the anchors are told apart.
-    assert!(regions.len() > 1, "{regions:?}");
 }

@@ -328,3 +328,70 @@ fn checkpoints_wait_for_their_interval_but_the_last_epoch_always_writes_one() {
         );
     }
 }
+
+/// [`Line`] shrunk `by` times: the same scans, positions divided by `by`.
+struct Shrunk(Line, f64);
+
+impl Samples for Shrunk {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+    fn tokens(&self, i: usize, out: &mut [f32]) {
+        self.0.tokens(i, out)
+    }
+    fn pose(&self, i: usize) -> ([f64; 3], [f64; 4]) {
+        let (t, q) = self.0.pose(i);
+        (t.map(|v| v / self.1), q)
+    }
+}
+
+#[test]
+fn translation_factor_scales_the_targets_and_is_recorded() {
+    // Factor 5 on a recording five times smaller sees the targets of factor 1 on the
+    // original (regions included: their anchors are scaled alike), so it trains the same
+    // network but for rounding; the checkpoint records the factor for the export.
+    let model = ModelConfig { regions: 4, ..CFG };
+    let base = TrainConfig {
+        region_smoothing: 1.0,
+        ..cfg()
+    };
+    let five = TrainConfig {
+        translation_factor: 5.0,
+        ..base.clone()
+    };
+    let (mut a, mut b) = (Network::new(model, 3), Network::new(model, 3));
+    let ra = train(&mut a, &Line(40), &base, |_, _| {});
+    let d = tempfile::tempdir().unwrap();
+    let ck = d.path().join("run.fmc");
+    let rb = train_resumable(
+        &mut b,
+        &Shrunk(Line(40), 5.0),
+        &five,
+        Some(&ck),
+        None,
+        |_, _| {},
+    )
+    .unwrap();
+    let worst = a
+        .params
+        .iter()
+        .zip(&b.params)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-3, "weights differ by {worst}");
+    assert!((ra.epoch_loss[5] - rb.epoch_loss[5]).abs() < 1e-3 * ra.epoch_loss[5]);
+    assert_eq!(rb.translation_factor, 5.0);
+    assert_eq!(Checkpoint::load(&ck).unwrap().translation_factor, 5.0);
+    // Another factor is another run: resuming with it is refused.
+    let mut c = Network::new(model, 3);
+    let e = train_resumable(
+        &mut c,
+        &Shrunk(Line(40), 5.0),
+        &base,
+        Some(&ck),
+        None,
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("training settings"), "{e}");
+}

@@ -243,7 +243,7 @@ fn localize_is_sampling_then_forward() {
             .unwrap()
     );
 
-    // Fewer points than M pads by repetition and still runs.
+    // Fewer points than M: each point once, then draws with replacement; still runs.
     let few = &points[..5];
     let mut scratch = vec![0.0; cfg.scratch_len(5)];
     r.localize(few, &desc[..5 * d], 0, &mut scratch, &mut ())

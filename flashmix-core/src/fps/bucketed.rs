@@ -15,7 +15,7 @@
 //! node count to allocate. The tree is built in `O(N log N)`; each pick then visits the
 //! nodes near it (a recursion as deep as the tree, `log2(N / 32)` levels).
 
-use super::{Fixed3, FpsError, SamplePoint, check, pad};
+use super::{Fixed3, FpsError, SamplePoint, check, keep_all};
 
 /// A point type whose boxes sampling can bound.
 pub trait Bounded: SamplePoint + Default {
@@ -314,6 +314,9 @@ pub fn bucketed_sample<P: Bounded>(
             given: 0,
         });
     }
+    if let Some(all) = keep_all(n, start, out) {
+        return Ok(all);
+    }
     let Some((first, rest)) = out.split_first_mut() else {
         return Ok(0);
     };
@@ -369,16 +372,15 @@ pub fn bucketed_sample<P: Bounded>(
         .unwrap_or(0);
     tree.pick(at);
     *first = start as u32;
-    let picked = rest.len().min(n - 1) + 1;
+    let picked = rest.len() + 1;
     let mut last = points[start];
-    for slot in rest.iter_mut().take(picked - 1) {
+    for slot in rest.iter_mut() {
         tree.update(0, &last);
         let at = tree.nodes[0].best_at as usize;
         tree.pick(at);
         last = tree.points[at];
         *slot = tree.order[at] as u32;
     }
-    pad(out, picked);
     Ok(picked)
 }
 

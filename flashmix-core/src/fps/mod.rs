@@ -9,9 +9,11 @@
 //! The result equals, index for index, the brute-force definition: at each step the
 //! unpicked point with the largest distance to its nearest picked point, ties going to
 //! the lowest index. Picked points are marked, so indices are distinct whenever
-//! `N >= M`, even with duplicate points. When `N < M` every point is picked once, in
-//! FPS order, and the list is padded by repeating that order from the start
-//! (`out[k] = out[k % N]`), which is deterministic where the reference draws at random.
+//! `N >= M`, even with duplicate points. When `N < M` there is nothing to choose: as in
+//! the reference, every point is kept once in input (voxel) order, `out[k] = k` for
+//! `k < N`, and the rest of `out` is drawn from them with replacement. The draws come
+//! from a small generator seeded by `start` and `N`, so each pass of a scan (each its
+//! own start) pads differently and a board pads exactly as the host does.
 //!
 //! Two samplers give these picks:
 //! - [`farthest_point_sample`], the plain loop: its only working memory is the caller's
@@ -163,8 +165,8 @@ pub fn quantize_points(
 ///
 /// `min_dist` must hold at least `points.len()` entries; its contents on return are the
 /// squared distance of every point to the picked set (`P::PICKED` for picked points).
-/// Returns the number of distinct points picked, `min(N, M)`; the rest of `out` repeats
-/// them.
+/// Returns the number of distinct points picked, `min(N, M)`; with fewer points than
+/// `out.len()` the rest of `out` draws from them (see the module's documentation).
 pub fn farthest_point_sample<P: SamplePoint>(
     points: &[P],
     start: usize,
@@ -173,22 +175,25 @@ pub fn farthest_point_sample<P: SamplePoint>(
 ) -> Result<usize, FpsError> {
     let n = points.len();
     check(n, start, min_dist.len())?;
+    let md = &mut min_dist[..n];
+    if let Some(all) = keep_all(n, start, out) {
+        md.fill(P::PICKED);
+        return Ok(all);
+    }
     let Some((first, rest)) = out.split_first_mut() else {
         return Ok(0);
     };
-    let md = &mut min_dist[..n];
     md.fill(P::FAR);
     md[start] = P::PICKED;
     *first = start as u32;
-    let picked = rest.len().min(n - 1) + 1;
+    let picked = rest.len() + 1;
     let mut last = points[start];
-    for slot in rest.iter_mut().take(picked - 1) {
+    for slot in rest.iter_mut() {
         let best = P::step(points, md, &last);
         md[best] = P::PICKED;
         last = points[best];
         *slot = best as u32;
     }
-    pad(out, picked);
     Ok(picked)
 }
 
@@ -212,11 +217,29 @@ fn check(n: usize, start: usize, scratch: usize) -> Result<(), FpsError> {
     Ok(())
 }
 
-/// Fills `out` past the first `picked` entries by repeating them in order.
-fn pad(out: &mut [u32], picked: usize) {
-    for k in picked..out.len() {
-        out[k] = out[k % picked];
+/// For `n` points fewer than `out.len()`: every point once in input order, then draws
+/// with replacement (see the module's documentation). `None` when there are enough
+/// points to sample.
+fn keep_all(n: usize, start: usize, out: &mut [u32]) -> Option<usize> {
+    if n >= out.len() {
+        return None;
     }
+    let (all, extra) = out.split_at_mut(n);
+    for (k, o) in all.iter_mut().enumerate() {
+        *o = k as u32;
+    }
+    let mut state = (start as u64) << 32 | n as u64;
+    for o in extra {
+        // SplitMix64: a well-mixed 64-bit draw from a counter; the multiply-shift maps
+        // its high 32 bits onto 0..n without a division.
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        *o = (((z >> 32) * n as u64) >> 32) as u32;
+    }
+    Some(n)
 }
 
 #[cfg(test)]
@@ -239,12 +262,29 @@ mod tests {
     }
 
     #[test]
-    fn pads_by_repeating_when_too_few_points() {
-        let pts = [[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]];
-        let mut out = [9u32; 5];
-        let mut md = [0f32; 2];
-        assert_eq!(farthest_point_sample(&pts, 1, &mut out, &mut md), Ok(2));
-        assert_eq!(out, [1, 0, 1, 0, 1]);
+    fn too_few_points_keep_input_order_then_draw_with_replacement() {
+        let pts: [[f32; 3]; 5] = core::array::from_fn(|i| [i as f32, 0.0, 0.0]);
+        let mut md = [0f32; 5];
+        let mut seen = [0usize; 5];
+        let mut pads = [[0u32; 59]; 2];
+        for (start, pad) in pads.iter_mut().enumerate() {
+            let mut out = [u32::MAX; 64];
+            assert_eq!(farthest_point_sample(&pts, start, &mut out, &mut md), Ok(5));
+            assert_eq!(out[..5], [0, 1, 2, 3, 4]);
+            assert!(md.iter().all(|&d| d == <[f32; 3] as SamplePoint>::PICKED));
+            for &i in &out[5..] {
+                seen[i as usize] += 1;
+            }
+            pad.copy_from_slice(&out[5..]);
+            // The same start pads the same way.
+            let mut again = [0u32; 64];
+            farthest_point_sample(&pts, start, &mut again, &mut md).unwrap();
+            assert_eq!(again, out);
+        }
+        // Draws cover every point (118 draws of 5: each expected 23.6 times), and
+        // another start draws another padding.
+        assert!(seen.iter().all(|&c| (10..=40).contains(&c)), "{seen:?}");
+        assert_ne!(pads[0], pads[1]);
     }
 
     #[test]

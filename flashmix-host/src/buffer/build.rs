@@ -12,6 +12,8 @@
 use super::BufferError;
 use super::format::{self, Footer, Record, VERSION, crc_ok, record_size};
 use crate::backbone::{Backbone, hash64};
+use crate::dataset::InputFiles;
+use crate::error::ReadError;
 use crate::frontend::{FrontEnd, PointAugment, StartRule, preprocess_hash};
 use crate::preprocess::PreprocessConfig;
 use crate::read::ScanIter;
@@ -74,15 +76,18 @@ pub struct BuildConfig {
     pub passes: usize,
     /// The change of the extra passes.
     pub augment: PointAugment,
+    /// Scans closer than this (metres) to the previous kept scan of their sequence are
+    /// skipped ([`crate::dataset::thin`]; 0: every scan).
+    pub min_spacing_m: f64,
     /// Scans processed in parallel between writes (bounds memory).
     pub batch: usize,
     /// Stop (as if interrupted) once this many records are on disk: for tests and for
     /// building in steps.
     pub stop_after: Option<usize>,
-    /// Fingerprint of the input files ([`crate::dataset::fingerprint`]): a partial build
-    /// resumes only on the same files. 0: not known (the name of each sequence is still
-    /// checked).
-    pub inputs: u64,
+    /// The input files ([`crate::dataset::fingerprint`]): a partial build resumes only
+    /// on the same files, or on files that differ only in the one whose read stopped it.
+    /// Empty: not known (the name of each sequence is still checked).
+    pub inputs: InputFiles,
 }
 
 impl Default for BuildConfig {
@@ -93,9 +98,10 @@ impl Default for BuildConfig {
             seed: 0,
             passes: 1,
             augment: PointAugment::default(),
+            min_spacing_m: 0.0,
             batch: 64,
             stop_after: None,
-            inputs: 0,
+            inputs: InputFiles::default(),
         }
     }
 }
@@ -114,7 +120,7 @@ impl BuildConfig {
     /// Hash of everything in the pipeline that changes a record (not `batch` or
     /// `stop_after`).
     pub fn pipeline_hash(&self) -> u64 {
-        let key = format!(
+        let mut key = format!(
             "v2 {:016x} {} {} {} {:?}",
             preprocess_hash(&self.preprocess),
             self.points,
@@ -122,6 +128,11 @@ impl BuildConfig {
             self.passes,
             self.augment
         );
+        // Appended only when set, so builds without thinning keep their hash (and a
+        // partial build of an earlier release still resumes).
+        if self.min_spacing_m > 0.0 {
+            key.push_str(&format!(" spacing {}", self.min_spacing_m));
+        }
         hash64(key.as_bytes())
     }
 }
@@ -139,7 +150,8 @@ pub struct BuildSummary {
     pub counts: ScanCounts,
 }
 
-/// What a partial build was started with; resuming requires an exact match.
+/// What a partial build was started with; resuming requires a match
+/// ([`BuildMeta::resumes`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct BuildMeta {
     version: u16,
@@ -150,7 +162,27 @@ struct BuildMeta {
     pipeline_hash: u64,
     preprocess_hash: u64,
     sequences: Vec<String>,
-    inputs: u64,
+    inputs: InputFiles,
+    /// The name hash ([`InputFiles::name_hash`]) of the file whose read stopped the
+    /// build, if one did: the rerun may find it fixed, removed or replaced.
+    failed: Option<u64>,
+}
+
+impl BuildMeta {
+    /// Whether a partial build begun as `self` may be continued as `now`: the same in
+    /// everything, or, after a failed read, differing only in the file that failed.
+    fn resumes(&self, now: &BuildMeta) -> bool {
+        let same_but_files = BuildMeta {
+            inputs: now.inputs.clone(),
+            failed: now.failed,
+            ..self.clone()
+        } == *now;
+        same_but_files
+            && (self.inputs == now.inputs
+                || self
+                    .failed
+                    .is_some_and(|f| self.inputs.differ_only_in(&now.inputs, f)))
+    }
 }
 
 fn partial_paths(out: &Path) -> (PathBuf, PathBuf) {
@@ -269,7 +301,8 @@ pub fn build(
         pipeline_hash: cfg.pipeline_hash(),
         preprocess_hash: preprocess_hash(&cfg.preprocess),
         sequences: inputs.iter().map(|(n, _)| n.clone()).collect(),
-        inputs: cfg.inputs,
+        inputs: cfg.inputs.clone(),
+        failed: None,
     };
     // A symbolic link as `out` is written through; the partial file lives beside the
     // target.
@@ -286,21 +319,33 @@ pub fn build(
     lock(&file).map_err(|_| BufferError::Busy {
         path: partial.clone(),
     })?;
-    let same = std::fs::read(&meta_path)
+    let old = std::fs::read(&meta_path)
         .ok()
-        .and_then(|b| postcard::from_bytes::<BuildMeta>(&b).ok())
-        .is_some_and(|old| old == meta);
-    let resumed_from = if same {
-        resume_point(&partial, rs, cfg.passes.max(1))?
-    } else {
-        file.set_len(0).map_err(|e| BufferError::io(&partial, e))?;
-        let bytes = postcard::to_stdvec(&meta).map_err(|e| BufferError::Damaged {
+        .and_then(|b| postcard::from_bytes::<BuildMeta>(&b).ok());
+    let write_meta = |meta: &BuildMeta| {
+        let bytes = postcard::to_stdvec(meta).map_err(|e| BufferError::Damaged {
             path: meta_path.clone(),
             what: e.to_string(),
         })?;
-        crate::atomic::write(&meta_path, &bytes).map_err(|e| BufferError::io(&meta_path, e))?;
-        0
+        crate::atomic::write(&meta_path, &bytes).map_err(|e| BufferError::io(&meta_path, e))
     };
+    let resumed_from = match old {
+        Some(old) if old.resumes(&meta) => {
+            if old != meta {
+                write_meta(&meta)?;
+            }
+            resume_point(&partial, rs, cfg.passes.max(1))?
+        }
+        _ => {
+            file.set_len(0).map_err(|e| BufferError::io(&partial, e))?;
+            write_meta(&meta)?;
+            0
+        }
+    };
+    let inputs: Vec<(String, ScanIter)> = inputs
+        .into_iter()
+        .map(|(n, it)| (n, crate::dataset::thin(it, cfg.min_spacing_m)))
+        .collect();
     if let Some(t) = crate::dataset::known_scans(&inputs) {
         progress.set_length(t as u64);
     }
@@ -308,7 +353,7 @@ pub fn build(
 
     // Reading (on this thread) overlaps with processing the previous batch (rayon).
     let mut counts = ScanCounts::default();
-    let written = std::thread::scope(|scope| -> Result<usize, BufferError> {
+    let written = std::thread::scope(|scope| -> Result<(usize, Option<ReadError>), BufferError> {
         let mut written = resumed_from;
         let counts = &mut counts;
         let mut pending: Option<std::thread::ScopedJoinHandle<'_, BatchResult>> = None;
@@ -335,7 +380,10 @@ pub fn build(
             .enumerate();
         let target = cfg.stop_after.unwrap_or(usize::MAX);
         let mut queued = resumed_from;
-        loop {
+        // A scan that cannot be read ends the build, but only after every scan before it
+        // is on disk: the rerun resumes there.
+        let mut unread = None;
+        while unread.is_none() {
             let mut batch: Vec<(PosedScan, u32, u64)> = Vec::with_capacity(cfg.batch.max(1));
             while batch.len() < cfg.batch.max(1) && queued < target {
                 let Some((g, (q, scan))) = scans.next() else {
@@ -344,7 +392,13 @@ pub fn build(
                 if g < resumed_from {
                     continue;
                 }
-                batch.push((scan?, q, g as u64));
+                match scan {
+                    Ok(s) => batch.push((s, q, g as u64)),
+                    Err(e) => {
+                        unread = Some(e);
+                        break;
+                    }
+                }
                 queued += 1;
             }
             if let Some(h) = pending.take() {
@@ -360,8 +414,20 @@ pub fn build(
                     .collect()
             }));
         }
-        Ok(written)
+        if let Some(h) = pending.take() {
+            write(h, &mut written)?;
+        }
+        Ok((written, unread))
     })?;
+    let (written, unread) = written;
+    if let Some(e) = unread {
+        file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
+        write_meta(&BuildMeta {
+            failed: Some(InputFiles::name_hash(e.path())),
+            ..meta
+        })?;
+        return Err(e.into());
+    }
     file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
     if cfg.stop_after.is_some_and(|s| written >= s) {
         return Err(BufferError::Interrupted {

@@ -138,6 +138,9 @@ pub struct BufferSection {
     pub augment_yaw_deg: f32,
     /// Largest horizontal shift of an extra pass (metres).
     pub augment_shift_m: f32,
+    /// Training buffers skip scans closer than this (metres) to the previous kept one
+    /// of their sequence (Oxford: 1, as the reference; 0: every scan).
+    pub min_spacing_m: f64,
 }
 
 impl Default for BufferSection {
@@ -148,6 +151,7 @@ impl Default for BufferSection {
             passes: 4,
             augment_yaw_deg: 0.0,
             augment_shift_m: 0.0,
+            min_spacing_m: 0.0,
         }
     }
 }
@@ -218,6 +222,8 @@ pub struct TrainSection {
     pub final_lr: f32,
     /// Weight of the rotation loss.
     pub rot_weight: f32,
+    /// Factor of the translation targets, divided out again by the model (vReLoc: 5).
+    pub translation_factor: f32,
     /// Gradient-norm clip; 0 turns clipping off.
     pub clip: f32,
     /// Predictor dropout.
@@ -268,6 +274,7 @@ impl Default for TrainSection {
             warmup: 0.1,
             final_lr: 1e-5,
             rot_weight: 20.0,
+            translation_factor: 1.0,
             clip: 1.0,
             dropout: 0.08,
             seed: 0,
@@ -420,6 +427,7 @@ impl Config {
             points: b.points,
             seed: b.seed,
             passes: if training { b.passes } else { 1 },
+            min_spacing_m: if training { b.min_spacing_m } else { 0.0 },
             augment: PointAugment {
                 yaw_deg: b.augment_yaw_deg,
                 shift_m: b.augment_shift_m,
@@ -490,6 +498,7 @@ impl Config {
             warmup: t.warmup,
             final_lr: t.final_lr,
             rot_weight: t.rot_weight,
+            translation_factor: t.translation_factor,
             clip: (t.clip > 0.0).then_some(t.clip),
             dropout: t.dropout,
             seed: t.seed,

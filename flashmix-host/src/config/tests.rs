@@ -46,6 +46,15 @@ fn presets_carry_the_reference_settings() {
     assert_eq!(vr.train.batch, 1280);
     assert_eq!(vr.train.regulariser, RegulariserKind::BarlowTwins);
     assert_eq!((vr.train.reg_weight, vr.train.clusters), (1e-4, 50));
+    // vReLoc regresses 5 x t (the exported model divides by 5); Oxford trains on one
+    // scan per metre, its test traversal on all.
+    assert_eq!(vr.train_config().translation_factor, 5.0);
+    assert_eq!(ox.build_config(true).min_spacing_m, 1.0);
+    assert_eq!(ox.build_config(false).min_spacing_m, 0.0);
+    for name in ["oxford", "dcc", "compact", "demo"] {
+        let c = Config::preset(name).unwrap().unwrap();
+        assert_eq!(c.train_config().translation_factor, 1.0, "{name}");
+    }
     // The final learning rate of the reference code: max_lr / 25 / final_div_factor.
     for (name, final_div) in [("oxford", 1e5f32), ("dcc", 100.0), ("vreloc", 100.0)] {
         let t = Config::preset(name).unwrap().unwrap().train;
@@ -90,6 +99,7 @@ fn every_bad_value_names_its_own_key() {
         ("[buffer]\npasses = 0", "buffer.passes"),
         ("[buffer]\naugment_yaw_deg = nan", "buffer.augment_yaw_deg"),
         ("[buffer]\naugment_shift_m = -1.0", "buffer.augment_shift_m"),
+        ("[buffer]\nmin_spacing_m = nan", "buffer.min_spacing_m"),
         ("[simulate]\nspacing = -1.0", "simulate.spacing"),
         ("[simulate]\ntraversals = 0", "simulate.traversals"),
         ("[model]\nmixer_layers = 5", "model.mixer_layers"),
@@ -104,6 +114,10 @@ fn every_bad_value_names_its_own_key() {
         ("[train]\nfinal_lr = -1.0", "train.final_lr"),
         ("[train]\nwarmup = 1.0", "train.warmup"),
         ("[train]\nrot_weight = nan", "train.rot_weight"),
+        (
+            "[train]\ntranslation_factor = 0.0",
+            "train.translation_factor",
+        ),
         ("[train]\nclip = -1.0", "train.clip"),
         ("[train]\ndropout = 1.0", "train.dropout"),
         ("[train]\nreg_weight = -1.0", "train.reg_weight"),

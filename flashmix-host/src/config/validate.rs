@@ -92,6 +92,12 @@ impl Config {
                 "must be in [0, 10]",
             ),
             Check::new(
+                "buffer.min_spacing_m",
+                self.buffer.min_spacing_m,
+                self.buffer.min_spacing_m.is_finite() && self.buffer.min_spacing_m >= 0.0,
+                "must be a finite number of metres >= 0 (0: every scan)",
+            ),
+            Check::new(
                 "simulate.spacing",
                 sim.spacing.map_or("unset".to_string(), |v| v.to_string()),
                 sim.spacing.is_none_or(pos),
@@ -174,6 +180,12 @@ impl Config {
                 t.rot_weight,
                 nonneg(t.rot_weight),
                 "must be a finite number >= 0",
+            ),
+            Check::new(
+                "train.translation_factor",
+                t.translation_factor,
+                t.translation_factor.is_finite() && t.translation_factor > 0.0,
+                "must be a finite number > 0",
             ),
             Check::new(
                 "train.clip",
