@@ -205,7 +205,7 @@ impl Protocol {
 }
 
 /// A real sequence folder split into even scans (train) and odd scans (test).
-fn real_split(folder: &Path) -> Result<(Inputs, Inputs)> {
+fn real_split(folder: &Path) -> Result<pipeline::Split> {
     let half = |parity: usize| -> Result<Inputs> {
         let seqs = dataset::open(folder, &Format::Auto)
             .with_context(|| format!("opening {}", folder.display()))?;
@@ -221,7 +221,11 @@ fn real_split(folder: &Path) -> Result<(Inputs, Inputs)> {
             })
             .collect())
     };
-    Ok((half(0)?, half(1)?))
+    Ok(pipeline::Split {
+        train: half(0)?,
+        test: half(1)?,
+        files: dataset::fingerprint(&[folder.to_path_buf()])?,
+    })
 }
 
 /// The baselines' median translation errors on one split.

@@ -59,6 +59,31 @@ fn outdoor_world_reads_back() {
 }
 
 #[test]
+fn a_smaller_world_replaces_a_larger_one_in_the_same_folder() {
+    // 3 traversals of 12 scans, then 2 of 5 into the same folder: no scan or traversal
+    // of the first is left to be read with the second.
+    let dir = tempfile::tempdir().unwrap();
+    let mut big = small(WorldKind::Indoor);
+    big.traversals = 3;
+    sim::simulate(&big, dir.path(), &ProgressBar::hidden()).unwrap();
+    let mut little = small(WorldKind::Indoor);
+    little.max_scans = Some(5);
+    let keep = dir.path().join("indoor-0/velodyne/notes.txt");
+    std::fs::write(&keep, "not a scan").unwrap();
+    let s = sim::simulate(&little, dir.path(), &ProgressBar::hidden()).unwrap();
+    for seq in &s.sequences {
+        assert_eq!(kitti::open(seq).unwrap().count(), 5);
+        assert_eq!(
+            std::fs::read_dir(seq.join("velodyne")).unwrap().count(),
+            5 + usize::from(seq.ends_with("indoor-0"))
+        );
+    }
+    assert!(keep.exists(), "only the simulator's own scan files go");
+    assert!(!dir.path().join("indoor-2").exists());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+}
+
+#[test]
 fn same_seed_same_world_other_traversal_other_scans() {
     let cfg = small(WorldKind::Outdoor);
     let world = sim::world::World::new(cfg.kind, cfg.seed);

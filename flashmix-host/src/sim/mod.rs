@@ -171,7 +171,9 @@ pub fn cast(cfg: &SimConfig, world: &World, trav: &Traversal, i: usize) -> Vec<[
 
 /// Simulates every traversal into `out/<world>-<k>/` (KITTI layout: `velodyne/*.bin`,
 /// `poses.txt`, `times.txt`, `calib.txt`), casting scans in parallel. `poses.txt` is
-/// written last, atomically: a folder without it is an interrupted simulation.
+/// written last, atomically: a folder without it is an interrupted simulation. What an
+/// earlier, larger simulation left in `out` goes: scans past this traversal's last and
+/// the folders of traversals past the last, so that the folder holds this world only.
 pub fn simulate(
     cfg: &SimConfig,
     out: &Path,
@@ -211,6 +213,7 @@ pub fn simulate(
             })
             .collect();
         summary.points += points?.iter().sum::<usize>();
+        remove_scans_from(&velo, n)?;
         let (mut poses, mut times) = (String::new(), String::new());
         for i in 0..n {
             let (t, pose) = trav.pose(&world, i);
@@ -224,8 +227,32 @@ pub fn simulate(
         summary.scans += n;
         summary.sequences.push(dir);
     }
+    for k in cfg.traversals.. {
+        let dir = out.join(format!("{name}-{k}"));
+        if !(dir.join("velodyne").is_dir() && dir.join("poses.txt").is_file()) {
+            break;
+        }
+        std::fs::remove_dir_all(&dir).map_err(|e| ReadError::io(&dir, e))?;
+    }
     progress.finish_and_clear();
     Ok(summary)
+}
+
+/// Removes the scans `NNNNNN.bin` numbered `n` or more from `velo`.
+fn remove_scans_from(velo: &Path, n: usize) -> Result<(), ReadError> {
+    for e in std::fs::read_dir(velo).map_err(|e| ReadError::io(velo, e))? {
+        let path = e.map_err(|e| ReadError::io(velo, e))?.path();
+        let index = path
+            .file_name()
+            .and_then(|f| f.to_str())
+            .and_then(|f| f.strip_suffix(".bin"))
+            .filter(|i| i.len() == 6)
+            .and_then(|i| i.parse::<usize>().ok());
+        if index.is_some_and(|i| i >= n) {
+            std::fs::remove_file(&path).map_err(|e| ReadError::io(&path, e))?;
+        }
+    }
+    Ok(())
 }
 
 /// Writes `text` to `path` atomically (see [`crate::atomic`]).
