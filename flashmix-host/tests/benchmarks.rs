@@ -69,6 +69,38 @@ fn oxford_planar_scans_and_ins_by_column_name() {
     assert!((s[1].pose.rotation.euler_angles().2 - 0.3).abs() < 1e-9);
     assert_eq!(s[0].scan.timestamp, 1.05);
 
+    // With the SDK's extrinsics in the sequence folder (or beside it), the poses are the
+    // LiDAR's: here the INS sits 1 m ahead of the camera and the LiDAR 1 m to its left,
+    // turned a quarter.
+    let ext = d.path().join("extrinsics");
+    fs::create_dir_all(&ext).unwrap();
+    fs::write(ext.join("ins.txt"), "1 0 0 0 0 0\n").unwrap();
+    fs::write(
+        ext.join("velodyne_left.txt"),
+        format!("0 1 0 0 0 {}\n", std::f64::consts::FRAC_PI_2),
+    )
+    .unwrap();
+    let lidar = all(benchmarks::oxford(d.path(), "velodyne_left").unwrap());
+    for (l, i) in lidar.iter().zip(&s) {
+        let want = i.pose
+            * nalgebra::Isometry3::new(
+                nalgebra::Vector3::new(-1.0, 1.0, 0.0),
+                nalgebra::Vector3::z() * std::f64::consts::FRAC_PI_2,
+            );
+        assert!((l.pose.translation.vector - want.translation.vector).norm() < 1e-9);
+        assert!(l.pose.rotation.angle_to(&want.rotation) < 1e-9);
+    }
+    fs::write(ext.join("ins.txt"), "1 0 nan 0 0 0\n").unwrap();
+    let e = benchmarks::oxford(d.path(), "velodyne_left")
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("ins.txt") && e.contains("six finite numbers"),
+        "{e}"
+    );
+    fs::remove_dir_all(&ext).unwrap();
+
     // A scan after the last INS sample has no pose.
     write_scans(
         &d.path().join("velodyne_left"),

@@ -8,9 +8,11 @@
 //! | NCLT | `velodyne_sync/<µs>.bin`, packed u16 (see [`BinLayout::Nclt`]) | `groundtruth_*.csv`: µs, x, y, z, roll, pitch, yaw (NaN rows skipped) |
 //! | vReLoc | `seq-XX/frame-NNNNNN.bin`, planar f32 (all x, all y, all z, all i), as the reference reads them | `frame-NNNNNN.pose.txt`: 4x4 |
 //!
-//! Poses are those of the dataset's pose source at the scan time (INS or ground truth);
-//! the LiDAR-to-pose-source extrinsic is not applied (a fixed offset, the same in
-//! training and test).
+//! Poses are those of the dataset's pose source at the scan time (INS or ground truth).
+//! Oxford's are the LiDAR's where the dataset SDK's `extrinsics/` folder lies in the
+//! sequence folder or beside it ([`oxford_extrinsic`]), as the authors' code takes them;
+//! elsewhere the LiDAR-to-pose-source extrinsic is not applied (a fixed offset, the same
+//! in training and test).
 
 use super::binary::{self, BinLayout};
 use super::timed::{self, parse_csv, read_csv};
@@ -80,7 +82,54 @@ pub fn oxford(dir: &Path, lidar: &str) -> Result<ScanIter, ReadError> {
             euler_pose(v[1], v[2], v[3], v[4], v[5], v[6]),
         )))
     })?;
-    timed::open(&dir.join(lidar), BinLayout::XyziPlanar, 1e6, traj, &ins)
+    let scans = timed::open(&dir.join(lidar), BinLayout::XyziPlanar, 1e6, traj, &ins)?;
+    Ok(match oxford_extrinsic(dir, lidar)? {
+        None => scans,
+        Some(ins_lidar) => Box::new(scans.map(move |r| {
+            r.map(|mut s| {
+                s.pose *= ins_lidar;
+                s
+            })
+        })),
+    })
+}
+
+/// The LiDAR in the INS frame, from the Oxford SDK's `extrinsics/ins.txt` and
+/// `extrinsics/<lidar>.txt` (each one line `x y z roll pitch yaw`: the sensor in the
+/// stereo camera's frame), found in `dir` or its parent folder: `inv(T_ins) T_lidar`.
+/// `None` where neither folder holds both files.
+pub fn oxford_extrinsic(dir: &Path, lidar: &str) -> Result<Option<Isometry3<f64>>, ReadError> {
+    let read = |path: &Path| -> Result<Isometry3<f64>, ReadError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))?;
+        let v: Vec<f64> = text
+            .split_whitespace()
+            .map(str::parse)
+            .collect::<Result<_, _>>()
+            .map_err(|_| ReadError::Pose {
+                path: path.into(),
+                line: 1,
+                reason: "not six numbers (x y z roll pitch yaw)".into(),
+            })?;
+        if v.len() != 6 || all_finite(&v).is_err() {
+            return Err(ReadError::Pose {
+                path: path.into(),
+                line: 1,
+                reason: format!(
+                    "expected six finite numbers (x y z roll pitch yaw), found {}",
+                    v.len()
+                ),
+            });
+        }
+        Ok(euler_pose(v[0], v[1], v[2], v[3], v[4], v[5]))
+    };
+    for at in [Some(dir), dir.parent()].into_iter().flatten() {
+        let ext = at.join("extrinsics");
+        let (ins, sensor) = (ext.join("ins.txt"), ext.join(format!("{lidar}.txt")));
+        if ins.is_file() && sensor.is_file() {
+            return Ok(Some(read(&ins)?.inverse() * read(&sensor)?));
+        }
+    }
+    Ok(None)
 }
 
 /// That every field of a row is a finite number (NCLT's reader skips such rows instead).
