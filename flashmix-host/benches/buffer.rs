@@ -46,6 +46,19 @@ fn bench(c: &mut Criterion) {
     g.bench_function("backbone_1024", |b| {
         b.iter(|| pool.install(|| bb.describe(black_box(&pts), &idx, &mut out)))
     });
+    // The backbone's neighbour search alone: the kd-tree, then the 32-NN of each sample.
+    g.bench_function("backbone_knn_tree", |b| {
+        b.iter(|| flashmix_host::backbone::knn::Knn::new(black_box(&pts)))
+    });
+    let knn = flashmix_host::backbone::knn::Knn::new(&pts);
+    let mut found = Vec::new();
+    g.bench_function("backbone_knn_1024_queries", |b| {
+        b.iter(|| {
+            for &q in &idx {
+                knn.nearest(black_box(&pts[q as usize]), 32, &mut found);
+            }
+        })
+    });
     g.bench_function("scan_total", |b| {
         b.iter(|| {
             pool.install(|| {
