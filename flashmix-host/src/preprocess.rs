@@ -152,7 +152,7 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
             stats.ground += 1;
             continue;
         }
-        let key = p.map(|v| (v / cfg.voxel).round() as i32);
+        let key = p.map(|v| round_to_i32(v / cfg.voxel));
         if seen.insert(key) {
             out.push(*p);
         } else {
@@ -160,6 +160,21 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
         }
     }
     (out, stats)
+}
+
+/// `x.round() as i32` (halves away from zero, saturating, NaN to 0) without the `roundf`
+/// call a baseline x86-64 build makes for `round()`: below 2^23 in magnitude the
+/// truncation's remainder `x - trunc(x)` is exact, so comparing it with one half
+/// rounds exactly as `round()` does (checked for every f32).
+fn round_to_i32(x: f32) -> i32 {
+    if x.abs() < 8_388_608.0 {
+        let t = x as i32;
+        let rest = x - t as f32;
+        // Without branches: the remainder's side of one half is a coin toss per point.
+        t + i32::from(rest >= 0.5) - i32::from(rest <= -0.5)
+    } else {
+        x.round() as i32
+    }
 }
 
 /// Plane `n . p + d = 0` with unit normal.
@@ -208,6 +223,19 @@ fn ransac_plane(points: &[[f32; 3]], threshold: f32, iterations: u32) -> Option<
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn rounding_equals_round(bits in any::<u32>(), near in -1000i32..1000, off in -2i32..=2) {
+            // Any f32 at all, and values at and next to the halves, where rounding turns.
+            let x = f32::from_bits(bits);
+            prop_assert_eq!(round_to_i32(x), x.round() as i32);
+            let half = near as f32 + 0.5;
+            let y = f32::from_bits((half.to_bits() as i32 + off) as u32);
+            prop_assert_eq!(round_to_i32(y), y.round() as i32, "{}", y);
+        }
+    }
 
     #[test]
     fn range_ground_and_voxel_steps() {
