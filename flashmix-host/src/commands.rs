@@ -128,8 +128,9 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
         ..cfg.build_config(!a.test)
     };
     let bar = progress("buffer");
-    // A bag is read as a stream: no total to show (the build sets it where known).
-    if dataset::known_scans(&inputs).is_none() {
+    // A bag is read as a stream, and thinning drops scans no reader counts ahead: no
+    // total to show (the build sets it where known).
+    if build.min_spacing_m > 0.0 || dataset::known_scans(&inputs).is_none() {
         crate::progress::unknown_length(&bar, "scans");
     }
     let s = buffer::build(inputs, backbone.as_ref(), &build, &a.out, &bar)

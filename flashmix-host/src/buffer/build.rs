@@ -353,82 +353,81 @@ pub fn build(
 
     // Reading (on this thread) overlaps with processing the previous batch (rayon).
     let mut counts = ScanCounts::default();
-    let written = std::thread::scope(|scope| -> Result<(usize, Option<ReadError>), BufferError> {
-        let mut written = resumed_from;
-        let counts = &mut counts;
-        let mut pending: Option<std::thread::ScopedJoinHandle<'_, BatchResult>> = None;
-        let mut write = |handle: std::thread::ScopedJoinHandle<'_, BatchResult>,
-                         written: &mut usize| {
-            let recs = handle.join().map_err(|_| BufferError::Damaged {
-                path: partial.clone(),
-                what: "a worker thread panicked".into(),
-            })?;
-            for r in recs {
-                let (bytes, c) = r?;
-                counts.add(&c);
-                file.write_all(&bytes)
-                    .map_err(|e| BufferError::io(&partial, e))?;
-                *written += 1;
-                progress.inc(1);
-            }
-            Ok::<(), BufferError>(())
-        };
-        let mut scans = inputs
-            .into_iter()
-            .enumerate()
-            .flat_map(|(q, (_, it))| it.map(move |s| (q as u32, s)))
-            .enumerate();
-        let target = cfg.stop_after.unwrap_or(usize::MAX);
-        let mut queued = resumed_from;
-        // A scan that cannot be read ends the build, but only after every scan before it
-        // is on disk: the rerun resumes there.
-        let mut unread = None;
-        while unread.is_none() {
-            let mut batch: Vec<(PosedScan, u32, u64)> = Vec::with_capacity(cfg.batch.max(1));
-            while batch.len() < cfg.batch.max(1) && queued < target {
-                let Some((g, (q, scan))) = scans.next() else {
-                    break;
-                };
-                if g < resumed_from {
-                    continue;
+    let (written, unread) =
+        std::thread::scope(|scope| -> Result<(usize, Option<ReadError>), BufferError> {
+            let mut written = resumed_from;
+            let counts = &mut counts;
+            let mut pending: Option<std::thread::ScopedJoinHandle<'_, BatchResult>> = None;
+            let mut write = |handle: std::thread::ScopedJoinHandle<'_, BatchResult>,
+                             written: &mut usize| {
+                let recs = handle.join().map_err(|_| BufferError::Damaged {
+                    path: partial.clone(),
+                    what: "a worker thread panicked".into(),
+                })?;
+                for r in recs {
+                    let (bytes, c) = r?;
+                    counts.add(&c);
+                    file.write_all(&bytes)
+                        .map_err(|e| BufferError::io(&partial, e))?;
+                    *written += 1;
+                    progress.inc(1);
                 }
-                match scan {
-                    Ok(s) => batch.push((s, q, g as u64)),
-                    Err(e) => {
-                        unread = Some(e);
+                Ok::<(), BufferError>(())
+            };
+            let mut scans = inputs
+                .into_iter()
+                .enumerate()
+                .flat_map(|(q, (_, it))| it.map(move |s| (q as u32, s)))
+                .enumerate();
+            let target = cfg.stop_after.unwrap_or(usize::MAX);
+            let mut queued = resumed_from;
+            // A scan that cannot be read ends the build, but only after every scan before it
+            // is on disk: the rerun resumes there.
+            let mut unread = None;
+            while unread.is_none() {
+                let mut batch: Vec<(PosedScan, u32, u64)> = Vec::with_capacity(cfg.batch.max(1));
+                while batch.len() < cfg.batch.max(1) && queued < target {
+                    let Some((g, (q, scan))) = scans.next() else {
                         break;
+                    };
+                    if g < resumed_from {
+                        continue;
                     }
+                    match scan {
+                        Ok(s) => batch.push((s, q, g as u64)),
+                        Err(e) => {
+                            unread = Some(e);
+                            break;
+                        }
+                    }
+                    queued += 1;
                 }
-                queued += 1;
+                if let Some(h) = pending.take() {
+                    write(h, &mut written)?;
+                }
+                if batch.is_empty() {
+                    break;
+                }
+                pending = Some(scope.spawn(move || {
+                    batch
+                        .par_iter()
+                        .map(|(s, q, g)| process(s, *q, *g, &front, cfg))
+                        .collect()
+                }));
             }
             if let Some(h) = pending.take() {
                 write(h, &mut written)?;
             }
-            if batch.is_empty() {
-                break;
-            }
-            pending = Some(scope.spawn(move || {
-                batch
-                    .par_iter()
-                    .map(|(s, q, g)| process(s, *q, *g, &front, cfg))
-                    .collect()
-            }));
-        }
-        if let Some(h) = pending.take() {
-            write(h, &mut written)?;
-        }
-        Ok((written, unread))
-    })?;
-    let (written, unread) = written;
+            Ok((written, unread))
+        })?;
+    file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
     if let Some(e) = unread {
-        file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
         write_meta(&BuildMeta {
             failed: Some(InputFiles::name_hash(e.path())),
             ..meta
         })?;
         return Err(e.into());
     }
-    file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
     if cfg.stop_after.is_some_and(|s| written >= s) {
         return Err(BufferError::Interrupted {
             path: partial,
