@@ -1,5 +1,6 @@
 //! Buffer-build stages on simulated HDL-32 scans (~47 k points): preprocessing, FPS to
-//! 1024, the geometric backbone on the sampled points, and the whole per-scan pipeline.
+//! 1024, the geometric and the learned backbone on the sampled points, and the whole
+//! per-scan pipeline.
 //! `cargo bench -p flashmix-host --bench buffer`. End-to-end scans/s (with reading and
 //! writing, both cores): `flashmix buffer`, see BENCHMARKS.md.
 
@@ -46,6 +47,16 @@ fn bench(c: &mut Criterion) {
     g.bench_function("backbone_1024", |b| {
         b.iter(|| pool.install(|| bb.describe(black_box(&pts), &idx, &mut out)))
     });
+    // The learned backbone (the shipped weights): the geometric descriptor's work, then
+    // the point network on the 16 nearest of each neighbourhood.
+    #[cfg(feature = "learned")]
+    {
+        let learned = flashmix_host::backbone::Learned::shipped();
+        let mut out_learned = vec![0f32; 1024 * learned.channels()];
+        g.bench_function("learned_backbone_1024", |b| {
+            b.iter(|| pool.install(|| learned.describe(black_box(&pts), &idx, &mut out_learned)))
+        });
+    }
     // The backbone's neighbour search alone: the kd-tree, then the 32-NN of each sample.
     g.bench_function("backbone_knn_tree", |b| {
         b.iter(|| flashmix_host::backbone::knn::Knn::new(black_box(&pts)))

@@ -15,6 +15,7 @@
 //! last), `town-b` (another seed and sensor), `room` (the indoor world), and the two real
 //! samples `nuscenes-39` and `hilti-30` (train on even scans, test on odd ones).
 
+use crate::backbone::Choice;
 use crate::buffer::Buffer;
 use crate::config::{Config, Lidar, World};
 use crate::dataset::{self, Format};
@@ -89,6 +90,8 @@ pub struct Protocol {
     /// Work folder: worlds, buffers and models, one sub-folder per set (rebuilt on every
     /// run).
     pub work: PathBuf,
+    /// The backbone every set's buffers are built with.
+    pub backbone: Choice,
 }
 
 /// A set's settings and where its scans come from.
@@ -166,7 +169,8 @@ impl Protocol {
             Source::Sim => pipeline::sim_split(cfg, &dir, bar)?,
             Source::Real(folder) => real_split(folder)?,
         };
-        let bufs = pipeline::build_split(cfg, split, &dir, bar)?;
+        let backbone = self.backbone.load()?;
+        let bufs = pipeline::build_split(cfg, split, &dir, backbone.as_ref(), bar)?;
         let model_cfg = cfg.model_config(cfg.buffer.points as u16, bufs.channels as u16);
         let model_dir = dir.join("model");
         let trained = pipeline::train(

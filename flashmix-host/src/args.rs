@@ -39,10 +39,50 @@ pub struct InputArgs {
 /// Which frozen backbone describes the points.
 #[derive(Args, Clone, Debug)]
 pub struct BackboneArgs {
-    /// Use the learned point-network backbone with these safetensors weights (needs the
-    /// `learned` feature); the default is the geometric backbone.
+    /// The backbone: `geometric` (the default), or `learned` (the shipped weights
+    /// unless --weights names others).
+    #[arg(long, value_enum)]
+    pub backbone: Option<BackboneKind>,
+    /// The learned backbone with these safetensors weights instead of the shipped ones
+    /// (implies --backbone learned).
     #[arg(long)]
     pub weights: Option<PathBuf>,
+}
+
+/// The backbones.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum BackboneKind {
+    /// Hand-made neighbourhood statistics (no weights).
+    Geometric,
+    /// The point network trained by `flashmix backbone train`.
+    Learned,
+}
+
+/// `flashmix backbone`.
+#[derive(Subcommand)]
+pub enum BackboneCommand {
+    /// Train the learned backbone on simulated worlds that no accuracy-protocol scene
+    /// uses (point-level contrastive: the same surface seen from two traversals is a
+    /// positive pair) and write its safetensors weights. Seeded; an interrupted run
+    /// resumes from <out>.ckpt. The shipped weights are this command's output with the
+    /// defaults.
+    Train {
+        /// The weights file to write (.safetensors).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of initialisation, anchors and batch order.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Passes over the scan pairs (default: the shipped weights' 20).
+        #[arg(long)]
+        epochs: Option<usize>,
+        /// Scan pairs per simulated world (default: 150).
+        #[arg(long)]
+        pairs_per_world: Option<usize>,
+        /// The settings whose [preprocess] cleans the scans (the buffer build's).
+        #[command(flatten)]
+        config: ConfigArg,
+    },
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -84,6 +124,8 @@ pub enum BenchCommand {
         work: PathBuf,
         #[command(flatten)]
         config: ConfigArg,
+        #[command(flatten)]
+        backbone: BackboneArgs,
     },
     /// Full training steps of the paper architecture (one Mixer layer, l = 1024,
     /// 6 x 1024 predictor, the 2048 x 2048 projector) on random data: forward, pose L1
@@ -260,6 +302,8 @@ pub struct DemoArgs {
     pub quick: bool,
     #[command(flatten)]
     pub config: ConfigArg,
+    #[command(flatten)]
+    pub backbone: BackboneArgs,
 }
 
 /// A model blob and the recorded scans to run it on, through the front end the model
@@ -348,6 +392,11 @@ pub enum Command {
     /// first scans with their descriptors) and <out>/expected.txt (this host's poses of
     /// them with the blob, as bit patterns, for a bit-exact check of the board).
     BoardData(BoardDataArgs),
+    /// The learned backbone: `flashmix backbone train`.
+    Backbone {
+        #[command(subcommand)]
+        what: BackboneCommand,
+    },
     /// Print a preset's TOML (to save, edit and pass as --config); `--list` names them.
     Config {
         /// The preset.

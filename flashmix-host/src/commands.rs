@@ -3,7 +3,7 @@
 
 use crate::args::*;
 use anyhow::{Context, Result, bail};
-use flashmix_host::backbone::{Backbone, Geometric};
+use flashmix_host::backbone::{Backbone, Choice};
 use flashmix_host::buffer::{self, Buffer};
 use flashmix_host::config::{self, Config};
 use flashmix_host::dataset::{self, Format};
@@ -18,6 +18,8 @@ use std::path::{Path, PathBuf};
 fn progress(what: &str) -> ProgressBar {
     let unit = if what.starts_with("train") {
         "epochs"
+    } else if what.starts_with("backbone") {
+        "steps"
     } else {
         "scans"
     };
@@ -69,19 +71,72 @@ impl InputArgs {
 }
 
 impl BackboneArgs {
-    /// The geometric backbone, or the learned one from `--weights`.
-    fn load(&self) -> Result<Box<dyn Backbone>> {
-        match &self.weights {
-            None => Ok(Box::new(Geometric::default())),
-            #[cfg(feature = "learned")]
-            Some(w) => Ok(Box::new(flashmix_host::backbone::Learned::load(w)?)),
-            #[cfg(not(feature = "learned"))]
-            Some(w) => bail!(
-                "--weights {}: this flashmix was built without the `learned` feature (cargo build --features learned)",
+    /// The chosen backbone.
+    fn choice(&self) -> Result<Choice> {
+        Ok(match (self.backbone, &self.weights) {
+            (Some(BackboneKind::Geometric), Some(w)) => bail!(
+                "--weights {}: the geometric backbone has no weights; drop --weights or pass --backbone learned",
                 w.display()
             ),
-        }
+            (Some(BackboneKind::Geometric) | None, None) => Choice::Geometric,
+            (_, Some(w)) => Choice::Learned(Some(w.clone())),
+            (Some(BackboneKind::Learned), None) => Choice::Learned(None),
+        })
     }
+
+    /// The chosen backbone, loaded.
+    fn load(&self) -> Result<Box<dyn Backbone>> {
+        Ok(self.choice()?.load()?)
+    }
+}
+
+#[cfg(feature = "learned")]
+pub fn backbone(what: BackboneCommand) -> Result<()> {
+    use flashmix_host::backbone::learned::train::{TrainSettings, train};
+    let BackboneCommand::Train {
+        out,
+        seed,
+        epochs,
+        pairs_per_world,
+        config,
+    } = what;
+    let cfg = config.resolve()?;
+    let mut s = TrainSettings::standard(cfg.preprocess);
+    s.seed = seed;
+    s.epochs = epochs.unwrap_or(s.epochs);
+    s.pairs_per_world = pairs_per_world.unwrap_or(s.pairs_per_world);
+    // The settings that give these weights, as a command (without --out, so that the
+    // same run into another file records the same bytes).
+    let mut command = format!(
+        "flashmix backbone train --seed {} --epochs {} --pairs-per-world {}",
+        s.seed, s.epochs, s.pairs_per_world
+    );
+    if let Some(c) = &config.config {
+        command.push_str(&format!(" --config {c}"));
+    }
+    let bar = progress("backbone train");
+    let r = train(&s, &out, &command, &bar, |epoch, loss, top1| {
+        bar.suspend(|| println!("epoch {epoch} loss={loss:.4} validation_top1={top1:.4}"));
+        std::ops::ControlFlow::Continue(())
+    })
+    .with_context(|| format!("training the backbone into {}", out.display()))?;
+    println!(
+        "backbone pairs={} anchors={} resumed_from_epoch={} validation_top1={:.4} geometric_top1={:.4} data_seconds={:.1} train_seconds={:.1}",
+        r.pairs,
+        r.anchors,
+        r.resumed_from,
+        r.validation_top1,
+        r.geometric_top1,
+        r.data_seconds,
+        r.train_seconds
+    );
+    println!("weights {}", out.display());
+    Ok(())
+}
+
+#[cfg(not(feature = "learned"))]
+pub fn backbone(_: BackboneCommand) -> Result<()> {
+    Err(flashmix_host::backbone::ChoiceError::NotBuilt.into())
 }
 
 pub fn simulate(a: SimulateArgs) -> Result<()> {
@@ -244,7 +299,8 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         a.config.resolve()?
     };
     let t = std::time::Instant::now();
-    let report = pipeline::demo(&a.out, &cfg, progress)?;
+    let backbone = a.backbone.load()?;
+    let report = pipeline::demo(&a.out, &cfg, backbone.as_ref(), progress)?;
     print_table(&report);
     let train = report.train.clone();
     println!(
@@ -336,12 +392,14 @@ pub fn bench(what: BenchCommand) -> Result<()> {
             data,
             work,
             config,
+            backbone,
         } => {
             let protocol = flashmix_host::accuracy::Protocol {
                 base: config.resolve()?,
                 quick,
                 data,
                 work,
+                backbone: backbone.choice()?,
             };
             let sets = if sets.is_empty() {
                 flashmix_host::accuracy::SETS.map(String::from).to_vec()

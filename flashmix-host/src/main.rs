@@ -29,6 +29,7 @@ fn main() {
         Command::BoardData(a) => commands::board_data(a),
         Command::Config { preset, list } => commands::config(&preset, list),
         Command::Bench { what } => commands::bench(what),
+        Command::Backbone { what } => commands::backbone(what),
         Command::Inspect { file } => commands::inspect(&file),
     };
     if let Err(e) = result {

@@ -2,7 +2,7 @@
 //! runs everything on the built-in world. This module holds no maths of its own; the
 //! CLI only parses arguments and calls it.
 
-use crate::backbone::{Backbone, Geometric, hash64};
+use crate::backbone::{Backbone, hash64};
 use crate::buffer::{self, Buffer};
 use crate::config::Config;
 use crate::dataset::{self, Format, InputFiles};
@@ -160,15 +160,15 @@ fn split_build(cfg: &Config, training: bool, files: &InputFiles) -> buffer::Buil
     }
 }
 
-/// Builds `dir/train.fmb` (with the configured extra passes) and `dir/test.fmb` with the
-/// geometric backbone.
+/// Builds `dir/train.fmb` (with the configured extra passes) and `dir/test.fmb` with
+/// `backbone`.
 pub fn build_split(
     cfg: &Config,
     split: Split,
     dir: &Path,
+    gb: &dyn Backbone,
     bar: &impl Fn(&str) -> ProgressBar,
 ) -> Result<SplitBuffers> {
-    let gb = Geometric::default();
     let (train_path, test_path) = (dir.join("train.fmb"), dir.join("test.fmb"));
     let halves = [
         (split.train, &train_path, true),
@@ -181,7 +181,7 @@ pub fn build_split(
             "buffer (test)"
         };
         let build = split_build(cfg, training, &split.files);
-        buffer::build(inputs, &gb, &build, path, &bar(what))
+        buffer::build(inputs, gb, &build, path, &bar(what))
             .with_context(|| format!("building {}", path.display()))?;
     }
     Ok(SplitBuffers {
@@ -195,10 +195,15 @@ pub fn build_split(
 /// but the last) and test (the last) buffers, trains, exports, evaluates f32 and int8,
 /// and writes `report.json` into `out`. `cfg` is the `demo` preset unless the user
 /// gave another.
-pub fn demo(out: &Path, cfg: &Config, bar: impl Fn(&str) -> ProgressBar) -> Result<Report> {
+pub fn demo(
+    out: &Path,
+    cfg: &Config,
+    backbone: &dyn Backbone,
+    bar: impl Fn(&str) -> ProgressBar,
+) -> Result<Report> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let split = sim_split(cfg, out, &bar)?;
-    let bufs = build_split(cfg, split, out, &bar)?;
+    let bufs = build_split(cfg, split, out, backbone, &bar)?;
     let model = cfg.model_config(cfg.buffer.points as u16, bufs.channels as u16);
     let trained = train(
         &bufs.train,
@@ -229,6 +234,7 @@ pub fn demo(out: &Path, cfg: &Config, bar: impl Fn(&str) -> ProgressBar) -> Resu
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backbone::Geometric;
 
     fn tiny(seed: u64) -> Config {
         let mut c = Config::preset("demo-quick").unwrap().unwrap();
@@ -267,10 +273,17 @@ mod tests {
         assert!(matches!(e, Err(buffer::BufferError::Interrupted { .. })));
         let split = sim_split(&tiny(2), d.path(), &hidden).unwrap();
         assert_ne!(split.files, simulated_files(&tiny(1).sim_config()));
-        build_split(&tiny(2), split, d.path(), &hidden).unwrap();
+        build_split(&tiny(2), split, d.path(), &Geometric::default(), &hidden).unwrap();
         let clean = tempfile::tempdir().unwrap();
         let split = sim_split(&tiny(2), clean.path(), &hidden).unwrap();
-        build_split(&tiny(2), split, clean.path(), &hidden).unwrap();
+        build_split(
+            &tiny(2),
+            split,
+            clean.path(),
+            &Geometric::default(),
+            &hidden,
+        )
+        .unwrap();
         for f in ["train.fmb", "test.fmb"] {
             assert!(
                 std::fs::read(d.path().join(f)).unwrap()

@@ -22,6 +22,7 @@ fn quick_protocol_beats_its_baselines() {
         quick: true,
         data,
         work: work.path().to_path_buf(),
+        backbone: flashmix_host::backbone::Choice::Geometric,
     };
     let sets = ["town".to_string(), "nuscenes-39".to_string()];
     let lines = protocol

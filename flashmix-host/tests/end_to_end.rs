@@ -20,7 +20,13 @@ use indicatif::ProgressBar;
 fn quick_demo_localises_the_held_out_traversal() {
     let d = tempfile::tempdir().unwrap();
     let cfg = Config::preset("demo-quick").unwrap().unwrap();
-    let report = pipeline::demo(d.path(), &cfg, |_| ProgressBar::hidden()).unwrap();
+    let report = pipeline::demo(
+        d.path(),
+        &cfg,
+        &flashmix_host::backbone::Geometric::default(),
+        |_| ProgressBar::hidden(),
+    )
+    .unwrap();
     let (f32m, int8m) = (report.float.clone(), report.int8.clone());
     // The report as `report.json` holds it.
     let report = serde_json::to_value(&report).unwrap();

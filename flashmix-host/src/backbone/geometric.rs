@@ -128,43 +128,73 @@ impl Backbone for Geometric {
             return;
         }
         let knn = Knn::new(points);
-        let kmax = *self.cfg.scales.last().unwrap_or(&8);
-        let mut zs: Vec<f32> = points.iter().map(|p| p[2]).collect();
-        let i5 = zs.len() / 20;
-        let ground = *zs.select_nth_unstable_by(i5, f32::total_cmp).1;
+        let ground = ground_level(points);
         out.par_chunks_mut(d).zip(queries.par_iter()).for_each_init(
             || (Vec::new(), Vec::new()),
             |(found, nb), (row, &q)| {
                 let p = points[q as usize];
-                knn.nearest(&p, kmax, found);
-                nb.clear();
-                nb.extend(found.iter().map(|&(i, _)| points[i as usize]));
-                for (s, &k) in self.cfg.scales.iter().enumerate() {
-                    let k = k.min(nb.len());
-                    let kth = found.get(k.saturating_sub(1)).map_or(0.0, |r| r.1);
-                    scale_features(
-                        &nb[..k],
-                        p,
-                        kth,
-                        &mut row[s * PER_SCALE..(s + 1) * PER_SCALE],
-                    );
-                }
-                let own = &mut row[self.cfg.scales.len() * PER_SCALE..];
-                let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-                let az = p[1].atan2(p[0]);
-                own.copy_from_slice(&[
-                    p[0],
-                    p[1],
-                    p[2],
-                    range,
-                    az.sin(),
-                    az.cos(),
-                    (p[2] / range.max(1e-6)).asin(),
-                    p[2] - ground,
-                ]);
+                knn.nearest(&p, self.largest_scale(), found);
+                self.describe_point(points, p, found, ground, nb, row);
             },
         );
     }
+}
+
+impl Geometric {
+    /// The largest neighbourhood: the neighbours [`Geometric::describe_point`] takes.
+    pub fn largest_scale(&self) -> usize {
+        *self.cfg.scales.last().unwrap_or(&8)
+    }
+
+    /// The descriptor of `p` into `row` (`channels()` long), from its
+    /// [`Geometric::largest_scale`] nearest neighbours in `points` (`found`, nearest
+    /// first, as [`Knn::nearest`] gives them) and the scan's [`ground_level`]; `nb` is
+    /// scratch.
+    pub fn describe_point(
+        &self,
+        points: &[[f32; 3]],
+        p: [f32; 3],
+        found: &[(u32, f32)],
+        ground: f32,
+        nb: &mut Vec<[f32; 3]>,
+        row: &mut [f32],
+    ) {
+        nb.clear();
+        nb.extend(found.iter().map(|&(i, _)| points[i as usize]));
+        for (s, &k) in self.cfg.scales.iter().enumerate() {
+            let k = k.min(nb.len());
+            let kth = found.get(k.saturating_sub(1)).map_or(0.0, |r| r.1);
+            scale_features(
+                &nb[..k],
+                p,
+                kth,
+                &mut row[s * PER_SCALE..(s + 1) * PER_SCALE],
+            );
+        }
+        let own = &mut row[self.cfg.scales.len() * PER_SCALE..];
+        let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        let az = p[1].atan2(p[0]);
+        own.copy_from_slice(&[
+            p[0],
+            p[1],
+            p[2],
+            range,
+            az.sin(),
+            az.cos(),
+            (p[2] / range.max(1e-6)).asin(),
+            p[2] - ground,
+        ]);
+    }
+}
+
+/// The scan's ground level: the 5th percentile of its points' z (0 for no points).
+pub fn ground_level(points: &[[f32; 3]]) -> f32 {
+    if points.is_empty() {
+        return 0.0;
+    }
+    let mut zs: Vec<f32> = points.iter().map(|p| p[2]).collect();
+    let i5 = zs.len() / 20;
+    *zs.select_nth_unstable_by(i5, f32::total_cmp).1
 }
 
 #[cfg(test)]

@@ -11,6 +11,46 @@ pub use geometric::{Geometric, GeometricConfig};
 #[cfg(feature = "learned")]
 pub use learned::{Learned, LearnedError};
 
+/// Which backbone describes the points: what a user picks with `--backbone` and
+/// `--weights`.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub enum Choice {
+    /// [`Geometric`], the default.
+    #[default]
+    Geometric,
+    /// The learned backbone: the shipped weights, or these.
+    Learned(Option<std::path::PathBuf>),
+}
+
+/// Why the chosen backbone cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ChoiceError {
+    /// The weights file cannot be used.
+    #[cfg(feature = "learned")]
+    #[error(transparent)]
+    Learned(#[from] LearnedError),
+    /// This build has no learned backbone.
+    #[error(
+        "the learned backbone needs the `learned` feature, which this flashmix was built without (cargo build --features learned)"
+    )]
+    NotBuilt,
+}
+
+impl Choice {
+    /// The backbone.
+    pub fn load(&self) -> Result<Box<dyn Backbone>, ChoiceError> {
+        match self {
+            Choice::Geometric => Ok(Box::new(Geometric::default())),
+            #[cfg(feature = "learned")]
+            Choice::Learned(None) => Ok(Box::new(Learned::shipped())),
+            #[cfg(feature = "learned")]
+            Choice::Learned(Some(w)) => Ok(Box::new(Learned::load(w)?)),
+            #[cfg(not(feature = "learned"))]
+            Choice::Learned(_) => Err(ChoiceError::NotBuilt),
+        }
+    }
+}
+
 /// A per-point descriptor network.
 ///
 /// Descriptors of a point may depend on its neighbourhood in `points`, never on the
