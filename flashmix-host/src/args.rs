@@ -47,6 +47,19 @@ pub struct BackboneArgs {
     /// (implies --backbone learned).
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Where the learned backbone's network runs: `cpu`, or `gpu` (needs the `wgpu`
+    /// feature and a Vulkan driver; the neighbour search stays on the CPU).
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub device: DeviceArg,
+}
+
+/// Where the learned backbone's network runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DeviceArg {
+    /// The CPU, with rayon.
+    Cpu,
+    /// A GPU, through wgpu.
+    Gpu,
 }
 
 /// The backbones.
@@ -79,6 +92,9 @@ pub enum BackboneCommand {
         /// Scan pairs per simulated world (default: 150).
         #[arg(long)]
         pairs_per_world: Option<usize>,
+        /// Learned descriptor channels, d (default: 32); the geometric 32 follow them.
+        #[arg(long)]
+        channels: Option<usize>,
         /// The settings whose [preprocess] cleans the scans (the buffer build's).
         #[command(flatten)]
         config: ConfigArg,

@@ -3,7 +3,7 @@
 
 use crate::args::*;
 use anyhow::{Context, Result, bail};
-use flashmix_host::backbone::{Backbone, Choice};
+use flashmix_host::backbone::{Backbone, Choice, Device};
 use flashmix_host::buffer::{self, Buffer};
 use flashmix_host::config::{self, Config};
 use flashmix_host::dataset::{self, Format};
@@ -84,20 +84,26 @@ impl BackboneArgs {
         })
     }
 
-    /// The chosen backbone, loaded.
+    /// The chosen backbone, loaded, on the chosen device.
     fn load(&self) -> Result<Box<dyn Backbone>> {
-        Ok(self.choice()?.load()?)
+        let device = match self.device {
+            DeviceArg::Cpu => Device::Cpu,
+            DeviceArg::Gpu => Device::Gpu,
+        };
+        Ok(self.choice()?.load_on(device)?)
     }
 }
 
 #[cfg(feature = "learned")]
 pub fn backbone(what: BackboneCommand) -> Result<()> {
+    use flashmix_host::backbone::learned::net::Shape;
     use flashmix_host::backbone::learned::train::{TrainSettings, train};
     let BackboneCommand::Train {
         out,
         seed,
         epochs,
         pairs_per_world,
+        channels,
         config,
     } = what;
     let cfg = config.resolve()?;
@@ -105,12 +111,16 @@ pub fn backbone(what: BackboneCommand) -> Result<()> {
     s.seed = seed;
     s.epochs = epochs.unwrap_or(s.epochs);
     s.pairs_per_world = pairs_per_world.unwrap_or(s.pairs_per_world);
+    s.shape.d = channels.unwrap_or(s.shape.d);
     // The settings that give these weights, as a command (without --out, so that the
     // same run into another file records the same bytes).
     let mut command = format!(
         "flashmix backbone train --seed {} --epochs {} --pairs-per-world {}",
         s.seed, s.epochs, s.pairs_per_world
     );
+    if s.shape.d != Shape::DEFAULT.d {
+        command.push_str(&format!(" --channels {}", s.shape.d));
+    }
     if let Some(c) = &config.config {
         command.push_str(&format!(" --config {c}"));
     }
@@ -399,7 +409,12 @@ pub fn bench(what: BenchCommand) -> Result<()> {
                 quick,
                 data,
                 work,
-                backbone: backbone.choice()?,
+                backbone: {
+                    if backbone.device == DeviceArg::Gpu {
+                        bail!("bench accuracy describes on the CPU; drop --device gpu");
+                    }
+                    backbone.choice()?
+                },
             };
             let sets = if sets.is_empty() {
                 flashmix_host::accuracy::SETS.map(String::from).to_vec()

@@ -34,10 +34,50 @@ pub enum ChoiceError {
         "the learned backbone needs the `learned` feature, which this flashmix was built without (cargo build --features learned)"
     )]
     NotBuilt,
+    /// The GPU path cannot run.
+    #[cfg(feature = "wgpu")]
+    #[error(transparent)]
+    Gpu(#[from] learned::gpu::GpuError),
+    /// This build has no GPU path.
+    #[error(
+        "--device gpu needs the `wgpu` feature, which this flashmix was built without (cargo build --release -p flashmix-host --features wgpu)"
+    )]
+    GpuNotBuilt,
+    /// Only the learned backbone has a GPU path.
+    #[error("the geometric backbone runs on the CPU only; --device gpu needs --backbone learned")]
+    GpuNeedsLearned,
+}
+
+/// Where the learned backbone's network runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Device {
+    /// On the CPU, with rayon.
+    #[default]
+    Cpu,
+    /// On a GPU through wgpu (feature `wgpu`).
+    Gpu,
 }
 
 impl Choice {
-    /// The backbone.
+    /// The backbone, its network on `device`.
+    pub fn load_on(&self, device: Device) -> Result<Box<dyn Backbone>, ChoiceError> {
+        match (device, self) {
+            (Device::Cpu, _) => self.load(),
+            (Device::Gpu, Choice::Geometric) => Err(ChoiceError::GpuNeedsLearned),
+            #[cfg(feature = "wgpu")]
+            (Device::Gpu, Choice::Learned(w)) => {
+                let cpu = match w {
+                    None => Learned::shipped(),
+                    Some(w) => Learned::load(w)?,
+                };
+                Ok(Box::new(learned::gpu::GpuLearned::new(cpu)?))
+            }
+            #[cfg(not(feature = "wgpu"))]
+            (Device::Gpu, Choice::Learned(_)) => Err(ChoiceError::GpuNotBuilt),
+        }
+    }
+
+    /// The backbone, on the CPU.
     pub fn load(&self) -> Result<Box<dyn Backbone>, ChoiceError> {
         match self {
             Choice::Geometric => Ok(Box::new(Geometric::default())),

@@ -19,6 +19,8 @@
 //! that order, checked on load. The config hash is the CRC-64 of the whole file: other
 //! weights, other descriptors.
 
+#[cfg(feature = "wgpu")]
+pub mod gpu;
 pub mod net;
 pub mod train;
 
@@ -383,6 +385,12 @@ impl Learned {
         );
     }
 
+    /// Whether the geometric descriptor follows the learned one (`output =
+    /// learned+geometric`).
+    pub fn with_geometric(&self) -> bool {
+        self.with_geometric
+    }
+
     /// The geometric backbone whose descriptor the network reads.
     pub fn geometric(&self) -> &Geometric {
         &self.geometric
@@ -412,6 +420,34 @@ pub fn point_input(
     let at = input.len();
     input.resize(at + geometric.channels(), 0.0);
     geometric.describe_point(points, p, found, ground, nb, &mut input[at..]);
+}
+
+/// The network inputs of `points[q]` for each `q` in `queries` (`queries.len() x
+/// (3 k + G)`), each padded to `k` neighbours with zero offsets (the point itself,
+/// which is its own nearest neighbour: the max over neighbours does not change) when
+/// the scan has fewer points.
+pub fn padded_inputs(points: &[[f32; 3]], queries: &[u32], k: usize) -> Vec<f32> {
+    let geometric = Geometric::default();
+    let g = geometric.channels();
+    let mut out = vec![0f32; queries.len() * (3 * k + g)];
+    if points.is_empty() {
+        return out;
+    }
+    let knn = Knn::new(points);
+    let ground = ground_level(points);
+    out.par_chunks_mut(3 * k + g)
+        .zip(queries.par_iter())
+        .for_each_init(
+            || (Vec::new(), Vec::new(), Vec::new()),
+            |(found, nb, input), (row, &q)| {
+                knn.nearest(&points[q as usize], geometric.largest_scale(), found);
+                point_input(&geometric, k, points, q, found, ground, nb, input);
+                let have = input.len() - g;
+                row[..have].copy_from_slice(&input[..have]);
+                row[3 * k..].copy_from_slice(&input[have..]);
+            },
+        );
+    out
 }
 
 impl Backbone for Learned {

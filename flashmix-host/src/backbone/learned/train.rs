@@ -17,10 +17,9 @@
 //! resumes from it.
 
 use super::net::{Cache, Net, Shape};
-use super::{Learned, point_input, serialize, to_bytes};
-use crate::backbone::geometric::ground_level;
+use super::{Learned, padded_inputs, serialize, to_bytes};
 use crate::backbone::knn::Knn;
-use crate::backbone::{Backbone, Geometric, hash64};
+use crate::backbone::{Geometric, hash64};
 use crate::preprocess::{PreprocessConfig, preprocess};
 use crate::sim::lidar::LidarModel;
 use crate::sim::world::{World, WorldKind};
@@ -126,6 +125,9 @@ impl TrainSettings {
         }
         if !(self.temperature > 0.0 && self.lr > 0.0 && self.match_radius > 0.0) {
             return bad("the temperature, learning rate and match radius must be positive");
+        }
+        if self.shape.d == 0 || self.shape.d > 1024 {
+            return bad("the learned channels d must be from 1 to 1024");
         }
         if self.shape.k == 0 || self.shape.k > Geometric::default().largest_scale() {
             return bad("k must be from 1 to the geometric backbone's largest scale");
@@ -290,29 +292,9 @@ fn scan_pair(
     }
     Some(Pair {
         n: qa.len(),
-        a: inputs(&a, &qa, s.shape.k),
-        b: inputs(&b, &qb, s.shape.k),
+        a: padded_inputs(&a, &qa, s.shape.k),
+        b: padded_inputs(&b, &qb, s.shape.k),
     })
-}
-
-/// The network inputs of `points[q]` for each `q` in `queries`, each padded to `k`
-/// neighbours with zero offsets (the point itself) when the scan has fewer.
-fn inputs(points: &[[f32; 3]], queries: &[u32], k: usize) -> Vec<f32> {
-    let geometric = Geometric::default();
-    let knn = Knn::new(points);
-    let ground = ground_level(points);
-    let (mut found, mut nb, mut input, mut out) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for &q in queries {
-        knn.nearest(&points[q as usize], geometric.largest_scale(), &mut found);
-        point_input(
-            &geometric, k, points, q, &found, ground, &mut nb, &mut input,
-        );
-        let have = input.len() - geometric.channels();
-        out.extend_from_slice(&input[..have]);
-        out.extend(std::iter::repeat_n(0.0, k * 3 - have));
-        out.extend_from_slice(&input[have..]);
-    }
-    out
 }
 
 /// Mean and 1 / standard deviation of each geometric channel over every anchor.
