@@ -17,7 +17,7 @@
 //! resumes from it.
 
 use super::net::{Cache, Net, Shape};
-use super::{Learned, padded_inputs, serialize, to_bytes};
+use super::{padded_inputs, serialize, to_bytes};
 use crate::backbone::knn::Knn;
 use crate::backbone::{Geometric, hash64};
 use crate::preprocess::{PreprocessConfig, preprocess};
@@ -691,11 +691,6 @@ pub fn train(
         train_seconds: train_clock.elapsed().as_secs_f64(),
         resumed_from,
     })
-}
-
-/// A backbone of a trained network (for tests and evaluation in memory).
-pub fn backbone_of(net: Net) -> Learned {
-    Learned::from_net(net, true)
 }
 
 #[cfg(test)]
