@@ -217,28 +217,14 @@ impl Backbone for GpuLearned {
         self.cpu.channels()
     }
 
-    /// On the GPU; should a run fail there (a lost device), this scan is described on
-    /// the CPU instead, with a warning.
+    /// On the GPU; should a run fail there (a lost device), the network runs on the CPU
+    /// for this scan instead, with a warning.
     fn describe(&self, points: &[[f32; 3]], queries: &[u32], out: &mut [f32]) {
-        let s = self.cpu.net().shape;
-        let inputs = super::padded_inputs(points, queries, s.k);
-        let gpu = match self.run(&inputs, queries.len()) {
-            Ok(v) => v,
-            Err(e) => {
-                eprintln!("warning: {e}; describing this scan on the CPU");
-                return self.cpu.describe(points, queries, out);
-            }
-        };
-        let (c, len) = (self.channels(), s.input_len());
-        for ((row, net), input) in out
-            .chunks_exact_mut(c)
-            .zip(gpu.chunks_exact(s.d))
-            .zip(inputs.chunks_exact(len))
-        {
-            row[..s.d].copy_from_slice(net);
-            if self.cpu.with_geometric() {
-                row[s.d..].copy_from_slice(&input[len - s.g..]);
-            }
-        }
+        self.cpu.describe_with(points, queries, out, |inputs, n| {
+            self.run(inputs, n).unwrap_or_else(|e| {
+                eprintln!("warning: {e}; running this scan's network on the CPU");
+                self.cpu.run(inputs)
+            })
+        });
     }
 }

@@ -77,7 +77,6 @@ pub enum LearnedError {
 #[derive(Clone, Debug)]
 pub struct Learned {
     net: Net,
-    geometric: Geometric,
     with_geometric: bool,
     hash: u64,
 }
@@ -96,11 +95,7 @@ fn tensor(
     if t.dtype() != Dtype::F32 {
         return Err(bad(format!("its type is {}, not F32", t.dtype())));
     }
-    let v: Vec<f32> = t
-        .data()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let v = f32s(t.data());
     if v.iter().any(|x| !x.is_finite()) {
         return Err(bad("it holds a value that is not finite".into()));
     }
@@ -127,10 +122,25 @@ fn named(net: &Net) -> Vec<(String, Vec<usize>, &[f32])> {
 }
 
 fn checksum(tensors: &[(String, Vec<usize>, &[f32])]) -> u64 {
-    let bytes: Vec<u8> = tensors
-        .iter()
-        .flat_map(|t| t.2.iter().flat_map(|v| v.to_le_bytes()))
-        .collect();
+    crc_of(tensors.iter().map(|t| t.2))
+}
+
+/// The little-endian bytes of `v`, as safetensors stores F32.
+fn le_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// F32 values from safetensors' little-endian bytes.
+pub(crate) fn f32s(data: &[u8]) -> Vec<f32> {
+    data.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+/// The CRC-64 of the tensors' bytes, one after the other: a weights file's and a
+/// checkpoint's `checksum`.
+pub(crate) fn crc_of<'a>(tensors: impl IntoIterator<Item = &'a [f32]>) -> u64 {
+    let bytes: Vec<u8> = tensors.into_iter().flat_map(le_bytes).collect();
     hash64(&bytes)
 }
 
@@ -162,10 +172,7 @@ pub(crate) fn serialize(
     tensors: &[(String, Vec<usize>, &[f32])],
     meta: HashMap<String, String>,
 ) -> Vec<u8> {
-    let bytes: Vec<Vec<u8>> = tensors
-        .iter()
-        .map(|t| t.2.iter().flat_map(|v| v.to_le_bytes()).collect())
-        .collect();
+    let bytes: Vec<Vec<u8>> = tensors.iter().map(|t| le_bytes(t.2)).collect();
     let views: Vec<(String, TensorView<'_>)> = tensors
         .iter()
         .zip(&bytes)
@@ -253,7 +260,6 @@ impl Learned {
         let hash = hash64(&to_bytes(&net, with_geometric, &[]));
         Learned {
             net,
-            geometric: Geometric::default(),
             with_geometric,
             hash,
         }
@@ -357,43 +363,55 @@ impl Learned {
         }
         Ok(Learned {
             net,
-            geometric,
             with_geometric,
             hash: hash64(bytes),
         })
     }
 
-    /// The network's input for `points[q]` (see [`point_input`]).
-    pub fn input(
+    /// The network's descriptors, times sqrt(d), of points from their padded inputs
+    /// ([`padded_inputs`], `n x (3 k + G)`), on the CPU (`n x d`).
+    pub fn run(&self, inputs: &[f32]) -> Vec<f32> {
+        let s = self.net.shape;
+        let gain = (s.d as f32).sqrt();
+        let mut learned = vec![0f32; inputs.len() / s.input_len() * s.d];
+        learned
+            .par_chunks_mut(s.d)
+            .zip(inputs.par_chunks(s.input_len()))
+            .for_each_init(Cache::default, |cache, (row, input)| {
+                self.net.forward(input, cache);
+                for (o, u) in row.iter_mut().zip(cache.unit()) {
+                    *o = u * gain;
+                }
+            });
+        learned
+    }
+
+    /// [`Backbone::describe`] with `network` giving the learned part of the padded
+    /// inputs of `n` points (`n x d`): [`Learned::run`] on the CPU, a shader on a GPU.
+    pub(crate) fn describe_with(
         &self,
         points: &[[f32; 3]],
-        q: u32,
-        found: &[(u32, f32)],
-        ground: f32,
-        nb: &mut Vec<[f32; 3]>,
-        input: &mut Vec<f32>,
+        queries: &[u32],
+        out: &mut [f32],
+        network: impl FnOnce(&[f32], usize) -> Vec<f32>,
     ) {
-        point_input(
-            &self.geometric,
-            self.net.shape.k,
-            points,
-            q,
-            found,
-            ground,
-            nb,
-            input,
-        );
-    }
-
-    /// Whether the geometric descriptor follows the learned one (`output =
-    /// learned+geometric`).
-    pub fn with_geometric(&self) -> bool {
-        self.with_geometric
-    }
-
-    /// The geometric backbone whose descriptor the network reads.
-    pub fn geometric(&self) -> &Geometric {
-        &self.geometric
+        if points.is_empty() {
+            out.iter_mut().for_each(|v| *v = 0.0);
+            return;
+        }
+        let s = self.net.shape;
+        let inputs = padded_inputs(points, queries, s.k);
+        let learned = network(&inputs, queries.len());
+        for ((row, net), input) in out
+            .chunks_exact_mut(self.channels())
+            .zip(learned.chunks_exact(s.d))
+            .zip(inputs.chunks_exact(s.input_len()))
+        {
+            row[..s.d].copy_from_slice(net);
+            if self.with_geometric {
+                row[s.d..].copy_from_slice(&input[s.input_len() - s.g..]);
+            }
+        }
     }
 }
 
@@ -401,7 +419,7 @@ impl Learned {
 /// `found`, its geometric neighbourhood, nearest first), then its geometric descriptor,
 /// into `input`; `nb` is scratch.
 #[allow(clippy::too_many_arguments)]
-pub fn point_input(
+fn point_input(
     geometric: &Geometric,
     k: usize,
     points: &[[f32; 3]],
@@ -469,28 +487,6 @@ impl Backbone for Learned {
     }
 
     fn describe(&self, points: &[[f32; 3]], queries: &[u32], out: &mut [f32]) {
-        let c = self.channels();
-        if points.is_empty() {
-            out.iter_mut().for_each(|v| *v = 0.0);
-            return;
-        }
-        let knn = Knn::new(points);
-        let ground = ground_level(points);
-        let (d, kmax) = (self.net.shape.d, self.geometric.largest_scale());
-        let gain = (d as f32).sqrt();
-        out.par_chunks_mut(c).zip(queries.par_iter()).for_each_init(
-            || (Vec::new(), Vec::new(), Vec::new(), Cache::default()),
-            |(found, nb, input, cache), (row, &q)| {
-                knn.nearest(&points[q as usize], kmax, found);
-                self.input(points, q, found, ground, nb, input);
-                self.net.forward(input, cache);
-                for (o, u) in row[..d].iter_mut().zip(cache.unit()) {
-                    *o = u * gain;
-                }
-                if self.with_geometric {
-                    row[d..].copy_from_slice(&input[input.len() - self.net.shape.g..]);
-                }
-            },
-        );
+        self.describe_with(points, queries, out, |inputs, _| self.run(inputs));
     }
 }

@@ -17,7 +17,7 @@
 //! resumes from it.
 
 use super::net::{Cache, Net, Shape};
-use super::{padded_inputs, serialize, to_bytes};
+use super::{crc_of, f32s, padded_inputs, serialize, to_bytes};
 use crate::backbone::knn::Knn;
 use crate::backbone::{Geometric, hash64};
 use crate::preprocess::{PreprocessConfig, preprocess};
@@ -470,12 +470,7 @@ fn save_checkpoint(path: &Path, st: &State, settings: u64) -> Result<(), TrainEr
         ("geo.mean".to_string(), vec![g], &st.net.geo_mean[..]),
         ("geo.scale".to_string(), vec![g], &st.net.geo_scale[..]),
     ];
-    let sum = hash64(
-        &tensors
-            .iter()
-            .flat_map(|t| t.2.iter().flat_map(|x| x.to_le_bytes()))
-            .collect::<Vec<u8>>(),
-    );
+    let sum = crc_of(tensors.iter().map(|t| t.2));
     let meta = HashMap::from([
         (
             "format".to_string(),
@@ -519,11 +514,7 @@ fn load_checkpoint(path: &Path, shape: Shape, settings: u64) -> Result<State, Tr
         let t = st
             .tensor(name)
             .map_err(|_| bad(format!("tensor '{name}' is missing")))?;
-        let v: Vec<f32> = t
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
+        let v = f32s(t.data());
         if v.len() != len {
             return Err(bad(format!(
                 "tensor '{name}' holds {} values, expected {len}",
@@ -540,13 +531,7 @@ fn load_checkpoint(path: &Path, shape: Shape, settings: u64) -> Result<State, Tr
         read("geo.mean", shape.g)?,
         read("geo.scale", shape.g)?,
     ];
-    let sum = hash64(
-        &tensors
-            .iter()
-            .flatten()
-            .flat_map(|x| x.to_le_bytes())
-            .collect::<Vec<u8>>(),
-    );
+    let sum = crc_of(tensors.iter().map(Vec::as_slice));
     if get("checksum") != format!("{sum:016x}") {
         return Err(bad("its checksum does not match its contents: the file is damaged; delete it to start over".into()));
     }
@@ -626,7 +611,9 @@ pub fn train(
     );
     let train_clock = std::time::Instant::now();
     let mut epoch_loss = Vec::new();
-    let mut validation = validation_top1(&state.net, &held_out, s.temperature);
+    // Measured after each epoch; before the first only when none is left to run (a
+    // rerun of a finished checkpoint).
+    let mut validation = None;
     while state.epoch < s.epochs {
         let mut order: Vec<usize> = (0..pairs.len()).collect();
         order.shuffle(&mut rand::rngs::StdRng::seed_from_u64(
@@ -658,15 +645,18 @@ pub fn train(
         state.epoch += 1;
         let mean = (total / pairs.len() as f64) as f32;
         epoch_loss.push(mean);
-        validation = validation_top1(&state.net, &held_out, s.temperature);
+        let top1 = validation_top1(&state.net, &held_out, s.temperature);
+        validation = Some(top1);
         save_checkpoint(&ckpt, &state, settings)?;
-        if on_epoch(state.epoch, mean, validation).is_break() && state.epoch < s.epochs {
+        if on_epoch(state.epoch, mean, top1).is_break() && state.epoch < s.epochs {
             return Err(TrainError::Stopped {
                 path: ckpt,
                 epoch: state.epoch,
             });
         }
     }
+    let validation =
+        validation.unwrap_or_else(|| validation_top1(&state.net, &held_out, s.temperature));
     let meta = [
         ("command", command.to_string()),
         ("seed", s.seed.to_string()),
