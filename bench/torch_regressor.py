@@ -6,13 +6,14 @@ Mixer layer (token MLP M -> M -> M, channel MLP d -> d -> d, LayerNorm, GELU, re
 LayerNorm -> Linear(d -> l) -> ReLU -> mean over points, 6 x [Linear(l -> l), BatchNorm,
 ReLU, Dropout 0.08], translation and log-quaternion heads, the 2048 x 2048 projector;
 pose L1 (rotation weight 50) plus Barlow Twins (s = 1e-4, consecutive scans paired),
-backward, Adam. Random data, batch 256, fp32, eager mode.
+backward, Adam. Random data, batch 256, eager mode; fp32, and bf16 autocast (the products
+in bfloat16, the weights, gradients and optimiser state in fp32).
 
     pip install torch numpy
     cargo build --release -p flashmix-host
     python3 bench/torch_regressor.py [--points 512 1024] [--batch 256] [--steps 3]
 
-Prints one table: samples/s of both, the ratio, and GFLOP/s of each against this
+Prints one table: samples/s of both, the ratios to fp32 and to bf16, and GFLOP/s of each against this
 machine's fp32 GEMM peak as PyTorch's own 2048^3 matmul measures it, on all cores. Both
 use every core (flashmix: rayon over the samples of the batch); PyTorch runs again on
 one thread for reference.
@@ -59,7 +60,7 @@ def barlow_twins(a, b):
     return ((diag - 1) ** 2).sum() + 0.005 * ((c**2).sum() - (diag**2).sum())
 
 
-def torch_samples_per_s(m, batch, steps, threads):
+def torch_samples_per_s(m, batch, steps, threads, bf16=False):
     torch.set_num_threads(threads)
     torch.manual_seed(1)
     net = Regressor(m).train()
@@ -68,9 +69,12 @@ def torch_samples_per_s(m, batch, steps, threads):
     tt, tq = torch.rand(batch, 3), torch.rand(batch, 3)
 
     def step():
-        t, q, z = net(x)
-        loss = (t - tt).abs().mean() + 50 * (q - tq).abs().mean()
-        loss = loss + 1e-4 * barlow_twins(z[0::2], z[1::2])
+        # bf16 autocast: products in bfloat16 (AVX-512 BF16 / AMX through oneDNN where the
+        # CPU has them), weights, gradients and Adam's state in fp32.
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            t, q, z = net(x)
+            loss = (t - tt).abs().mean() + 50 * (q - tq).abs().mean()
+            loss = loss + 1e-4 * barlow_twins(z[0::2].float(), z[1::2].float())
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -119,17 +123,20 @@ def main():
     peak1, peak_all = gemm_peak_gflops(1), gemm_peak_gflops(cores)
     print(f"fp32 GEMM peak (torch 2048^3 matmul): {peak1:.0f} GFLOP/s on 1 thread, "
           f"{peak_all:.0f} on {cores}")
-    print(f"| M | flashmix ({cores} cores) | torch ({cores} threads) | torch (1 thread) "
-          f"| flashmix / torch {cores}t | flashmix / torch 1t | flashmix GFLOP/s (% of peak) "
-          f"| torch {cores}t GFLOP/s (% of peak) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(f"| M | flashmix ({cores} cores) | torch fp32 ({cores} threads) | torch bf16 autocast "
+          f"({cores} threads) | torch fp32 (1 thread) | flashmix / torch fp32 "
+          f"| flashmix / torch bf16 | flashmix GFLOP/s (% of fp32 peak) "
+          f"| torch fp32 GFLOP/s (% of fp32 peak) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for m in args.points:
         ours = flashmix_samples_per_s(m, args.batch, args.steps)
         t_all = torch_samples_per_s(m, args.batch, args.steps, cores)
+        t_bf16 = torch_samples_per_s(m, args.batch, args.steps, cores, bf16=True)
         t_one = torch_samples_per_s(m, args.batch, args.steps, 1)
         f = flops_per_sample(m) / 1e9
-        print(f"| {m} | {ours:.1f} | {t_all:.1f} | {t_one:.1f} | {ours / t_all:.2f} | "
-              f"{ours / t_one:.2f} | {ours * f:.0f} ({100 * ours * f / peak_all:.0f} %) | "
+        print(f"| {m} | {ours:.1f} | {t_all:.1f} | {t_bf16:.1f} | {t_one:.1f} | "
+              f"{ours / t_all:.2f} | {ours / t_bf16:.2f} | "
+              f"{ours * f:.0f} ({100 * ours * f / peak_all:.0f} %) | "
               f"{t_all * f:.0f} ({100 * t_all * f / peak_all:.0f} %) |")
 
 

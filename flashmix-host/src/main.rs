@@ -18,6 +18,7 @@ struct Cli {
 
 fn main() {
     restore_sigpipe();
+    keep_freed_memory();
     let result = match Cli::parse().command {
         Command::Simulate(a) => commands::simulate(a),
         Command::Buffer(a) => commands::buffer(a),
@@ -62,3 +63,22 @@ fn restore_sigpipe() {
 
 #[cfg(not(unix))]
 fn restore_sigpipe() {}
+
+/// Keeps large freed blocks in the process for reuse. A training step allocates and
+/// frees hundreds of megabytes of activations; by default glibc maps each block of more
+/// than 32 MB afresh and unmaps it when freed, and every fresh page then costs a fault
+/// and zeroing (about a tenth of a step, measured). With these settings the heap keeps
+/// what it had at its peak, which the next step needs again.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_freed_memory() {
+    const GIB: libc::c_int = 1 << 30;
+    // SAFETY: called first in `main`, before any other thread exists or any allocation
+    // of this size; `mallopt` only changes two thresholds of glibc's allocator.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, GIB);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, GIB);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn keep_freed_memory() {}

@@ -2,6 +2,8 @@
 //! kernels). Matrices are row-major slices; a transpose is a stride, so no copy is ever
 //! made.
 
+use rayon::prelude::*;
+
 /// How an operand of [`gemm`] is read.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Op {
@@ -11,9 +13,18 @@ pub enum Op {
     T,
 }
 
+/// Products of at least this many multiply-adds, called from outside rayon's pool, are
+/// split by rows of `C` across its threads.
+const PARALLEL_MACS: usize = 1 << 22;
+
 /// `C = alpha * op(A) * op(B) + beta * C`, where `op(A)` is `m x k` and `op(B)` is
 /// `k x n`, all row-major: `A` is stored `m x k` (or `k x m` for [`Op::T`]), `B` is stored
 /// `k x n` (or `n x k`), `C` is `m x n`.
+///
+/// A large product called from outside rayon's pool (a whole batch's layer, not one
+/// sample's inside a parallel loop) runs on all of the pool's threads, each on its own
+/// rows of `C`. Every element is still the same sum in the same order, so the result
+/// does not depend on the number of threads.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm(
     m: usize,
@@ -32,15 +43,60 @@ pub fn gemm(
         "gemm operand too short"
     );
     let (rsa, csa) = match ta {
-        Op::N => (k as isize, 1),
-        Op::T => (1, m as isize),
+        Op::N => (k, 1),
+        Op::T => (1, m),
     };
     let (rsb, csb) = match tb {
-        Op::N => (n as isize, 1),
-        Op::T => (1, k as isize),
+        Op::N => (n, 1),
+        Op::T => (1, k),
     };
-    // SAFETY: the slices hold at least the m x k, k x n and m x n elements the strides
-    // address (asserted above), and `c` does not alias `a` or `b` (Rust borrows).
+    let c = &mut c[..m * n];
+    let threads = rayon::current_num_threads();
+    let small = threads < 2 || m < 2 * threads || m * k * n < PARALLEL_MACS;
+    if small || rayon::current_thread_index().is_some() {
+        strided(m, k, n, alpha, a, [rsa, csa], b, [rsb, csb], beta, c);
+        return;
+    }
+    let rows = m.div_ceil(threads);
+    c.par_chunks_mut(rows * n).enumerate().for_each(|(i, cp)| {
+        let first = i * rows;
+        let part = cp.len() / n;
+        let a = &a[first * rsa..];
+        strided(part, k, n, alpha, a, [rsa, csa], b, [rsb, csb], beta, cp);
+    });
+}
+
+/// `C = alpha * A * B + beta * C` with `A` and `B` read through (row, column) strides
+/// and `C` (`m x n`) row-major.
+#[allow(clippy::too_many_arguments)]
+fn strided(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    [rsa, csa]: [usize; 2],
+    b: &[f32],
+    [rsb, csb]: [usize; 2],
+    beta: f32,
+    c: &mut [f32],
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let last = |rows: usize, cols: usize, rs: usize, cs: usize| {
+        if rows == 0 || cols == 0 {
+            0
+        } else {
+            (rows - 1) * rs + (cols - 1) * cs + 1
+        }
+    };
+    assert!(
+        a.len() >= last(m, k, rsa, csa) && b.len() >= last(k, n, rsb, csb) && c.len() >= m * n,
+        "gemm operand too short"
+    );
+    // SAFETY: every element the strides address lies inside its slice (asserted above),
+    // and `c` does not alias `a` or `b` (Rust borrows).
     unsafe {
         matrixmultiply::sgemm(
             m,
@@ -48,11 +104,11 @@ pub fn gemm(
             n,
             alpha,
             a.as_ptr(),
-            rsa,
-            csa,
+            rsa as isize,
+            csa as isize,
             b.as_ptr(),
-            rsb,
-            csb,
+            rsb as isize,
+            csb as isize,
             beta,
             c.as_mut_ptr(),
             n as isize,
@@ -78,6 +134,28 @@ mod tests {
         (0..m * n)
             .map(|ij| (0..k).map(|p| at(ij / n, p) * bt(p, ij % n)).sum())
             .collect()
+    }
+
+    #[test]
+    fn a_product_split_across_threads_equals_the_serial_one_bit_for_bit() {
+        // Above the split threshold, with a row count the threads do not divide evenly.
+        let (m, k, n) = (333, 160, 96);
+        assert!(m * k * n >= PARALLEL_MACS);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.91).cos()).collect();
+        let c0: Vec<f32> = (0..m * n).map(|i| (i as f32 * 0.13).sin()).collect();
+        for ta in [Op::N, Op::T] {
+            let mut split = c0.clone();
+            gemm(m, k, n, 0.5, &a, ta, &b, Op::T, 1.0, &mut split);
+            let mut serial = c0.clone();
+            let sa = if ta == Op::N { [k, 1] } else { [1, m] };
+            strided(m, k, n, 0.5, &a, sa, &b, [1, k], 1.0, &mut serial);
+            let same = split
+                .iter()
+                .zip(&serial)
+                .all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same, "{ta:?}");
+        }
     }
 
     #[test]

@@ -3,13 +3,18 @@
 
 #![allow(clippy::needless_range_loop)] // index arithmetic over rows and columns
 
+use rayon::prelude::*;
+
 /// LayerNorm epsilon (PyTorch's, and the core's).
 pub const LN_EPS: f32 = 1e-5;
 /// BatchNorm epsilon (PyTorch's).
 pub const BN_EPS: f32 = 1e-5;
 
+/// Rows per piece of the LayerNorm loops run in parallel.
+const LN_ROWS: usize = 512;
+
 /// LayerNorm over rows of `n`: writes `xhat` (normalised) and `y = xhat * g + b`, and
-/// each row's `1 / std`.
+/// each row's `1 / std`. Rows are independent, so pieces of them run in parallel.
 pub fn layer_norm(
     x: &[f32],
     n: usize,
@@ -19,24 +24,33 @@ pub fn layer_norm(
     y: &mut [f32],
     rstd: &mut [f32],
 ) {
-    for (((xr, hr), yr), rs) in x
-        .chunks_exact(n)
-        .zip(xhat.chunks_exact_mut(n))
-        .zip(y.chunks_exact_mut(n))
-        .zip(rstd.iter_mut())
-    {
-        let mean = xr.iter().sum::<f32>() / n as f32;
-        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
-        *rs = 1.0 / (var + LN_EPS).sqrt();
-        for c in 0..n {
-            hr[c] = (xr[c] - mean) * *rs;
-            yr[c] = hr[c] * g[c] + b[c];
+    let pieces = x
+        .par_chunks(LN_ROWS * n)
+        .zip(xhat.par_chunks_mut(LN_ROWS * n));
+    let pieces = pieces.zip(y.par_chunks_mut(LN_ROWS * n));
+    let pieces = pieces.zip(rstd.par_chunks_mut(LN_ROWS));
+    pieces.for_each(|(((x, xhat), y), rstd)| {
+        for (((xr, hr), yr), rs) in x
+            .chunks_exact(n)
+            .zip(xhat.chunks_exact_mut(n))
+            .zip(y.chunks_exact_mut(n))
+            .zip(rstd.iter_mut())
+        {
+            let mean = xr.iter().sum::<f32>() / n as f32;
+            let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
+            *rs = 1.0 / (var + LN_EPS).sqrt();
+            for c in 0..n {
+                hr[c] = (xr[c] - mean) * *rs;
+                yr[c] = hr[c] * g[c] + b[c];
+            }
         }
-    }
+    });
 }
 
 #[allow(clippy::too_many_arguments)]
-/// LayerNorm backward: from `dy`, accumulates `dg`, `db` and adds the input gradient to `dx`.
+/// LayerNorm backward: from `dy`, accumulates `dg`, `db` and adds the input gradient to
+/// `dx`. The gain and bias gradients are summed over the rows in order; the input
+/// gradients, row by row, run on pieces of rows in parallel.
 pub fn layer_norm_backward(
     dy: &[f32],
     xhat: &[f32],
@@ -47,37 +61,73 @@ pub fn layer_norm_backward(
     db: &mut [f32],
     dx: &mut [f32],
 ) {
-    for (((dyr, hr), &rs), dxr) in dy
-        .chunks_exact(n)
-        .zip(xhat.chunks_exact(n))
-        .zip(rstd)
-        .zip(dx.chunks_exact_mut(n))
-    {
-        let (mut m1, mut m2) = (0.0f32, 0.0f32);
+    for (dyr, hr) in dy.chunks_exact(n).zip(xhat.chunks_exact(n)) {
         for c in 0..n {
-            let dh = dyr[c] * g[c];
             dg[c] += dyr[c] * hr[c];
             db[c] += dyr[c];
-            m1 += dh;
-            m2 += dh * hr[c];
-        }
-        let (m1, m2) = (m1 / n as f32, m2 / n as f32);
-        for c in 0..n {
-            dxr[c] += rs * (dyr[c] * g[c] - m1 - hr[c] * m2);
         }
     }
+    let pieces = dy.par_chunks(LN_ROWS * n).zip(xhat.par_chunks(LN_ROWS * n));
+    let pieces = pieces.zip(rstd.par_chunks(LN_ROWS));
+    let pieces = pieces.zip(dx.par_chunks_mut(LN_ROWS * n));
+    pieces.for_each(|(((dy, xhat), rstd), dx)| {
+        for (((dyr, hr), &rs), dxr) in dy
+            .chunks_exact(n)
+            .zip(xhat.chunks_exact(n))
+            .zip(rstd)
+            .zip(dx.chunks_exact_mut(n))
+        {
+            let (mut m1, mut m2) = (0.0f32, 0.0f32);
+            for c in 0..n {
+                let dh = dyr[c] * g[c];
+                m1 += dh;
+                m2 += dh * hr[c];
+            }
+            let (m1, m2) = (m1 / n as f32, m2 / n as f32);
+            for c in 0..n {
+                dxr[c] += rs * (dyr[c] * g[c] - m1 - hr[c] * m2);
+            }
+        }
+    });
 }
 
 /// Exact GELU `x * Phi(x)` (PyTorch's default, and the core's).
 pub fn gelu(x: f32) -> f32 {
-    0.5 * x * (1.0 + libm_erf(x * std::f32::consts::FRAC_1_SQRT_2))
+    x * gelu_cdf(x)
+}
+
+/// `Phi(x)`, the standard normal CDF that GELU scales its input by. `x * gelu_cdf(x)` is
+/// bit for bit the core's `0.5 * x * (1 + erf(x / sqrt 2))`: both are one rounding of
+/// the same product, the halving being exact.
+pub fn gelu_cdf(x: f32) -> f32 {
+    0.5 * (1.0 + libm_erf(x * std::f32::consts::FRAC_1_SQRT_2))
 }
 
 /// d GELU / dx.
 pub fn gelu_grad(x: f32) -> f32 {
-    let cdf = 0.5 * (1.0 + libm_erf(x * std::f32::consts::FRAC_1_SQRT_2));
+    gelu_grad_with(x, gelu_cdf(x))
+}
+
+/// d GELU / dx at `x` from its kept `Phi(x)`, which saves the `erf` of [`gelu_grad`].
+pub fn gelu_grad_with(x: f32, cdf: f32) -> f32 {
     let pdf = (-0.5 * x * x).exp() / (2.0 * std::f32::consts::PI).sqrt();
     cdf + x * pdf
+}
+
+/// The GELU outputs `g = h * Phi(h)` of the pre-activations `h` from their CDF (kept by
+/// the forward pass for [`gelu_backward`]).
+pub fn gelu_from_cdf(h: &[f32], cdf: &[f32], g: &mut [f32]) {
+    for ((&x, &c), g) in h.iter().zip(cdf).zip(g) {
+        *g = x * c;
+    }
+}
+
+/// Multiplies the output gradient `dg` in place by GELU's derivative at `h`, from the
+/// kept CDF: `dg` becomes the pre-activations' gradient.
+pub fn gelu_backward(h: &[f32], cdf: &[f32], dg: &mut [f32]) {
+    for ((&x, &c), v) in h.iter().zip(cdf).zip(dg) {
+        *v *= gelu_grad_with(x, c);
+    }
 }
 
 /// The same `erf` as the core's GELU, so trained and exported models agree.
@@ -101,24 +151,40 @@ pub fn batch_norm_train(
     running: &mut [f32],
     momentum: f32,
 ) {
-    for c in 0..n {
-        let mean = (0..rows).map(|r| z[r * n + c]).sum::<f32>() / rows as f32;
-        let var = (0..rows)
-            .map(|r| (z[r * n + c] - mean).powi(2))
-            .sum::<f32>()
-            / rows as f32;
-        rstd[c] = 1.0 / (var + BN_EPS).sqrt();
-        for r in 0..rows {
-            let h = (z[r * n + c] - mean) * rstd[c];
-            xhat[r * n + c] = h;
-            y[r * n + c] = h * g[c] + b[c];
+    // Row by row, each column's sums still run over the rows in order.
+    let mut mean = vec![0.0f32; n];
+    for zr in z.chunks_exact(n) {
+        mean.iter_mut().zip(zr).for_each(|(m, v)| *m += v);
+    }
+    mean.iter_mut().for_each(|m| *m /= rows as f32);
+    let mut var = vec![0.0f32; n];
+    for zr in z.chunks_exact(n) {
+        for c in 0..n {
+            var[c] += (zr[c] - mean[c]).powi(2);
         }
+    }
+    var.iter_mut().for_each(|v| *v /= rows as f32);
+    for c in 0..n {
+        rstd[c] = 1.0 / (var[c] + BN_EPS).sqrt();
+    }
+    for ((zr, hr), yr) in z
+        .chunks_exact(n)
+        .zip(xhat.chunks_exact_mut(n))
+        .zip(y.chunks_exact_mut(n))
+    {
+        for c in 0..n {
+            let h = (zr[c] - mean[c]) * rstd[c];
+            hr[c] = h;
+            yr[c] = h * g[c] + b[c];
+        }
+    }
+    for c in 0..n {
         let unbiased = if rows > 1 {
-            var * rows as f32 / (rows - 1) as f32
+            var[c] * rows as f32 / (rows - 1) as f32
         } else {
-            var
+            var[c]
         };
-        running[c] = (1.0 - momentum) * running[c] + momentum * mean;
+        running[c] = (1.0 - momentum) * running[c] + momentum * mean[c];
         running[n + c] = (1.0 - momentum) * running[n + c] + momentum * unbiased;
     }
 }
@@ -145,18 +211,26 @@ pub fn batch_norm_backward(
     db: &mut [f32],
     dz: &mut [f32],
 ) {
-    for c in 0..n {
-        let (mut s1, mut s2) = (0.0f32, 0.0f32);
-        for r in 0..rows {
-            let dh = dy[r * n + c] * g[c];
-            dg[c] += dy[r * n + c] * xhat[r * n + c];
-            db[c] += dy[r * n + c];
-            s1 += dh;
-            s2 += dh * xhat[r * n + c];
+    // Row by row, each column's sums still run over the rows in order.
+    let (mut s1, mut s2) = (vec![0.0f32; n], vec![0.0f32; n]);
+    for (dyr, hr) in dy.chunks_exact(n).zip(xhat.chunks_exact(n)) {
+        for c in 0..n {
+            let dh = dyr[c] * g[c];
+            dg[c] += dyr[c] * hr[c];
+            db[c] += dyr[c];
+            s1[c] += dh;
+            s2[c] += dh * hr[c];
         }
-        let (m1, m2) = (s1 / rows as f32, s2 / rows as f32);
-        for r in 0..rows {
-            dz[r * n + c] = rstd[c] * (dy[r * n + c] * g[c] - m1 - xhat[r * n + c] * m2);
+    }
+    let m1: Vec<f32> = s1.iter().map(|s| s / rows as f32).collect();
+    let m2: Vec<f32> = s2.iter().map(|s| s / rows as f32).collect();
+    for ((dyr, hr), dzr) in dy
+        .chunks_exact(n)
+        .zip(xhat.chunks_exact(n))
+        .zip(dz.chunks_exact_mut(n))
+    {
+        for c in 0..n {
+            dzr[c] = rstd[c] * (dyr[c] * g[c] - m1[c] - hr[c] * m2[c]);
         }
     }
 }

@@ -1,6 +1,11 @@
 //! Adam (no weight decay), the one-cycle cosine schedule and gradient-norm clipping, as
 //! the reference trains.
 
+use rayon::prelude::*;
+
+/// Parameters per piece of the optimiser's update run in parallel.
+const PIECE: usize = 1 << 15;
+
 /// Adam with PyTorch's defaults (beta 0.9 / 0.999, eps 1e-8).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Adam {
@@ -28,21 +33,23 @@ impl Adam {
         }
     }
 
-    /// One update of `params` from `grad` at learning rate `lr`.
+    /// One update of `params` from `grad` at learning rate `lr`. Each parameter's update
+    /// is its own, so pieces of them run in parallel.
     pub fn step(&mut self, params: &mut [f32], grad: &[f32], lr: f32) {
         self.t += 1;
         let bc1 = 1.0 - self.beta1.powi(self.t as i32);
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
-        for (((p, g), m), v) in params
-            .iter_mut()
-            .zip(grad)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            *m = self.beta1 * *m + (1.0 - self.beta1) * g;
-            *v = self.beta2 * *v + (1.0 - self.beta2) * g * g;
-            *p -= lr * (*m / bc1) / ((*v / bc2).sqrt() + self.eps);
-        }
+        let (beta1, beta2, eps) = (self.beta1, self.beta2, self.eps);
+        let pieces = params.par_chunks_mut(PIECE).zip(grad.par_chunks(PIECE));
+        let pieces = pieces.zip(self.m.par_chunks_mut(PIECE));
+        let pieces = pieces.zip(self.v.par_chunks_mut(PIECE));
+        pieces.for_each(|(((params, grad), m), v)| {
+            for (((p, g), m), v) in params.iter_mut().zip(grad).zip(m).zip(v) {
+                *m = beta1 * *m + (1.0 - beta1) * g;
+                *v = beta2 * *v + (1.0 - beta2) * g * g;
+                *p -= lr * (*m / bc1) / ((*v / bc2).sqrt() + eps);
+            }
+        });
     }
 
     /// Steps taken.

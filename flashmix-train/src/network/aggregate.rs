@@ -1,16 +1,20 @@
 //! Aggregation: `g = mean over points of ReLU(Linear(d -> l)(LN(x)))`, the global
-//! descriptor. The `M x l` pre-activations of a sample are recomputed in the backward
-//! pass rather than stored (they would be `B * M * l` floats).
+//! descriptor. The backward pass needs only where each of the `M x l` pre-activations of
+//! a sample is positive, so that is what the forward pass keeps: one bit each, where the
+//! pre-activations would be `B * M * l` floats.
 
 use super::dense::{Acc, Dense};
 use super::layout::AggregateParams;
-use super::{NormCache, chunked_grad};
+use super::{NormCache, chunked_grad, mask};
 use rayon::prelude::*;
 
 /// What the aggregation keeps for its backward pass.
 #[derive(Debug, Default)]
 pub(crate) struct AggregateCache {
     norm: NormCache,
+    /// Bit `j` of row `r` of sample `b`: pre-activation `(b, r, j)` is positive. Each
+    /// row takes `l.div_ceil(64)` words.
+    positive: Vec<u64>,
 }
 
 /// The global descriptors (`B x l`) of the residual stream `x` (`B x M x d`).
@@ -25,21 +29,27 @@ pub(crate) fn forward(
     let l = agg.linear.rows;
     let norm = NormCache::new(x, d, agg.norm, p);
     let a = &norm.out;
+    let words = l.div_ceil(64);
     let mut pooled = vec![0.0; batch * l];
-    pooled.par_chunks_mut(l).enumerate().for_each_init(
+    let mut positive = vec![0u64; batch * m * words];
+    let samples = pooled
+        .par_chunks_mut(l)
+        .zip(positive.par_chunks_mut(m * words));
+    samples.enumerate().for_each_init(
         || vec![0.0; m * l],
-        |z, (b, pb)| {
+        |z, (b, (pb, bits))| {
             agg.linear
                 .forward_into(p, &a[b * m * d..(b + 1) * m * d], m, z);
-            for zr in z.chunks_exact(l) {
+            for (zr, br) in z.chunks_exact(l).zip(bits.chunks_exact_mut(words)) {
                 for (p, &v) in pb.iter_mut().zip(zr) {
                     *p += v.max(0.0);
                 }
+                mask::pack_positive(zr, br);
             }
             pb.iter_mut().for_each(|v| *v /= m as f32);
         },
     );
-    (pooled, AggregateCache { norm })
+    (pooled, AggregateCache { norm, positive })
 }
 
 /// Backward from `dg` (`B x l`, the global descriptors' gradient): weight gradients into
@@ -58,6 +68,7 @@ pub(crate) fn backward(
     let lin: &Dense = &agg.linear;
     let l = lin.rows;
     let a = &cache.norm.out;
+    let words = l.div_ceil(64);
     let mut da = vec![0.0; batch * m * d];
     chunked_grad(
         batch,
@@ -70,18 +81,15 @@ pub(crate) fn backward(
             let [gw, gb] = parts else { return };
             for (j, b) in samples.enumerate() {
                 let ab = &a[b * m * d..(b + 1) * m * d];
-                lin.forward_into(p, ab, m, &mut z);
                 // d(mean of ReLU) / dz: the pooled gradient over M where z > 0. Scaled once
-                // per sample so that the loop is a branch-free select the compiler
-                // vectorises.
+                // per sample so that the loop is a branch-free select.
                 let dp: Vec<f32> = dg[b * l..(b + 1) * l]
                     .iter()
                     .map(|g| g / m as f32)
                     .collect();
-                for zr in z.chunks_exact_mut(l) {
-                    for (zv, &g) in zr.iter_mut().zip(&dp) {
-                        *zv = if *zv > 0.0 { g } else { 0.0 };
-                    }
+                let bits = &cache.positive[b * m * words..(b + 1) * m * words];
+                for (zr, br) in z.chunks_exact_mut(l).zip(bits.chunks_exact(words)) {
+                    mask::select(br, &dp, zr);
                 }
                 let dab = &mut da_c[j * m * d..(j + 1) * m * d];
                 lin.backward(p, ab, &z, m, (gw, gb), dab, Acc::Overwrite);

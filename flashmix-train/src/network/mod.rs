@@ -14,6 +14,7 @@ mod dense;
 mod export;
 mod head;
 mod layout;
+mod mask;
 mod mixer;
 mod projector;
 
