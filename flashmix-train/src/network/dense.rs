@@ -118,32 +118,36 @@ impl Dense {
         );
     }
 
-    /// Columns: `y += W x + b 1^T` for `x` of `cols x d` (`d` inputs as columns), into
-    /// `y` (`rows x d`); `y` holds zeros, or a residual stream to add to.
-    pub fn forward_columns(&self, p: &[f32], x: &[f32], d: usize, y: &mut [f32]) {
-        for (yr, &b) in y.chunks_exact_mut(d).zip(self.bias(p)) {
+    /// Columns: `y += W x + b 1^T` for `x` of `cols x n` (`n` inputs as columns), into
+    /// `y` (`rows x n`); `y` holds zeros, or a residual stream to add to.
+    pub fn forward_columns(&self, p: &[f32], x: &[f32], n: usize, y: &mut [f32]) {
+        for (yr, &b) in y.chunks_exact_mut(n).zip(self.bias(p)) {
             yr.iter_mut().for_each(|v| *v += b);
         }
         let (r, c) = (self.rows, self.cols);
-        gemm(r, c, d, 1.0, self.weight(p), Op::N, x, Op::N, 1.0, y);
+        gemm(r, c, n, 1.0, self.weight(p), Op::N, x, Op::N, 1.0, y);
     }
 
-    /// Columns backward: `dW += dy x^T`, `db += sum of dy's columns`, `dx = W^T dy`
-    /// (overwritten).
-    pub fn backward_columns(
+    /// Columns backward, the weights' part: `dW += dy x^T` and `db += sum of dy's
+    /// columns`, for `x` of `cols x n` and `dy` of `rows x n`.
+    pub fn weight_grads_columns(
         &self,
-        p: &[f32],
         x: &[f32],
         dy: &[f32],
-        d: usize,
+        n: usize,
         (gw, gb): (&mut [f32], &mut [f32]),
-        dx: &mut [f32],
     ) {
         let (r, c) = (self.rows, self.cols);
-        gemm(r, d, c, 1.0, dy, Op::N, x, Op::T, 1.0, gw);
-        for (o, row) in gb.iter_mut().zip(dy.chunks_exact(d)) {
+        gemm(r, n, c, 1.0, dy, Op::N, x, Op::T, 1.0, gw);
+        for (o, row) in gb.iter_mut().zip(dy.chunks_exact(n)) {
             *o += row.iter().sum::<f32>();
         }
-        gemm(c, r, d, 1.0, self.weight(p), Op::T, dy, Op::N, 0.0, dx);
+    }
+
+    /// Columns backward, the input's part: `dx = W^T dy` (overwritten), `dy` of
+    /// `rows x n`, `dx` of `cols x n`.
+    pub fn input_grad_columns(&self, p: &[f32], dy: &[f32], n: usize, dx: &mut [f32]) {
+        let (r, c) = (self.rows, self.cols);
+        gemm(c, r, n, 1.0, self.weight(p), Op::T, dy, Op::N, 0.0, dx);
     }
 }
