@@ -24,7 +24,10 @@ const PARALLEL_MACS: usize = 1 << 22;
 /// A large product called from outside rayon's pool (a whole batch's layer, not one
 /// sample's inside a parallel loop) runs on all of the pool's threads, each on its own
 /// rows of `C`. Every element is still the same sum in the same order, so the result
-/// does not depend on the number of threads.
+/// does not depend on the number of threads. Called from a rayon worker (inside a
+/// parallel loop, or a caller's `ThreadPool::install`), a product stays on its thread:
+/// splitting the per-sample products of a parallel loop as well was slower (255 against
+/// 282 samples a second in the training step, M = 512).
 #[allow(clippy::too_many_arguments)]
 pub fn gemm(
     m: usize,
