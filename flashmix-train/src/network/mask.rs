@@ -12,7 +12,7 @@ pub(crate) fn pack_positive(z: &[f32], bits: &mut [u64]) {
     for (w, zw) in bits.iter_mut().zip(words) {
         *w = pack_word(zw);
     }
-    if let Some(w) = bits.get_mut(z.len() / 64) {
+    if let (false, Some(w)) = (tail.is_empty(), bits.get_mut(z.len() / 64)) {
         *w = pack_scalar(tail);
     }
 }
