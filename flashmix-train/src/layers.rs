@@ -91,25 +91,17 @@ pub fn layer_norm_backward(
     });
 }
 
-/// Exact GELU `x * Phi(x)` (PyTorch's default, and the core's).
-pub fn gelu(x: f32) -> f32 {
-    x * gelu_cdf(x)
-}
-
-/// `Phi(x)`, the standard normal CDF that GELU scales its input by. `x * gelu_cdf(x)` is
-/// bit for bit the core's `0.5 * x * (1 + erf(x / sqrt 2))`: both are one rounding of
-/// the same product, the halving being exact.
+/// `Phi(x)`, the standard normal CDF by which exact GELU (PyTorch's default, and the
+/// core's) scales its input. `x * gelu_cdf(x)` is bit for bit the core's
+/// `0.5 * x * (1 + erf(x / sqrt 2))`: both are one rounding of the same product, the
+/// halving being exact.
 pub fn gelu_cdf(x: f32) -> f32 {
     0.5 * (1.0 + libm_erf(x * std::f32::consts::FRAC_1_SQRT_2))
 }
 
-/// d GELU / dx.
-pub fn gelu_grad(x: f32) -> f32 {
-    gelu_grad_with(x, gelu_cdf(x))
-}
-
-/// d GELU / dx at `x` from its kept `Phi(x)`, which saves the `erf` of [`gelu_grad`].
-pub fn gelu_grad_with(x: f32, cdf: f32) -> f32 {
+/// d GELU / dx at `x` from its `Phi(x)`, kept by the forward pass so that the backward
+/// pass needs no other `erf`.
+fn gelu_grad(x: f32, cdf: f32) -> f32 {
     let pdf = (-0.5 * x * x).exp() / (2.0 * std::f32::consts::PI).sqrt();
     cdf + x * pdf
 }
@@ -126,7 +118,7 @@ pub fn gelu_from_cdf(h: &[f32], cdf: &[f32], g: &mut [f32]) {
 /// kept CDF: `dg` becomes the pre-activations' gradient.
 pub fn gelu_backward(h: &[f32], cdf: &[f32], dg: &mut [f32]) {
     for ((&x, &c), v) in h.iter().zip(cdf).zip(dg) {
-        *v *= gelu_grad_with(x, c);
+        *v *= gelu_grad(x, c);
     }
 }
 

@@ -3,12 +3,7 @@
 //! all of it on one thread.
 
 use flashmix_core::model::ModelConfig;
-use flashmix_train::loss::pose_l1;
-use flashmix_train::network::Network;
-use flashmix_train::optim::Adam;
-use flashmix_train::regularise::Regulariser;
-use rand::rngs::SmallRng;
-use rand::{Rng, SeedableRng};
+use flashmix_train::bench::RandomStep;
 
 /// The paper's network with one Mixer layer over 128 points: large enough that the
 /// whole-batch products (channel mixing, predictor, projector) are split across threads.
@@ -18,36 +13,17 @@ const SHAPE: ModelConfig = ModelConfig {
     ..ModelConfig::PAPER
 };
 
-/// Three steps of pose L1 plus Barlow Twins, then the parameters, the BatchNorm running
-/// statistics and Adam's moments as bits.
+/// Three steps of the benchmark's training step (pose L1 plus Barlow Twins) on 64 random
+/// samples, then the parameters, the BatchNorm running statistics and Adam's moments as
+/// bits.
 fn three_steps() -> Vec<u32> {
-    let batch = 64;
-    let mut rng = SmallRng::seed_from_u64(1);
-    let mut net = Network::with_projector(SHAPE, Some((2048, 2048)), 1);
-    let x: Vec<f32> = (0..batch * SHAPE.m() * SHAPE.d())
-        .map(|_| rng.random_range(-1.0..1.0))
-        .collect();
-    let target: Vec<f32> = (0..batch * 6)
-        .map(|_| rng.random_range(-1.0..1.0))
-        .collect();
-    let labels: Vec<u32> = (0..batch as u32).map(|i| i / 2).collect();
-    let reg = Regulariser::BarlowTwins {
-        off_diagonal: 0.005,
-    };
-    let mut adam = Adam::new(net.param_count());
-    let mut grad = vec![0f32; net.param_count()];
+    let mut work = RandomStep::new(SHAPE, 64);
     for step in 0..3 {
-        let cache = net.forward(&x, batch, true, step);
-        let (_, d_out) = pose_l1(&cache.out, &target, SHAPE.head_out(), 50.0);
-        let r = reg.loss(&cache.projection, 2048, &labels, [0.0; 2]);
-        let d_proj: Vec<f32> = r.d_embed.iter().map(|g| g * 1e-4).collect();
-        grad.iter_mut().for_each(|g| *g = 0.0);
-        net.backward_with(&cache, &d_out, Some(&d_proj), &mut grad);
-        adam.step(&mut net.params, &grad, 1e-3);
+        work.step(step);
     }
-    let (m, v, _) = adam.state();
-    let running = net.running.iter().flatten();
-    let all = net.params.iter().chain(running).chain(m).chain(v);
+    let (m, v, _) = work.adam.state();
+    let running = work.net.running.iter().flatten();
+    let all = work.net.params.iter().chain(running).chain(m).chain(v);
     all.map(|v| v.to_bits()).collect()
 }
 
