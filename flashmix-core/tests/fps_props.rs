@@ -2,7 +2,7 @@
 
 use flashmix_core::fps::{
     Bounded, BucketScratch, Fixed3, Node, SamplePoint, bucketed_sample, farthest_point_sample,
-    quantize_points,
+    quantize_points, scalar_step, two_pass_step,
 };
 use proptest::prelude::*;
 
@@ -153,5 +153,38 @@ proptest! {
         prop_assert_eq!(&out, &vec![0, 1]);
         prop_assert_eq!(bucketed(&pts, 0, 2, 4), out);
         prop_assert_eq!(pts[0].dist2(&pts[1]), 3 * 16382 * 16382);
+    }
+}
+
+/// What a step's `md` can hold: picked, not yet reached, or a distance (ties common).
+fn distance() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        Just(<[f32; 3]>::PICKED),
+        Just(<[f32; 3]>::FAR),
+        Just(0.0f32),
+        (0i32..50).prop_map(|v| v as f32 * 0.25),
+    ]
+}
+
+proptest! {
+    #[test]
+    fn both_f32_steps_give_the_same_distances_and_pick(
+        pts in cloud(),
+        md in prop::collection::vec(distance(), 120),
+        nan in any::<prop::sample::Index>(),
+        last in prop::array::uniform3((-20i32..20).prop_map(|v| v as f32 * 0.5)),
+    ) {
+        // A NaN coordinate as well: its distance never lowers one.
+        let mut pts = pts;
+        let at = nan.index(pts.len());
+        pts[at][1] = f32::NAN;
+        let n = pts.len();
+        let (mut a, mut b) = (md[..n].to_vec(), md[..n].to_vec());
+        let (ia, ib) = (scalar_step(&pts, &mut a, &last), two_pass_step(&pts, &mut b, &last));
+        prop_assert_eq!(ia, ib);
+        prop_assert_eq!(
+            a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
     }
 }

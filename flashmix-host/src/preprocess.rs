@@ -121,26 +121,22 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
         ..Default::default()
     };
     let (lo, hi) = (cfg.min_range * cfg.min_range, cfg.max_range * cfg.max_range);
-    let in_range: Vec<[f32; 3]> = points
-        .iter()
-        .copied()
-        .filter(|p| {
-            let r2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
-            // Written so that NaN ranges are dropped too.
-            *p != [0.0; 3] && r2 > lo && r2 < hi
-        })
-        .collect();
-    stats.range = points.len() - in_range.len();
+    let in_band = |p: &[f32; 3]| {
+        let r2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
+        // Written so that NaN ranges are dropped too.
+        *p != [0.0; 3] && r2 > lo && r2 < hi
+    };
     let plane = match cfg.ground {
         GroundCut::Ransac {
             threshold,
             iterations,
-        } => ransac_plane(&in_range, threshold, iterations),
+        } => {
+            let in_range: Vec<[f32; 3]> = points.iter().copied().filter(in_band).collect();
+            ransac_plane(&in_range, threshold, iterations)
+        }
         _ => None,
     };
-    let mut seen = FxHashSet::with_capacity_and_hasher(in_range.len(), Default::default());
-    let mut out = Vec::with_capacity(in_range.len() / 2);
-    for p in &in_range {
+    let fate = |p: &[f32; 3]| {
         let ground = match (cfg.ground, plane) {
             (GroundCut::Height(g), _) => p[2] <= g,
             (GroundCut::Ransac { threshold, .. }, Some(pl)) => {
@@ -148,18 +144,70 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
             }
             _ => false,
         };
-        if ground {
-            stats.ground += 1;
-            continue;
+        match (in_band(p), ground) {
+            (false, _) => Fate::Range,
+            (true, true) => Fate::Ground,
+            (true, false) => Fate::Voxel,
         }
-        let key = p.map(|v| round_to_i32(v / cfg.voxel));
-        if seen.insert(key) {
-            out.push(*p);
-        } else {
-            stats.voxel += 1;
+    };
+    let voxel = cfg.voxel;
+    let key = |p: &[f32; 3]| p.map(|v| round_to_i32(v / voxel));
+    // In the range band every key is below `max_range / voxel` in magnitude.
+    let out = if (cfg.max_range / voxel).abs() < PACKED_KEY_LIMIT {
+        first_per_voxel(points, fate, |p| pack_key(key(p)), &mut stats)
+    } else {
+        first_per_voxel(points, fate, key, &mut stats)
+    };
+    (out, stats)
+}
+
+/// What preprocessing does with a point.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Fate {
+    /// Dropped by the range filter.
+    Range,
+    /// Dropped by the ground cut.
+    Ground,
+    /// Kept if it is the first point of its voxel.
+    Voxel,
+}
+
+/// The points whose [`Fate`] is [`Fate::Voxel`] and whose `key` is new, in input order;
+/// the others counted in `stats`.
+fn first_per_voxel<K: std::hash::Hash + Eq>(
+    points: &[[f32; 3]],
+    fate: impl Fn(&[f32; 3]) -> Fate,
+    key: impl Fn(&[f32; 3]) -> K,
+    stats: &mut PreprocessStats,
+) -> Vec<[f32; 3]> {
+    let mut seen =
+        FxHashSet::with_capacity_and_hasher(points.len() / POINTS_PER_VOXEL, Default::default());
+    let mut out = Vec::with_capacity(points.len() / POINTS_PER_VOXEL);
+    for p in points {
+        match fate(p) {
+            Fate::Range => stats.range += 1,
+            Fate::Ground => stats.ground += 1,
+            Fate::Voxel if seen.insert(key(p)) => out.push(*p),
+            Fate::Voxel => stats.voxel += 1,
         }
     }
-    (out, stats)
+    out
+}
+
+/// Voxel keys below this in magnitude fit [`pack_key`]'s 21 bits a coordinate.
+const PACKED_KEY_LIMIT: f32 = (1 << 19) as f32;
+
+/// Input points per kept voxel that the voxel set and the output are first sized for
+/// (a smaller, denser table is faster to probe; it grows when a scan has more voxels).
+const POINTS_PER_VOXEL: usize = 8;
+
+/// A voxel key of magnitude below 2^20 per coordinate as one word (cheaper to hash and
+/// store than three).
+fn pack_key(k: [i32; 3]) -> u64 {
+    k.iter()
+        .enumerate()
+        .map(|(i, &v)| ((v + (1 << 20)) as u64 & 0x1F_FFFF) << (21 * i))
+        .fold(0, |a, b| a | b)
 }
 
 /// `x.round() as i32` (halves away from zero, saturating, NaN to 0) without the `roundf`
@@ -235,6 +283,49 @@ mod tests {
             let y = f32::from_bits((half.to_bits() as i32 + off) as u32);
             prop_assert_eq!(round_to_i32(y), y.round() as i32, "{}", y);
         }
+    }
+
+    proptest! {
+        #[test]
+        fn packed_keys_are_distinct_exactly_when_the_keys_are(
+            a in prop::array::uniform3(-(1i32 << 20) + 1..1 << 20),
+            d in prop::array::uniform3(-2i32..=2),
+        ) {
+            // Neighbouring keys, and keys at both ends of the packed range.
+            let b = [0, 1, 2].map(|i| (a[i] + d[i]).clamp(-(1 << 20) + 1, (1 << 20) - 1));
+            prop_assert_eq!(pack_key(a) == pack_key(b), a == b);
+        }
+
+        #[test]
+        fn both_voxel_sets_keep_the_same_points(
+            pts in prop::collection::vec(prop::array::uniform3(-80f32..80.0), 1..300),
+            voxel in 0.05f32..3.0,
+        ) {
+            // The packed set (what the default settings use) against the wide one.
+            let fate = |_: &[f32; 3]| Fate::Voxel;
+            let key = |p: &[f32; 3]| p.map(|v| round_to_i32(v / voxel));
+            let (mut s1, mut s2) = (PreprocessStats::default(), PreprocessStats::default());
+            let packed = first_per_voxel(&pts, fate, |p| pack_key(key(p)), &mut s1);
+            let wide = first_per_voxel(&pts, fate, key, &mut s2);
+            prop_assert_eq!(packed, wide);
+            prop_assert_eq!(s1, s2);
+        }
+    }
+
+    #[test]
+    fn a_fine_voxel_over_a_long_range_takes_the_wide_keys() {
+        // 10 um voxels out to 80 m: keys up to 8 * 10^6, past the packed ones' 21 bits.
+        let cfg = PreprocessConfig {
+            voxel: 1e-5,
+            ..Default::default()
+        };
+        assert!(cfg.max_range / cfg.voxel >= PACKED_KEY_LIMIT);
+        // x keys 10^6 and 10^6 + 2^21: one packed word if the 21 bits were kept.
+        let far = 10.0 + (1 << 21) as f32 * 1e-5;
+        let pts = [[10.0, 0.0, 0.0], [far, 0.0, 0.0], [10.0, 0.0, 0.0]];
+        let (kept, s) = preprocess(&pts, &cfg);
+        assert_eq!(kept, vec![pts[0], pts[1]]);
+        assert_eq!(s.voxel, 1);
     }
 
     #[test]

@@ -30,6 +30,10 @@ impl Scan {
     /// Keeps the points (and intensities) whose coordinates are all finite, counting the
     /// rest in `dropped_non_finite`.
     pub fn drop_non_finite(&mut self) {
+        // Most scans have none: one pass that allocates nothing.
+        if self.points.iter().flatten().all(|v| v.is_finite()) {
+            return;
+        }
         let keep: Vec<bool> = self
             .points
             .iter()

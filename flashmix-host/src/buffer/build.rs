@@ -18,7 +18,7 @@ use crate::frontend::{FrontEnd, PointAugment, StartRule, preprocess_hash};
 use crate::preprocess::PreprocessConfig;
 use crate::read::ScanIter;
 use crate::scan::PosedScan;
-use half::f16;
+use half::vec::HalfFloatVecExt;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -247,7 +247,7 @@ fn process(
             timestamp: scan.scan.timestamp,
             pose: scan.pose,
             xyz: s.points(),
-            descriptors: s.descriptors.iter().map(|&v| f16::from_f32(v)).collect(),
+            descriptors: Vec::from_f32_slice(&s.descriptors),
         }
         .encode(&mut out);
     }

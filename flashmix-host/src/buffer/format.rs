@@ -29,7 +29,9 @@ pub const VERSION: u16 = 2;
 /// Bytes of the trailer (footer length, footer CRC, magic).
 pub const TRAILER: usize = 12;
 const FIXED: usize = 4 + 4 + 8 + 7 * 8;
-const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+/// Slice-by-16 tables: records are tens of kilobytes, read and written whole.
+const CRC32: crc::Crc<u32, crc::Table<16>> =
+    crc::Crc::<u32, crc::Table<16>>::new(&crc::CRC_32_ISO_HDLC);
 
 /// CRC-32 (ISO-HDLC).
 pub fn crc32(b: &[u8]) -> u32 {
@@ -95,13 +97,14 @@ impl Record {
         for v in [t.x, t.y, t.z, q.w, q.i, q.j, q.k] {
             out.extend_from_slice(&v.to_le_bytes());
         }
-        for p in &self.xyz {
-            for v in p {
-                out.extend_from_slice(&v.to_le_bytes());
-            }
+        let values = out.len();
+        out.resize(values + 12 * self.xyz.len() + 2 * self.descriptors.len(), 0);
+        let (xyz, desc) = out[values..].split_at_mut(12 * self.xyz.len());
+        for (b, v) in xyz.chunks_exact_mut(4).zip(self.xyz.iter().flatten()) {
+            b.copy_from_slice(&v.to_le_bytes());
         }
-        for v in &self.descriptors {
-            out.extend_from_slice(&v.to_bits().to_le_bytes());
+        for (b, v) in desc.chunks_exact_mut(2).zip(&self.descriptors) {
+            b.copy_from_slice(&v.to_bits().to_le_bytes());
         }
         let crc = crc32(&out[start..]);
         out.extend_from_slice(&crc.to_le_bytes());

@@ -44,16 +44,11 @@ pub fn decode(path: &Path, bytes: &[u8], layout: BinLayout) -> Result<Scan, Read
     }
     let n = bytes.len() / pb;
     let (points, intensity): (Vec<[f32; 3]>, Vec<f32>) = match layout {
-        BinLayout::XyziInterleaved => (0..n)
-            .map(|k| {
-                (
-                    [
-                        f32_at(bytes, 4 * k),
-                        f32_at(bytes, 4 * k + 1),
-                        f32_at(bytes, 4 * k + 2),
-                    ],
-                    f32_at(bytes, 4 * k + 3),
-                )
+        BinLayout::XyziInterleaved => bytes
+            .chunks_exact(16)
+            .map(|c| {
+                let v = |i: usize| f32_at(c, i);
+                ([v(0), v(1), v(2)], v(3))
             })
             .unzip(),
         BinLayout::XyziPlanar => (0..n)
