@@ -478,14 +478,19 @@ fn statistics(
     let f = File::open(partial).map_err(|e| BufferError::io(partial, e))?;
     let mut r = BufReader::with_capacity(1 << 20, f);
     let (mut sum, mut sq) = (vec![0f64; d], vec![0f64; d]);
-    let mut buf = vec![0u8; rs];
+    let (mut buf, mut row) = (vec![0u8; rs], vec![0f64; d]);
     for _ in 0..count {
         r.read_exact(&mut buf)
             .map_err(|e| BufferError::io(partial, e))?;
-        for (k, v) in format::descriptor_values(&buf, m, d).enumerate() {
-            let v = v.to_f64();
-            sum[k % d] += v;
-            sq[k % d] += v * v;
+        let mut values = format::descriptor_values(&buf, m, d);
+        for _ in 0..m {
+            row.iter_mut()
+                .zip(values.by_ref())
+                .for_each(|(r, v)| *r = v.to_f64());
+            for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(&row) {
+                *s += v;
+                *q += v * v;
+            }
         }
     }
     let n = (count * m).max(1) as f64;
