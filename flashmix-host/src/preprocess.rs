@@ -206,7 +206,7 @@ const POINTS_PER_VOXEL: usize = 8;
 fn pack_key(k: [i32; 3]) -> u64 {
     k.iter()
         .enumerate()
-        .map(|(i, &v)| ((v + (1 << 20)) as u64 & 0x1F_FFFF) << (21 * i))
+        .map(|(i, &v)| (v.wrapping_add(1 << 20) as u64 & 0x1F_FFFF) << (21 * i))
         .fold(0, |a, b| a | b)
 }
 
