@@ -137,6 +137,9 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
         _ => None,
     };
     let fate = |p: &[f32; 3]| {
+        if !in_band(p) {
+            return Fate::Range;
+        }
         let ground = match (cfg.ground, plane) {
             (GroundCut::Height(g), _) => p[2] <= g,
             (GroundCut::Ransac { threshold, .. }, Some(pl)) => {
@@ -144,11 +147,7 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
             }
             _ => false,
         };
-        match (in_band(p), ground) {
-            (false, _) => Fate::Range,
-            (true, true) => Fate::Ground,
-            (true, false) => Fate::Voxel,
-        }
+        if ground { Fate::Ground } else { Fate::Voxel }
     };
     let voxel = cfg.voxel;
     let key = |p: &[f32; 3]| p.map(|v| round_to_i32(v / voxel));
@@ -162,7 +161,7 @@ pub fn preprocess(points: &[[f32; 3]], cfg: &PreprocessConfig) -> (Vec<[f32; 3]>
 }
 
 /// What preprocessing does with a point.
-#[derive(Clone, Copy, PartialEq, Eq)]
+#[derive(Clone, Copy)]
 enum Fate {
     /// Dropped by the range filter.
     Range,

@@ -478,16 +478,15 @@ fn statistics(
     let f = File::open(partial).map_err(|e| BufferError::io(partial, e))?;
     let mut r = BufReader::with_capacity(1 << 20, f);
     let (mut sum, mut sq) = (vec![0f64; d], vec![0f64; d]);
-    let (mut buf, mut row) = (vec![0u8; rs], vec![0f64; d]);
+    let mut buf = vec![0u8; rs];
     for _ in 0..count {
         r.read_exact(&mut buf)
             .map_err(|e| BufferError::io(partial, e))?;
         let mut values = format::descriptor_values(&buf, m, d);
+        // A row's d values at a time: channel k is the k-th of each.
         for _ in 0..m {
-            row.iter_mut()
-                .zip(values.by_ref())
-                .for_each(|(r, v)| *r = v.to_f64());
-            for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(&row) {
+            for ((s, q), v) in sum.iter_mut().zip(sq.iter_mut()).zip(values.by_ref()) {
+                let v = v.to_f64();
                 *s += v;
                 *q += v * v;
             }
