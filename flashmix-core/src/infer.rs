@@ -455,8 +455,8 @@ impl<'a> Regressor<'a> {
         self.pose_head(v0, v1, work.q, obs)
     }
 
-    /// Aggregation: LN -> Linear(d -> l) -> ReLU, averaged over points, block by block,
-    /// into `pooled` (l).
+    /// Aggregation: LN -> Linear(d -> l) -> ReLU, averaged over points, into `pooled`
+    /// (l), without the `M x l` outputs (see [`Linear::relu_sum`]).
     fn aggregate(
         &self,
         x: &[f32],
@@ -464,18 +464,11 @@ impl<'a> Regressor<'a> {
         pooled: &mut [f32],
         obs: &mut impl Observer,
     ) {
-        let (m, d, l) = (self.config.m(), self.config.d(), self.config.l());
+        let (m, d) = (self.config.m(), self.config.d());
         layer_norm(x, d, self.agg_norm, w.a, false);
-        pooled.fill(0.0);
-        for block in w.a.chunks(AGG_BLOCK * d) {
-            let out = &mut w.h[..block.len() / d * l];
-            apply(&self.agg, block, out, w.q, obs);
-            for row in out.chunks_exact(l) {
-                for (pv, &o) in pooled.iter_mut().zip(row) {
-                    *pv += o.max(0.0);
-                }
-            }
-        }
+        let a = &w.a[..m * d];
+        obs.linear_input(self.agg.index(), a);
+        self.agg.relu_sum(a, AGG_BLOCK, pooled, w.q);
         let inv_m = 1.0 / m as f32;
         pooled.iter_mut().for_each(|v| *v *= inv_m);
         obs.stage(Stage::Pooled, pooled);

@@ -163,13 +163,31 @@ impl<'a> Linear<'a> {
     /// scales and a row of `cols`; the caller (the network, which sized the scratch from the config)
     /// guarantees both, and shorter slices only shorten the batch.
     pub fn forward(&self, x: &[f32], y: &mut [f32], q: &mut QuantBuf<'_>) {
-        let (rows, cols) = (self.rows, self.cols);
-        let n = (x.len() / cols).min(y.len() / rows);
+        let n = (x.len() / self.cols).min(y.len() / self.rows);
+        let rows = self.rows;
+        self.outputs(x, n, n.max(1), q, &mut Out::Store { y, rows });
+    }
+
+    /// `pooled[r] = sum over i of max(0, (W x[i] + b)[r])` for the `n = x.len() / cols`
+    /// rows of `x`, summed in row order: the same values, in the same order, as
+    /// [`Linear::forward`] on blocks of `block` rows followed by a ReLU and a running sum,
+    /// without the `n x rows` outputs. For int8 the rows are quantised a block at a time
+    /// (the codes' kind is decided per block, as `forward` on that block would), so `q`
+    /// must hold `n * cols` values and `n` scales.
+    pub fn relu_sum(&self, x: &[f32], block: usize, pooled: &mut [f32], q: &mut QuantBuf<'_>) {
+        let n = x.len() / self.cols;
+        self.outputs(x, n, block.max(1), q, &mut Out::ReluSum(pooled));
+    }
+
+    /// Every weight row's outputs over the `n` batch rows of `x` into `out`, a weight row
+    /// at a time; int8 inputs are quantised in blocks of `block` rows.
+    fn outputs(&self, x: &[f32], n: usize, block: usize, q: &mut QuantBuf<'_>, out: &mut Out<'_>) {
+        let cols = self.cols;
         match self.weights {
-            Weights::F32(w) => self.rows_by(w, 4 * cols, x, n, y, |wr, xi| {
+            Weights::F32(w) => self.rows_by(w, 4 * cols, &x[..n * cols], out, |wr, xi| {
                 dot_f32(wr, xi, 4, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
             }),
-            Weights::F16(w) => self.rows_by(w, 2 * cols, x, n, y, |wr, xi| {
+            Weights::F16(w) => self.rows_by(w, 2 * cols, &x[..n * cols], out, |wr, xi| {
                 dot_f32(wr, xi, 2, |b| {
                     f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32()
                 })
@@ -184,23 +202,12 @@ impl<'a> Linear<'a> {
                     return;
                 }
                 let (qx, scales) = (&mut q.values[..n * cols], &mut q.scales[..n]);
-                // The calibrated input scale (signed codes), or each input row's own when it
-                // is 0 (unsigned codes if the whole batch is non-negative).
-                let codes = if input_scale > 0.0 {
-                    Codes::Signed
-                } else {
-                    Codes::of(&x[..n * cols])
-                };
-                let rows_in = x.chunks_exact(cols).zip(qx.chunks_exact_mut(cols));
-                for ((xr, qr), s) in rows_in.zip(scales.iter_mut()) {
-                    *s = if input_scale > 0.0 {
-                        input_scale
-                    } else {
-                        codes.scale_for(quant::max_abs(xr))
-                    };
-                    codes.quantize_slice(xr, *s, qr);
+                let blocks = x[..n * cols].chunks(block * cols);
+                let codes = qx.chunks_mut(block * cols).zip(scales.chunks_mut(block));
+                for (xb, (qb, sb)) in blocks.zip(codes) {
+                    quantize(xb, cols, input_scale, qb, sb);
                 }
-                self.int8_rows(wq, row_scale, qx, scales, &mut q.row[..cols], y);
+                self.int8_rows(wq, row_scale, qx, scales, &mut q.row[..cols], out);
             }
         }
     }
@@ -219,24 +226,19 @@ impl<'a> Linear<'a> {
         qx: &[i16],
         scales: &[f32],
         wide: &mut [i16],
-        y: &mut [f32],
+        out: &mut Out<'_>,
     ) {
-        let (rows, cols) = (self.rows, self.cols);
+        let cols = self.cols;
         let widen = scales.len() >= WIDEN_BATCH;
-        for (r, wr) in wq.chunks_exact(cols).enumerate().take(rows) {
-            let sr = row_scale.get(r);
-            let b = self.bias.get(r);
+        for (r, wr) in wq.chunks_exact(cols).enumerate().take(self.rows) {
+            let (sr, b) = (row_scale.get(r), self.bias.get(r));
             if widen {
                 for (o, &w) in wide.iter_mut().zip(wr) {
                     *o = w as i8 as i16;
                 }
-            }
-            // Output r of every batch row: y[i * rows + r].
-            let outs = y.get_mut(r..).unwrap_or_default();
-            if widen {
-                batch_dots(wide, qx, scales, sr, b, outs, rows, dot_i16);
+                batch_dots(wide, qx, scales, sr, b, out.row(r), dot_i16);
             } else {
-                batch_dots(wr, qx, scales, sr, b, outs, rows, dot_i8_i16);
+                batch_dots(wr, qx, scales, sr, b, out.row(r), dot_i8_i16);
             }
         }
     }
@@ -248,16 +250,74 @@ impl<'a> Linear<'a> {
         w: &[u8],
         row_bytes: usize,
         x: &[f32],
-        n: usize,
-        y: &mut [f32],
+        out: &mut Out<'_>,
         dot: impl Fn(&[u8], &[f32]) -> f32,
     ) {
-        let (rows, cols) = (self.rows, self.cols);
-        for (r, wr) in w.chunks_exact(row_bytes).enumerate().take(rows) {
+        let cols = self.cols;
+        for (r, wr) in w.chunks_exact(row_bytes).enumerate().take(self.rows) {
             let b = self.bias.get(r);
-            for i in 0..n {
-                y[i * rows + r] = dot(wr, &x[i * cols..(i + 1) * cols]) + b;
+            out.row(r)
+                .take(x.chunks_exact(cols).map(|xi| dot(wr, xi) + b));
+        }
+    }
+}
+
+/// Quantises the `cols`-wide rows of `x` (one batch: the codes' kind is decided over all of it) into
+/// `qx`, with each row's scale into `scales`: the calibrated `input_scale` (signed codes),
+/// or each row's own when it is 0 (unsigned codes if the whole batch is non-negative).
+fn quantize(x: &[f32], cols: usize, input_scale: f32, qx: &mut [i16], scales: &mut [f32]) {
+    let codes = if input_scale > 0.0 {
+        Codes::Signed
+    } else {
+        Codes::of(x)
+    };
+    let rows_in = x.chunks_exact(cols).zip(qx.chunks_exact_mut(cols));
+    for ((xr, qr), s) in rows_in.zip(scales.iter_mut()) {
+        *s = if input_scale > 0.0 {
+            input_scale
+        } else {
+            codes.scale_for(quant::max_abs(xr))
+        };
+        codes.quantize_slice(xr, *s, qr);
+    }
+}
+
+/// Where a layer's outputs go.
+enum Out<'y> {
+    /// [`Linear::forward`]: output `r` of batch row `i` into `y[i * rows + r]`.
+    Store { y: &'y mut [f32], rows: usize },
+    /// [`Linear::relu_sum`]: the sum of weight row `r`'s rectified outputs into `[r]`.
+    ReluSum(&'y mut [f32]),
+}
+
+impl Out<'_> {
+    /// Where the outputs of weight row `r` go.
+    fn row(&mut self, r: usize) -> RowOut<'_> {
+        match self {
+            Out::Store { y, rows } => RowOut::Store(y.get_mut(r..).unwrap_or_default(), *rows),
+            Out::ReluSum(p) => RowOut::ReluSum(p.get_mut(r)),
+        }
+    }
+}
+
+/// Where one weight row's outputs go: every `stride`-th value of a slice, or a sum.
+enum RowOut<'y> {
+    Store(&'y mut [f32], usize),
+    ReluSum(Option<&'y mut f32>),
+}
+
+impl RowOut<'_> {
+    /// Takes the row's outputs over the batch, in batch order.
+    #[inline(always)]
+    fn take(self, values: impl Iterator<Item = f32>) {
+        match self {
+            RowOut::Store(y, stride) => {
+                for (o, v) in y.iter_mut().step_by(stride).zip(values) {
+                    *o = v;
+                }
             }
+            RowOut::ReluSum(Some(p)) => *p = rectified_sum(values),
+            RowOut::ReluSum(None) => {}
         }
     }
 }
@@ -289,31 +349,53 @@ fn dot_f32(w: &[u8], x: &[f32], width: usize, dec: impl Fn(&[u8]) -> f32) -> f32
     (a[0] + a[2]) + (a[1] + a[3])
 }
 
+/// `sum of max(0, v)` over `values`, in order from 0.0. Elsewhere than on 32-bit Arm the
+/// values are taken sixteen at a time and then summed: x86's vectoriser keeps the dot
+/// products that yield them vectorised only when their loop is not also the sum (without
+/// it, `Regressor::forward` of the compact int8 model took 2.0 ms instead of 1.5). On the
+/// M7 the buffer costs instructions (14.4 M against 11.9 M for aggregation), so it sums
+/// as it goes. Both add the same values in the same order.
+#[inline(always)]
+fn rectified_sum(mut values: impl Iterator<Item = f32>) -> f32 {
+    let relu_add = |acc: f32, v: f32| acc + v.max(0.0);
+    if cfg!(target_arch = "arm") {
+        return values.fold(0.0, relu_add);
+    }
+    let (mut acc, mut buf) = (0.0, [0.0f32; 16]);
+    loop {
+        let mut k = 0;
+        for (b, v) in buf.iter_mut().zip(&mut values) {
+            *b = v;
+            k += 1;
+        }
+        acc = buf[..k].iter().fold(acc, |a, &v| relu_add(a, v));
+        if k < buf.len() {
+            return acc;
+        }
+    }
+}
+
 /// One weight row `w` against every batch row of codes `qx` (rows of `w.len()`), each
-/// exact dot scaled back by `row_scale * scales[i]` plus `bias` into `out[i * stride]`.
+/// exact dot scaled back by `row_scale * scales[i]` plus `bias`, into `out`.
 /// Out of line on 32-bit Arm: alone, the loop keeps its pointers in registers, which on
 /// a Cortex-M7 saves a third of a short (32-wide) dot product's instructions; inlined
 /// elsewhere, where the x86 vectoriser does better with the caller's context.
 #[cfg_attr(target_arch = "arm", inline(never))]
 #[cfg_attr(not(target_arch = "arm"), inline(always))]
-#[allow(clippy::too_many_arguments)]
 fn batch_dots<W>(
     w: &[W],
     qx: &[i16],
     scales: &[f32],
     row_scale: f32,
     bias: f32,
-    out: &mut [f32],
-    stride: usize,
+    out: RowOut<'_>,
     dot: impl Fn(&[W], &[i16]) -> i32,
 ) {
     if w.is_empty() {
         return;
     }
-    let outs = out.iter_mut().step_by(stride);
-    for ((yo, xr), s) in outs.zip(qx.chunks_exact(w.len())).zip(scales) {
-        *yo = dot(w, xr) as f32 * (row_scale * s) + bias;
-    }
+    let batch = qx.chunks_exact(w.len()).zip(scales);
+    out.take(batch.map(|(xr, s)| dot(w, xr) as f32 * (row_scale * s) + bias));
 }
 
 /// Batch rows from which the int8 kernel widens each weight row to 16 bits first: four
@@ -340,20 +422,20 @@ fn dot_i16(w: &[i16], x: &[i16]) -> i32 {
     const BLOCK: usize = 8;
     let mul = |a: i16, b: i16| a as i32 * b as i32;
     let (wc, xc) = (w.chunks_exact(BLOCK), x.chunks_exact(BLOCK));
+    // Blocks of adjacent pairs: the shape the M7's dual multiply-accumulate is matched
+    // from, unrolled so that the loop's own instructions are spread over eight.
     let tail: i32 = wc
         .remainder()
         .iter()
         .zip(xc.remainder())
         .map(|(&a, &b)| mul(a, b))
         .sum();
-    // Blocks of adjacent pairs: the shape the M7's dual multiply-accumulate is matched
-    // from, unrolled so that the loop's own instructions are spread over eight.
-    wc.zip(xc).fold(tail, |mut acc, (a, b)| {
-        for k in (0..BLOCK).step_by(2) {
-            acc += mul(a[k], b[k]) + mul(a[k + 1], b[k + 1]);
-        }
-        acc
-    })
+    let mut acc = tail;
+    for (a, b) in wc.zip(xc) {
+        let pair = |k: usize| mul(a[k], b[k]) + mul(a[k + 1], b[k + 1]);
+        acc += (pair(0) + pair(2)) + (pair(4) + pair(6));
+    }
+    acc
 }
 
 #[cfg(test)]
@@ -377,6 +459,79 @@ mod tests {
         let mut y = [0.0; 4];
         lin.forward(&x, &mut y, &mut QuantBuf::default());
         assert_eq!(y, [6.5, -1.5, -3.5, -4.0]);
+    }
+
+    /// A `rows x cols` layer of precision `p` with varied weights, as blob bytes.
+    fn layer_bytes(rows: usize, cols: usize, p: Precision, input_scale: f32) -> std::vec::Vec<u8> {
+        let w = |i: usize| ((i * 37 + 11) % 23) as f32 / 11.0 - 1.0;
+        let mut out = std::vec::Vec::new();
+        for i in 0..rows * cols {
+            match p {
+                Precision::F32 => out.extend_from_slice(&w(i).to_le_bytes()),
+                Precision::F16 => {
+                    out.extend_from_slice(&f16::from_f32(w(i)).to_bits().to_le_bytes())
+                }
+                Precision::Int8 => out.push(((i * 53 + 7) % 255) as u8),
+            }
+        }
+        for r in 0..rows {
+            out.extend_from_slice(&(r as f32 * 0.25 - 0.5).to_le_bytes());
+        }
+        if p == Precision::Int8 {
+            for r in 0..rows {
+                out.extend_from_slice(&(0.01 + r as f32 * 0.003).to_le_bytes());
+            }
+            out.extend_from_slice(&input_scale.to_le_bytes());
+        }
+        out
+    }
+
+    #[test]
+    fn relu_sum_is_forward_by_blocks_then_a_running_rectified_sum() {
+        let (rows, cols, block) = (5, 11, 16);
+        let n = 2 * block + 5;
+        // The first block is all non-negative (unsigned codes when the scale is
+        // dynamic), the others are not.
+        let x: std::vec::Vec<f32> = (0..n * cols)
+            .map(|i| {
+                let v = (i as f32 * 0.37).sin() * 3.0;
+                if i < block * cols { v.abs() } else { v }
+            })
+            .collect();
+        let cases = [
+            (Precision::F32, 0.0),
+            (Precision::F16, 0.0),
+            (Precision::Int8, 0.0),
+            (Precision::Int8, 0.02),
+        ];
+        for (p, input_scale) in cases {
+            let bytes = layer_bytes(rows, cols, p, input_scale);
+            let (lin, _) = Linear::parse(&bytes, rows, cols, p, 0).unwrap();
+            let (mut values, mut scales, mut row) = ([0i16; 64 * 11], [0f32; 64], [0i16; 11]);
+            let mut q = QuantBuf {
+                values: &mut values,
+                scales: &mut scales,
+                row: &mut row,
+            };
+            let mut want = [0.0f32; 5];
+            for xb in x.chunks(block * cols) {
+                let mut y = [0.0f32; 16 * 5];
+                lin.forward(xb, &mut y, &mut q);
+                for yr in y[..xb.len() / cols * rows].chunks_exact(rows) {
+                    for (w, &v) in want.iter_mut().zip(yr) {
+                        *w += v.max(0.0);
+                    }
+                }
+            }
+            let mut got = [f32::NAN; 5];
+            lin.relu_sum(&x, block, &mut got, &mut q);
+            assert!(want.iter().any(|&v| v > 0.0), "{p:?}");
+            assert_eq!(
+                got.map(f32::to_bits),
+                want.map(f32::to_bits),
+                "{p:?} {input_scale}"
+            );
+        }
     }
 
     #[test]

@@ -74,7 +74,8 @@ pub const MAX_PREDICTOR_DEPTH: usize = 8;
 pub const MAX_TENSORS: usize = 2 + 8 * MAX_MIXER_LAYERS + 3 + MAX_PREDICTOR_DEPTH + 4;
 /// Largest width of any dimension.
 pub const MAX_DIM: u16 = 8192;
-/// Tokens per block when the aggregation layer is applied (bounds its scratch).
+/// Tokens per block whose int8 input codes the aggregation layer chooses together
+/// (signed, or unsigned when the whole block is non-negative).
 pub const AGG_BLOCK: usize = 16;
 /// Pose outputs of the head: translation (3) then log-quaternion (3); region logits
 /// follow them (see [`ModelConfig::head_out`]).
@@ -518,10 +519,11 @@ impl ModelConfig {
     pub const fn forward_scratch_len(&self) -> usize {
         let (m, d) = (self.points as usize, self.channels as usize);
         let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
-        // Residual stream x and LayerNorm output a (M x d each); hidden activations or an
-        // aggregation block; the predictor's two vectors; int8 input scales, and the
-        // 16-bit input codes and weight row (two to a slot).
-        let hidden = max(max(d * th, m * ch), AGG_BLOCK * self.descriptor as usize);
+        // Residual stream x and LayerNorm output a (M x d each); the Mixer's hidden
+        // activations (aggregation sums its outputs as it goes, see `Linear::relu_sum`);
+        // the predictor's two vectors; int8 input scales, and the 16-bit input codes and
+        // weight row (two to a slot).
+        let hidden = max(d * th, m * ch);
         2 * m * d + hidden + 2 * self.predictor_max() + self.max_batch() + self.code_slots()
     }
 
