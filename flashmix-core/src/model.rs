@@ -487,14 +487,12 @@ impl ModelConfig {
         )
     }
 
-    /// Input codes (i16 each) the widest linear call sees (`batch x cols`).
+    /// Input codes (i16 each) the widest linear call sees (`batch x cols`; aggregation
+    /// quantises all `M x d` of its input).
     pub(crate) const fn quant_codes(&self) -> usize {
         let (m, d) = (self.points as usize, self.channels as usize);
         let (th, ch) = (self.token_hidden as usize, self.channel_hidden as usize);
-        max(
-            max(d * m, d * th),
-            max(max(m * ch, AGG_BLOCK * d), self.predictor_max()),
-        )
+        max(max(d * m, d * th), max(m * ch, self.predictor_max()))
     }
 
     /// Widest input of any linear layer: the int8 kernel's widened weight row.
@@ -509,10 +507,10 @@ impl ModelConfig {
         self.quant_codes().div_ceil(2) + self.widest_input().div_ceil(2)
     }
 
-    /// Most input rows one linear call sees: d (token mixing), M (channel mixing) or an
-    /// aggregation block.
+    /// Most input rows one linear call sees: d (token mixing), M (channel mixing and
+    /// aggregation).
     pub(crate) const fn max_batch(&self) -> usize {
-        max(max(self.points as usize, self.channels as usize), AGG_BLOCK)
+        max(self.points as usize, self.channels as usize)
     }
 
     /// f32 entries of the forward pass's working memory (without sampling).
