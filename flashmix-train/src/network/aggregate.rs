@@ -8,6 +8,14 @@ use super::layout::AggregateParams;
 use super::{NormCache, chunked_grad, mask};
 use rayon::prelude::*;
 
+/// Tokens per tile: a sample's `M x l` pre-activations (and their gradient) are made and
+/// used a tile at a time, so that they stay in the cache between the product and its
+/// use. 256 is matrixmultiply's f32 `kc`, the length of the pieces it splits a product's
+/// inner dimension into; the weight gradient's inner dimension is the tokens, so tiles
+/// of exactly that length add the same pieces in the same order, and every result is the
+/// same bits as one product over all M (checked by `tiles_change_no_bit`).
+const TILE: usize = 256;
+
 /// What the aggregation keeps for its backward pass.
 #[derive(Debug, Default)]
 pub(crate) struct AggregateCache {
@@ -36,15 +44,19 @@ pub(crate) fn forward(
         .par_chunks_mut(l)
         .zip(positive.par_chunks_mut(m * words));
     samples.enumerate().for_each_init(
-        || vec![0.0; m * l],
+        || vec![0.0; TILE.min(m) * l],
         |z, (b, (pb, bits))| {
-            agg.linear
-                .forward_into(p, &a[b * m * d..(b + 1) * m * d], m, z);
-            for (zr, br) in z.chunks_exact(l).zip(bits.chunks_exact_mut(words)) {
-                for (p, &v) in pb.iter_mut().zip(zr) {
-                    *p += v.max(0.0);
+            let ab = &a[b * m * d..(b + 1) * m * d];
+            for (at, bt) in ab.chunks(TILE * d).zip(bits.chunks_mut(TILE * words)) {
+                let rows = at.len() / d;
+                let zt = &mut z[..rows * l];
+                agg.linear.forward_into(p, at, rows, zt);
+                for (zr, br) in zt.chunks_exact(l).zip(bt.chunks_exact_mut(words)) {
+                    for (p, &v) in pb.iter_mut().zip(zr) {
+                        *p += v.max(0.0);
+                    }
+                    mask::pack_positive(zr, br);
                 }
-                mask::pack_positive(zr, br);
             }
             pb.iter_mut().for_each(|v| *v /= m as f32);
         },
@@ -77,7 +89,7 @@ pub(crate) fn backward(
         grad,
         &lin.ranges(),
         |samples, da_c, parts| {
-            let mut z = vec![0.0; m * l];
+            let mut z = vec![0.0; TILE.min(m) * l];
             let [gw, gb] = parts else { return };
             for (j, b) in samples.enumerate() {
                 let ab = &a[b * m * d..(b + 1) * m * d];
@@ -88,15 +100,104 @@ pub(crate) fn backward(
                     .map(|g| g / m as f32)
                     .collect();
                 let bits = &cache.positive[b * m * words..(b + 1) * m * words];
-                for (zr, br) in z.chunks_exact_mut(l).zip(bits.chunks_exact(words)) {
-                    mask::select(br, &dp, zr);
-                }
                 let dab = &mut da_c[j * m * d..(j + 1) * m * d];
-                lin.backward(p, ab, &z, m, (gw, gb), dab, Acc::Overwrite);
+                let tiles = ab.chunks(TILE * d).zip(dab.chunks_mut(TILE * d));
+                for ((at, dat), bt) in tiles.zip(bits.chunks(TILE * words)) {
+                    let rows = at.len() / d;
+                    let zt = &mut z[..rows * l];
+                    for (zr, br) in zt.chunks_exact_mut(l).zip(bt.chunks_exact(words)) {
+                        mask::select(br, &dp, zr);
+                    }
+                    lin.backward(p, at, zt, rows, (&mut *gw, &mut *gb), dat, Acc::Overwrite);
+                }
             }
         },
     );
     let mut dx = vec![0.0; batch * m * d];
     cache.norm.backward(&da, agg.norm, p, grad, &mut dx);
     dx
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::network::layout::Norm;
+
+    /// The forward and backward passes over one product per sample, as before tiling.
+    fn untiled(
+        agg: &AggregateParams,
+        p: &[f32],
+        x: &[f32],
+        dg: &[f32],
+        (batch, m, d): (usize, usize, usize),
+        grad: &mut [f32],
+    ) -> (Vec<f32>, Vec<u64>, Vec<f32>) {
+        let l = agg.linear.rows;
+        let words = l.div_ceil(64);
+        let norm = NormCache::new(x, d, agg.norm, p);
+        let (mut pooled, mut bits) = (vec![0.0; batch * l], vec![0u64; batch * m * words]);
+        let mut da = vec![0.0; batch * m * d];
+        for b in 0..batch {
+            let ab = &norm.out[b * m * d..(b + 1) * m * d];
+            let mut z = vec![0.0; m * l];
+            agg.linear.forward_into(p, ab, m, &mut z);
+            let pb = &mut pooled[b * l..(b + 1) * l];
+            let bb = &mut bits[b * m * words..(b + 1) * m * words];
+            for (zr, br) in z.chunks_exact(l).zip(bb.chunks_exact_mut(words)) {
+                pb.iter_mut().zip(zr).for_each(|(p, &v)| *p += v.max(0.0));
+                mask::pack_positive(zr, br);
+            }
+            pb.iter_mut().for_each(|v| *v /= m as f32);
+            let dp: Vec<f32> = dg[b * l..(b + 1) * l]
+                .iter()
+                .map(|g| g / m as f32)
+                .collect();
+            for (zr, br) in z.chunks_exact_mut(l).zip(bb.chunks_exact(words)) {
+                mask::select(br, &dp, zr);
+            }
+            let (gw, gb) = agg.linear.grads(grad);
+            let dab = &mut da[b * m * d..(b + 1) * m * d];
+            agg.linear
+                .backward(p, ab, &z, m, (gw, gb), dab, Acc::Overwrite);
+        }
+        let mut dx = vec![0.0; batch * m * d];
+        norm.backward(&da, agg.norm, p, grad, &mut dx);
+        (pooled, bits, dx)
+    }
+
+    #[test]
+    fn tiles_change_no_bit() {
+        // Three tiles a sample (the last one short), l not a multiple of 64, and a batch
+        // of one sample so that the per-chunk gradients add in the same order.
+        let (batch, m, d, l) = (1, 2 * TILE + 88, 8, 70);
+        let agg = AggregateParams {
+            norm: Norm { g: 0, b: d, n: d },
+            linear: Dense {
+                w: 2 * d,
+                b: 2 * d + l * d,
+                rows: l,
+                cols: d,
+            },
+        };
+        let n = 2 * d + l * d + l;
+        let p: Vec<f32> = (0..n).map(|i| (i as f32 * 0.731).sin()).collect();
+        let x: Vec<f32> = (0..batch * m * d)
+            .map(|i| (i as f32 * 0.177).cos() * 2.0)
+            .collect();
+        let dg: Vec<f32> = (0..batch * l).map(|i| (i as f32 * 0.53).sin()).collect();
+
+        let (pooled, cache) = forward(&agg, &p, &x, batch, m, d);
+        let mut grad = vec![0.0; n];
+        let dx = backward(&agg, &p, &cache, &dg, batch, m, d, &mut grad);
+
+        let mut want_grad = vec![0.0; n];
+        let (want_pooled, want_bits, want_dx) =
+            untiled(&agg, &p, &x, &dg, (batch, m, d), &mut want_grad);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&pooled), bits(&want_pooled));
+        assert_eq!(cache.positive, want_bits);
+        assert_eq!(bits(&grad), bits(&want_grad));
+        assert_eq!(bits(&dx), bits(&want_dx));
+        assert!(grad.iter().any(|&g| g != 0.0) && dx.iter().any(|&v| v != 0.0));
+    }
 }
