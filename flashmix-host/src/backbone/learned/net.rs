@@ -151,6 +151,11 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
         .zip(bc.remainder())
         .map(|(x, y)| x * y)
         .sum();
+    if a.len() < 8 {
+        // No whole chunk (the first layer's 3-wide offsets): the lanes' sum is that of
+        // eight zeros, +0.0, so this is the same value without the eight additions.
+        return 0.0 + tail;
+    }
     for (x, y) in ac.zip(bc) {
         for l in 0..8 {
             lanes[l] += x[l] * y[l];
@@ -320,6 +325,36 @@ impl Net {
             }
             let (w, b) = grad[o.w1..o.w2].split_at_mut(o.b1 - o.w1);
             affine_backward(&p[o.w1..o.b1], &c.off[j * 3..j * 3 + 3], &dh1, w, b, None);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::dot;
+
+    /// [`dot`] without its short cut: eight lanes of whole chunks (none here), their
+    /// sum, then the tail.
+    fn lanes_then_tail(a: &[f32], b: &[f32]) -> f32 {
+        let lanes = [0f32; 8];
+        let tail: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+        lanes.iter().sum::<f32>() + tail
+    }
+
+    #[test]
+    fn short_dot_products_are_the_same_bits_as_through_the_lanes() {
+        let values = [0.0, -0.0, 1.5, -2.25, 1e-30, -3.0e7, f32::MIN_POSITIVE];
+        for &a0 in &values {
+            for &b0 in &values {
+                for len in 0..8 {
+                    let a: Vec<f32> = (0..len)
+                        .map(|i| if i == 0 { a0 } else { a0 * i as f32 })
+                        .collect();
+                    let b: Vec<f32> = (0..len).map(|i| if i == 0 { b0 } else { -b0 }).collect();
+                    let (got, want) = (dot(&a, &b), lanes_then_tail(&a, &b));
+                    assert_eq!(got.to_bits(), want.to_bits(), "{a:?} . {b:?}");
+                }
+            }
         }
     }
 }
