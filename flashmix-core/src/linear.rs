@@ -286,7 +286,7 @@ fn quantize(x: &[f32], cols: usize, input_scale: f32, qx: &mut [i16], scales: &m
 enum Out<'y> {
     /// [`Linear::forward`]: output `r` of batch row `i` into `y[i * rows + r]`.
     Store { y: &'y mut [f32], rows: usize },
-    /// [`Linear::relu_sum`]: the sum of weight row `r`'s rectified outputs into `[r]`.
+    /// [`Linear::relu_sum`]: the sum of weight row `r`'s rectified outputs into entry `r`.
     ReluSum(&'y mut [f32]),
 }
 
@@ -354,7 +354,8 @@ fn dot_f32(w: &[u8], x: &[f32], width: usize, dec: impl Fn(&[u8]) -> f32) -> f32
 /// products that yield them vectorised only when their loop is not also the sum (without
 /// it, `Regressor::forward` of the compact int8 model took 2.0 ms instead of 1.5). On the
 /// M7 the buffer costs instructions (14.4 M against 11.9 M for aggregation), so it sums
-/// as it goes. Both add the same values in the same order.
+/// as it goes. Both add the same values in the same order (the QEMU board test, whose
+/// poses must equal the host's bit for bit, runs the one against the other).
 #[inline(always)]
 fn rectified_sum(mut values: impl Iterator<Item = f32>) -> f32 {
     let relu_add = |acc: f32, v: f32| acc + v.max(0.0);
@@ -422,8 +423,10 @@ fn dot_i16(w: &[i16], x: &[i16]) -> i32 {
     const BLOCK: usize = 8;
     let mul = |a: i16, b: i16| a as i32 * b as i32;
     let (wc, xc) = (w.chunks_exact(BLOCK), x.chunks_exact(BLOCK));
-    // Blocks of adjacent pairs: the shape the M7's dual multiply-accumulate is matched
-    // from, unrolled so that the loop's own instructions are spread over eight.
+    // Blocks of adjacent pairs, the shape the M7's dual multiply-accumulate is matched
+    // from, unrolled so that the loop's own instructions are spread over eight. Each
+    // block's sum is a tree of its four pairs: as a running sum LLVM paired lanes 1-2,
+    // 3-4, ... instead and left two products of each block on `SMLABB`.
     let tail: i32 = wc
         .remainder()
         .iter()
