@@ -405,13 +405,24 @@ fn batch_dots<W>(
 pub const WIDEN_BATCH: usize = if cfg!(target_arch = "arm") { 4 } else { 1 };
 
 /// Exact dot product in i32 of i8 weights (as stored) with input codes, for short
-/// batches; the same sum as [`dot_i16`] of the widened weights.
+/// batches; the same sum as [`dot_i16`] of the widened weights. Summed four products at
+/// a time, which LLVM unrolls to sixteen a loop on the M7 (the predictor's 1 M
+/// multiply-adds: 5.0 M -> 3.8 M instructions against a plain running sum).
 #[inline(always)]
 fn dot_i8_i16(w: &[u8], x: &[i16]) -> i32 {
-    w.iter()
-        .zip(x)
-        .map(|(&a, &b)| a as i8 as i32 * b as i32)
-        .sum()
+    let mul = |a: u8, b: i16| a as i8 as i32 * b as i32;
+    let (wc, xc) = (w.chunks_exact(4), x.chunks_exact(4));
+    let tail: i32 = wc
+        .remainder()
+        .iter()
+        .zip(xc.remainder())
+        .map(|(&a, &b)| mul(a, b))
+        .sum();
+    let mut acc = tail;
+    for (a, b) in wc.zip(xc) {
+        acc += (mul(a[0], b[0]) + mul(a[1], b[1])) + (mul(a[2], b[2]) + mul(a[3], b[3]));
+    }
+    acc
 }
 
 /// Exact dot product in i32 of widened i8 weights with input codes (at most 255 in
