@@ -407,7 +407,11 @@ pub const WIDEN_BATCH: usize = if cfg!(target_arch = "arm") { 4 } else { 1 };
 /// Exact dot product in i32 of i8 weights (as stored) with input codes, for short
 /// batches; the same sum as [`dot_i16`] of the widened weights. Summed four products at
 /// a time, which LLVM unrolls to sixteen a loop on the M7 (the predictor's 1 M
-/// multiply-adds: 5.0 M -> 3.8 M instructions against a plain running sum).
+/// multiply-adds: 5.0 M -> 3.8 M instructions against a plain running sum). It has
+/// [`dot_i16`]'s shape (the tail, then whole blocks); one generic function for both,
+/// taking the block's sum as a closure, gave the same results but cost aggregation one
+/// instruction more per dot product on the M7 (31.29 M against 31.22 M a scan), so
+/// each is written out.
 #[inline(always)]
 fn dot_i8_i16(w: &[u8], x: &[i16]) -> i32 {
     let mul = |a: u8, b: i16| a as i8 as i32 * b as i32;
