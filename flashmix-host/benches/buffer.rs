@@ -57,8 +57,9 @@ fn bench(c: &mut Criterion) {
             b.iter(|| pool.install(|| learned.describe(black_box(&pts), &idx, &mut out_learned)))
         });
     }
-    // The backbone's neighbour search alone: the kd-tree, then the 32-NN of each sample.
-    g.bench_function("backbone_knn_tree", |b| {
+    // The backbone's neighbour search alone: its index (the grid; the kd-tree is built
+    // only for a query with equal distances), then the 32-NN of each sample.
+    g.bench_function("backbone_knn_index", |b| {
         b.iter(|| flashmix_host::backbone::knn::Knn::new(black_box(&pts)))
     });
     let knn = flashmix_host::backbone::knn::Knn::new(&pts);

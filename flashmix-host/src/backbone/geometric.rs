@@ -1,7 +1,7 @@
 //! The default backbone: hand-made neighbourhood statistics, no weights, runs anywhere.
 //!
 //! For each point, three neighbourhoods (its `k` nearest neighbours for each `k` of
-//! [`GeometricConfig::scales`], from one kd-tree query) give eight features each:
+//! [`GeometricConfig::scales`], from one neighbour query, see [`Knn`]) give eight features each:
 //!
 //! | feature | carries |
 //! |---|---|
