@@ -119,10 +119,10 @@ impl Grid {
         }
         let mut cell = CELL;
         let dims = loop {
-            let dims = [0, 1, 2].map(|i| ((hi[i] - lo[i]) / cell) as usize + 1);
+            let dims = [0, 1, 2].map(|i| (((hi[i] - lo[i]) / cell) as usize).saturating_add(1));
             let cells = dims.iter().try_fold(1usize, |a, &n| a.checked_mul(n));
             match cells {
-                Some(c) if c <= CELLS_PER_POINT * points.len() => break dims,
+                Some(c) if c <= CELLS_PER_POINT.saturating_mul(points.len()) => break dims,
                 _ => cell *= 2.0,
             }
         };
@@ -375,6 +375,13 @@ mod tests {
         assert_eq!(got.len(), 1);
         assert_eq!(got, want);
         assert!(Grid::new(&[[f32::NAN, 0.0, 0.0]; 100]).is_none());
+        // Coordinates whose spread overflows f32: one wide cell, still exact.
+        let mut wide: Vec<[f32; 3]> = (0..100).map(|i| [i as f32, 0.0, 0.0]).collect();
+        wide.extend([[-3e38, 0.0, 0.0], [3e38, 1.0, 2.0]]);
+        for k in [1, 8, 40] {
+            let (got, want) = both(&wide, &[50.2, 0.1, 0.0], k);
+            assert_eq!(got, want);
+        }
         let mut out = vec![(7, 1.0)];
         Knn::new(&[]).nearest(&[0.0; 3], 4, &mut out);
         assert!(out.is_empty());
