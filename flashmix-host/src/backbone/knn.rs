@@ -263,6 +263,16 @@ mod tests {
         (bits(&out), tree_only(points, p, k))
     }
 
+    /// Seeded values in [0, 1] (xorshift32), for fixed test scans.
+    fn uniform(mut s: u32) -> impl FnMut() -> f32 {
+        move || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            s as f32 / u32::MAX as f32
+        }
+    }
+
     /// Scan-like points: on a 0.5 m lattice (many equal distances) or anywhere.
     fn scan() -> impl Strategy<Value = Vec<[f32; 3]>> {
         let lattice =
@@ -302,13 +312,8 @@ mod tests {
         // A 16-ring LiDAR over flat ground from 1.8 m, a point every 0.5 m along each
         // ring (what voxels leave), jittered by a centimetre: sparse far rings, and no
         // equal distances.
-        let mut s = 0x9E37_79B9u32;
-        let mut jitter = || {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            (s as f32 / u32::MAX as f32 - 0.5) * 0.02
-        };
+        let mut r = uniform(0x9E37_79B9);
+        let mut jitter = || (r() - 0.5) * 0.02;
         let mut pts = Vec::new();
         for ring in 0..16 {
             let elevation = (1.0 + ring as f32 * 1.3).to_radians();
@@ -349,13 +354,7 @@ mod tests {
         // few metres off, as far as a searched block's faces), so that many answers
         // end next to a face with points beyond it: every point of a 30 m box asked
         // for its 8 and its 32 nearest.
-        let mut s = 0x2545_F491u32;
-        let mut r = || {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            s as f32 / u32::MAX as f32
-        };
+        let mut r = uniform(0x2545_F491);
         let pts: Vec<[f32; 3]> = (0..3000)
             .map(|_| [r() * 30.0, r() * 30.0, r() * 10.0])
             .collect();
