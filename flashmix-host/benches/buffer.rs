@@ -58,7 +58,8 @@ fn bench(c: &mut Criterion) {
         });
     }
     // The backbone's neighbour search alone: its index (the grid; the kd-tree is built
-    // only for a query with equal distances), then the 32-NN of each sample.
+    // on the first query with equal distances or beyond the grid's rings, so after the
+    // first iteration the queries below reuse it), then the 32-NN of each sample.
     g.bench_function("backbone_knn_index", |b| {
         b.iter(|| flashmix_host::backbone::knn::Knn::new(black_box(&pts)))
     });
