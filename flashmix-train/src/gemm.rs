@@ -2,6 +2,8 @@
 //! kernels). Matrices are row-major slices; a transpose is a stride, so no copy is ever
 //! made.
 
+pub(crate) mod chain;
+
 use rayon::prelude::*;
 
 /// How an operand of [`gemm`] is read.

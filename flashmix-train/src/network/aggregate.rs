@@ -3,6 +3,8 @@
 //! a sample is positive, so that is what the forward pass keeps: one bit each, where the
 //! pre-activations would be `B * M * l` floats.
 
+mod fused;
+
 use super::dense::{Acc, Dense};
 use super::layout::AggregateParams;
 use super::{NormCache, chunked_grad, mask};
@@ -14,7 +16,7 @@ use rayon::prelude::*;
 /// inner dimension into; the weight gradient's inner dimension is the tokens, so tiles
 /// of exactly that length add the same pieces in the same order, and every result is the
 /// same bits as one product over all M (checked by `tiles_change_no_bit`).
-const TILE: usize = 256;
+const TILE: usize = crate::gemm::chain::KC;
 
 /// What the aggregation keeps for its backward pass.
 #[derive(Debug, Default)]
@@ -40,13 +42,20 @@ pub(crate) fn forward(
     let words = l.div_ceil(64);
     let mut pooled = vec![0.0; batch * l];
     let mut positive = vec![0u64; batch * m * words];
+    let lin = &agg.linear;
+    let panels = fused::Panels::new(lin.weight(p), lin.bias(p), l, d);
     let samples = pooled
         .par_chunks_mut(l)
         .zip(positive.par_chunks_mut(m * words));
     samples.enumerate().for_each_init(
-        || vec![0.0; TILE.min(m) * l],
+        || vec![0.0; if panels.is_some() { 0 } else { TILE.min(m) * l }],
         |z, (b, (pb, bits))| {
             let ab = &a[b * m * d..(b + 1) * m * d];
+            if let Some(panels) = &panels {
+                panels.relu_pool(ab, pb, bits, words);
+                pb.iter_mut().for_each(|v| *v /= m as f32);
+                return;
+            }
             for (at, bt) in ab.chunks(TILE * d).zip(bits.chunks_mut(TILE * words)) {
                 let rows = at.len() / d;
                 let zt = &mut z[..rows * l];
@@ -82,6 +91,8 @@ pub(crate) fn backward(
     let a = &cache.norm.out;
     let words = l.div_ceil(64);
     let mut da = vec![0.0; batch * m * d];
+    let panels = fused::Panels::new(lin.weight(p), lin.bias(p), l, d);
+    let row = panels.as_ref().map_or(l, |k| k.row());
     chunked_grad(
         batch,
         &mut da,
@@ -89,7 +100,7 @@ pub(crate) fn backward(
         grad,
         &lin.ranges(),
         |samples, da_c, parts| {
-            let mut z = vec![0.0; TILE.min(m) * l];
+            let mut z = vec![0.0; TILE.min(m) * row];
             let [gw, gb] = parts else { return };
             for (j, b) in samples.enumerate() {
                 let ab = &a[b * m * d..(b + 1) * m * d];
@@ -104,11 +115,15 @@ pub(crate) fn backward(
                 let tiles = ab.chunks(TILE * d).zip(dab.chunks_mut(TILE * d));
                 for ((at, dat), bt) in tiles.zip(bits.chunks(TILE * words)) {
                     let rows = at.len() / d;
-                    let zt = &mut z[..rows * l];
-                    for (zr, br) in zt.chunks_exact_mut(l).zip(bt.chunks_exact(words)) {
-                        mask::select(br, &dp, zr);
+                    let zt = &mut z[..rows * row];
+                    for (zr, br) in zt.chunks_exact_mut(row).zip(bt.chunks_exact(words)) {
+                        mask::select(br, &dp, &mut zr[..l]);
                     }
-                    lin.backward(p, at, zt, rows, (&mut *gw, &mut *gb), dat, Acc::Overwrite);
+                    let (gw, gb) = (&mut *gw, &mut *gb);
+                    match &panels {
+                        Some(k) => k.backward_tile(zt, at, (gw, gb), dat),
+                        None => lin.backward(p, at, zt, rows, (gw, gb), dat, Acc::Overwrite),
+                    }
                 }
             }
         },

@@ -1,0 +1,329 @@
+//! The aggregation's products on x86-64 with AVX and FMA, fused with what is done to
+//! their outputs. Forward, each pre-activation `z = a . w + b` is made in registers,
+//! rectified and added to its pooled sum, and its sign packed into the ReLU mask, so the
+//! `M x l` pre-activations never reach memory. Backward, the two products of a tile's
+//! gradient `dz` (the weight gradient `dz^T a` and the input gradient `dz W`) read the
+//! weights from panels packed once per step, not once per product.
+//!
+//! Every value is the same bits as the unfused path's (matrixmultiply): the products
+//! are [`crate::gemm::chain`]'s chains, cut into the same pieces and added in the same
+//! order, and the rectified values are added to the pooled sums token by token, as the
+//! unfused loop does. The tests compare each product with matrixmultiply's.
+
+use crate::gemm::chain::{KC, LANES, padded, panels, supported};
+
+/// The aggregation's weights, packed for the kernels, and its bias.
+pub(crate) struct Panels {
+    /// Forward: panel `p` holds outputs `16 p .. 16 p + 16`, input by input
+    /// (`d x 16`), the last panel padded with zeros.
+    by_input: Vec<f32>,
+    /// Backward: panel `q` holds inputs `16 q .. 16 q + 16`, output by output
+    /// (`l x 16`), the last panel padded with zeros.
+    by_output: Vec<f32>,
+    /// The bias, padded to whole panels.
+    bias: Vec<f32>,
+    l: usize,
+    d: usize,
+}
+
+impl Panels {
+    /// The panels of `weight` (`l x d`, row-major) and `bias`, or `None` where the CPU
+    /// lacks AVX or FMA or `d` is past [`KC`] (then the unfused path runs).
+    pub fn new(weight: &[f32], bias: &[f32], l: usize, d: usize) -> Option<Panels> {
+        if !supported() || d == 0 || l == 0 || d > KC || weight.len() < l * d {
+            return None;
+        }
+        let by_input = panels(weight, l, d);
+        let mut by_output = vec![0.0; l * padded(d)];
+        for (j, row) in weight.chunks_exact(d).take(l).enumerate() {
+            for (k, &w) in row.iter().enumerate() {
+                by_output[((k / LANES) * l + j) * LANES + k % LANES] = w;
+            }
+        }
+        let mut padded_bias = vec![0.0; padded(l)];
+        padded_bias[..l].copy_from_slice(&bias[..l]);
+        Some(Panels {
+            by_input,
+            by_output,
+            bias: padded_bias,
+            l,
+            d,
+        })
+    }
+
+    /// The row length of the gradient tiles [`Panels::backward_tile`] takes: `l`
+    /// rounded up to whole panels, and one panel more. The weight gradient reads a
+    /// column of the tile, one 64-byte line per row; at a power-of-two row length
+    /// (4 KB for l = 1024) every such line falls in the same set of the L1 cache, which
+    /// then holds only 8 of the 256, and every load went to L2.
+    pub fn row(&self) -> usize {
+        padded(self.l) + LANES
+    }
+
+    /// Forward over the tokens of `a` (`n x d`): `pooled[j] += max(z_tj, 0)` token by
+    /// token, in order, and bit `j` of token `t`'s `words` words set where `z_tj > 0`
+    /// (`bits` holds zeros there on entry).
+    pub fn relu_pool(&self, a: &[f32], pooled: &mut [f32], bits: &mut [u64], words: usize) {
+        let n = a.len() / self.d;
+        assert!(
+            pooled.len() >= self.l && bits.len() >= n * words && words * 64 >= padded(self.l),
+            "aggregation kernel operands too short"
+        );
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `new` made `self` only where the CPU has AVX and FMA, and the lengths
+        // the kernel relies on are asserted above.
+        unsafe {
+            x86::relu_pool(self, a, n, pooled, bits, words)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("panels are made only on x86-64");
+    }
+
+    /// Backward over one tile of `n <= KC` tokens: with `dz` the tile's pre-activation
+    /// gradients (`n` rows of [`Panels::row`] values, zero past `l`) and `a` its inputs
+    /// (`n x d`), `gw += dz^T a`, `gb += ` each row of `dz` in order, and `da = dz W`
+    /// (overwritten).
+    pub fn backward_tile(
+        &self,
+        dz: &[f32],
+        a: &[f32],
+        (gw, gb): (&mut [f32], &mut [f32]),
+        da: &mut [f32],
+    ) {
+        let (l, d) = (self.l, self.d);
+        let n = a.len() / d;
+        let fits = dz.len() >= n * self.row() && da.len() >= n * d;
+        assert!(
+            n <= KC && fits && gw.len() >= l * d && gb.len() >= l,
+            "aggregation kernel operands too short"
+        );
+        for row in dz.chunks_exact(self.row()).take(n) {
+            gb[..l].iter_mut().zip(row).for_each(|(g, v)| *g += v);
+        }
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as in `relu_pool`.
+        unsafe {
+            x86::weight_grad(self, dz, a, n, gw);
+            x86::input_grad(self, dz, n, da);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("panels are made only on x86-64");
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    //! The kernels. Each is called once its caller has asserted the lengths it relies
+    //! on, and only where the CPU has AVX and FMA.
+
+    use super::{KC, LANES, Panels};
+    use crate::gemm::chain::x86::{ROWS, Scalars, add_to, chain, to_array};
+    use std::arch::x86_64::{
+        _CMP_GT_OQ, _mm256_add_ps, _mm256_cmp_ps, _mm256_loadu_ps, _mm256_max_ps,
+        _mm256_movemask_ps, _mm256_setzero_ps,
+    };
+
+    /// See [`Panels::relu_pool`].
+    #[target_feature(enable = "avx,fma")]
+    pub(super) unsafe fn relu_pool(
+        p: &Panels,
+        a: &[f32],
+        n: usize,
+        pooled: &mut [f32],
+        bits: &mut [u64],
+        words: usize,
+    ) {
+        let d = p.d;
+        // SAFETY: rows stay below `n` and steps below `d`, inside `a` (`n x d`); each
+        // panel holds `d x 16` values; the mask words and pooled sums written are
+        // inside the lengths `relu_pool` asserted.
+        unsafe {
+            let zero = _mm256_setzero_ps();
+            for (j, w) in p.by_input.chunks_exact(d * LANES).enumerate() {
+                let b = [0, 8].map(|o| _mm256_loadu_ps(p.bias[j * LANES + o..].as_ptr()));
+                let (word, shift) = (j / 4, 16 * (j % 4));
+                let mut sums = [zero; 2];
+                for t in (0..n).step_by(ROWS) {
+                    let rows = (n - t).min(ROWS);
+                    let x = Scalars {
+                        base: a[t * d..].as_ptr(),
+                        rows,
+                        row: d,
+                        step: 1,
+                    };
+                    let acc = chain::<ROWS>(x, w.as_ptr(), LANES, d);
+                    for (i, acc) in acc[..rows].iter().enumerate() {
+                        let z = [_mm256_add_ps(acc[0], b[0]), _mm256_add_ps(acc[1], b[1])];
+                        sums[0] = _mm256_add_ps(sums[0], _mm256_max_ps(z[0], zero));
+                        sums[1] = _mm256_add_ps(sums[1], _mm256_max_ps(z[1], zero));
+                        let positive = z.map(|z| _mm256_cmp_ps::<_CMP_GT_OQ>(z, zero));
+                        let lo = _mm256_movemask_ps(positive[0]) as u64;
+                        let hi = _mm256_movemask_ps(positive[1]) as u64;
+                        bits[(t + i) * words + word] |= (lo | hi << 8) << shift;
+                    }
+                }
+                let first = j * LANES;
+                let valid = (p.l - first).min(LANES);
+                let sums = to_array(sums);
+                let out = &mut pooled[first..first + valid];
+                out.iter_mut().zip(sums).for_each(|(o, s)| *o += s);
+            }
+        }
+    }
+
+    /// `gw += dz^T a`: output `(j, k)` is one chain over the tile's `n <= KC` tokens,
+    /// added to the gradient so far; chains of 6 inputs `k` by 16 outputs `j`.
+    #[target_feature(enable = "avx,fma")]
+    pub(super) unsafe fn weight_grad(p: &Panels, dz: &[f32], a: &[f32], n: usize, gw: &mut [f32]) {
+        let (l, d, row) = (p.l, p.d, p.row());
+        for j in (0..l).step_by(LANES) {
+            for k in (0..d).step_by(ROWS) {
+                let rows = (d - k).min(ROWS);
+                let x = Scalars {
+                    base: a[k..].as_ptr(),
+                    rows,
+                    row: 1,
+                    step: d,
+                };
+                // SAFETY: rows stay below `d - k` and steps below `n`, inside `a`
+                // (`n x d`); each step reads 16 values of a row of `dz` (`n x row`,
+                // `j + 16 <= row`).
+                let acc = unsafe { chain::<ROWS>(x, dz[j..].as_ptr(), row, n) };
+                for (i, acc) in acc[..rows].iter().enumerate() {
+                    let valid = (l - j).min(LANES);
+                    // SAFETY: AVX is present (this function's contract).
+                    let acc = unsafe { to_array(*acc) };
+                    for (lane, v) in acc[..valid].iter().enumerate() {
+                        gw[(j + lane) * d + k + i] += v;
+                    }
+                }
+            }
+        }
+    }
+
+    /// `da = dz W`: output `(t, k)` is one chain per piece of [`KC`] outputs `j`, each
+    /// added to the sum so far, which starts at zero; chains of 6 tokens by 16
+    /// inputs `k`.
+    #[target_feature(enable = "avx,fma")]
+    pub(super) unsafe fn input_grad(p: &Panels, dz: &[f32], n: usize, da: &mut [f32]) {
+        let (l, d, row) = (p.l, p.d, p.row());
+        da[..n * d].iter_mut().for_each(|v| *v = 0.0);
+        for (q, w) in p.by_output.chunks_exact(l * LANES).enumerate() {
+            let cols = (d - q * LANES).min(LANES);
+            for j in (0..l).step_by(KC) {
+                let len = (l - j).min(KC);
+                for t in (0..n).step_by(ROWS) {
+                    let rows = (n - t).min(ROWS);
+                    let x = Scalars {
+                        base: dz[t * row + j..].as_ptr(),
+                        rows,
+                        row,
+                        step: 1,
+                    };
+                    // SAFETY: rows stay below `n - t` and steps below `len`, inside
+                    // `dz` (`n x row`, `j + len <= l <= row`); each step reads 16 of
+                    // the panel's `l x 16` values.
+                    unsafe {
+                        let acc = chain::<ROWS>(x, w[j * LANES..].as_ptr(), LANES, len);
+                        add_to(&acc, (rows, cols), da, (t * d + q * LANES, d));
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gemm::{Op, gemm};
+
+    fn values(n: usize, f: f32) -> Vec<f32> {
+        (0..n).map(|i| (i as f32 * f).sin()).collect()
+    }
+
+    fn same(x: &[f32], y: &[f32]) -> bool {
+        x.len() == y.len() && x.iter().zip(y).all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+
+    #[test]
+    fn forward_equals_the_unfused_product_bit_for_bit() {
+        // Full and short token blocks, a padded last panel, the reference's d = 32,
+        // pre-activations that are exactly zero (a zero token, a zero bias) and NaN.
+        for (n, l, d) in [(1, 16, 1), (13, 70, 8), (100, 1024, 32), (7, 33, 256)] {
+            let w = values(l * d, 0.731);
+            let mut bias = values(l, 0.37);
+            bias[0] = 0.0;
+            let mut a = values(n * d, 0.177);
+            a[..d].iter_mut().for_each(|v| *v = 0.0);
+            if n > 2 {
+                a[2 * d] = f32::NAN;
+            }
+            let Some(panels) = Panels::new(&w, &bias, l, d) else {
+                eprintln!("no AVX and FMA here: the unfused path runs, nothing to compare");
+                return;
+            };
+            let words = l.div_ceil(64);
+            let (mut pooled, mut bits) = (vec![0.0; l], vec![0u64; n * words]);
+            panels.relu_pool(&a, &mut pooled, &mut bits, words);
+
+            let mut z: Vec<f32> = (0..n).flat_map(|_| bias.iter().copied()).collect();
+            gemm(n, d, l, 1.0, &a, Op::N, &w, Op::T, 1.0, &mut z);
+            let mut want_pooled = vec![0.0; l];
+            let mut want_bits = vec![0u64; n * words];
+            for (t, zr) in z.chunks_exact(l).enumerate() {
+                for (j, (p, &v)) in want_pooled.iter_mut().zip(zr).enumerate() {
+                    *p += v.max(0.0);
+                    want_bits[t * words + j / 64] |= u64::from(v > 0.0) << (j % 64);
+                }
+            }
+            assert!(
+                same(&pooled, &want_pooled),
+                "pooled sums, n {n} l {l} d {d}"
+            );
+            assert_eq!(bits, want_bits, "mask, n {n} l {l} d {d}");
+        }
+    }
+
+    #[test]
+    fn backward_equals_the_unfused_products_bit_for_bit() {
+        // l past one and several pieces of KC, and not a multiple of 16; d short of a
+        // panel, across one, and the reference's 32; tiles of one token to KC, with
+        // zeros in the gradient where a ReLU was off.
+        for (n, l, d) in [(1, 16, 1), (13, 600, 20), (KC, 1024, 32), (40, 70, 8)] {
+            let w = values(l * d, 0.731);
+            let a = values(n * d, 0.177);
+            let mut dz = values(n * l, 0.53);
+            dz.iter_mut().step_by(3).for_each(|v| *v = 0.0);
+            let Some(panels) = Panels::new(&w, &vec![0.0; l], l, d) else {
+                eprintln!("no AVX and FMA here: the unfused path runs, nothing to compare");
+                return;
+            };
+            let row = panels.row();
+            let mut tile = vec![0.0; n * row];
+            for (t, r) in dz.chunks_exact(l).enumerate() {
+                tile[t * row..][..l].copy_from_slice(r);
+            }
+            let gw0 = values(l * d, 0.29);
+            let gb0 = values(l, 0.41);
+            let (mut gw, mut gb, mut da) = (gw0.clone(), gb0.clone(), vec![7.0; n * d]);
+            panels.backward_tile(&tile, &a, (&mut gw, &mut gb), &mut da);
+
+            let (mut want_gw, mut want_gb, mut want_da) = (gw0, gb0, vec![7.0; n * d]);
+            gemm(l, n, d, 1.0, &dz, Op::T, &a, Op::N, 1.0, &mut want_gw);
+            for r in dz.chunks_exact(l) {
+                want_gb.iter_mut().zip(r).for_each(|(g, v)| *g += v);
+            }
+            gemm(n, l, d, 1.0, &dz, Op::N, &w, Op::N, 0.0, &mut want_da);
+            assert!(same(&gw, &want_gw), "weight gradient, n {n} l {l} d {d}");
+            assert!(same(&gb, &want_gb), "bias gradient, n {n} l {l} d {d}");
+            assert!(same(&da, &want_da), "input gradient, n {n} l {l} d {d}");
+        }
+    }
+
+    #[test]
+    fn inner_dimensions_past_kc_take_the_unfused_path() {
+        let (l, d) = (16, KC + 1);
+        assert!(Panels::new(&vec![0.0; l * d], &[0.0; 16], l, d).is_none());
+    }
+}
