@@ -36,6 +36,23 @@ pub(crate) fn forward(
     m: usize,
     d: usize,
 ) -> (Vec<f32>, AggregateCache) {
+    forward_by(agg, p, x, (batch, m, d), true)
+}
+
+/// The panels of the fused kernel where `fuse` asks for it and the CPU has it.
+fn panels(lin: &Dense, p: &[f32], fuse: bool) -> Option<fused::Panels> {
+    fuse.then(|| fused::Panels::new(lin.weight(p), lin.bias(p), lin.rows, lin.cols))
+        .flatten()
+}
+
+/// [`forward`], fused or not (the tests run both).
+fn forward_by(
+    agg: &AggregateParams,
+    p: &[f32],
+    x: &[f32],
+    (batch, m, d): (usize, usize, usize),
+    fuse: bool,
+) -> (Vec<f32>, AggregateCache) {
     let l = agg.linear.rows;
     let norm = NormCache::new(x, d, agg.norm, p);
     let a = &norm.out;
@@ -43,34 +60,47 @@ pub(crate) fn forward(
     let mut pooled = vec![0.0; batch * l];
     let mut positive = vec![0u64; batch * m * words];
     let lin = &agg.linear;
-    let panels = fused::Panels::new(lin.weight(p), lin.bias(p), l, d);
+    let panels = panels(lin, p, fuse);
     let samples = pooled
         .par_chunks_mut(l)
         .zip(positive.par_chunks_mut(m * words));
-    samples.enumerate().for_each_init(
-        || vec![0.0; if panels.is_some() { 0 } else { TILE.min(m) * l }],
-        |z, (b, (pb, bits))| {
+    samples
+        .enumerate()
+        .for_each_init(Vec::new, |z, (b, (pb, bits))| {
             let ab = &a[b * m * d..(b + 1) * m * d];
-            if let Some(panels) = &panels {
-                panels.relu_pool(ab, pb, bits, words);
-                pb.iter_mut().for_each(|v| *v /= m as f32);
-                return;
-            }
-            for (at, bt) in ab.chunks(TILE * d).zip(bits.chunks_mut(TILE * words)) {
-                let rows = at.len() / d;
-                let zt = &mut z[..rows * l];
-                agg.linear.forward_into(p, at, rows, zt);
-                for (zr, br) in zt.chunks_exact(l).zip(bt.chunks_exact_mut(words)) {
-                    for (p, &v) in pb.iter_mut().zip(zr) {
-                        *p += v.max(0.0);
-                    }
-                    mask::pack_positive(zr, br);
-                }
+            match &panels {
+                Some(k) => k.relu_pool(ab, pb, bits, words),
+                None => relu_pool_tiles(lin, p, ab, z, pb, bits),
             }
             pb.iter_mut().for_each(|v| *v /= m as f32);
-        },
-    );
+        });
     (pooled, AggregateCache { norm, positive })
+}
+
+/// The forward pass of one sample's tokens `a` without the fused kernel: the
+/// pre-activations made a tile at a time into `z`, then rectified into the pooled sums
+/// `pooled` and packed into the mask `bits`.
+fn relu_pool_tiles(
+    lin: &Dense,
+    p: &[f32],
+    a: &[f32],
+    z: &mut Vec<f32>,
+    pooled: &mut [f32],
+    bits: &mut [u64],
+) {
+    let (l, d) = (lin.rows, lin.cols);
+    let words = l.div_ceil(64);
+    for (at, bt) in a.chunks(TILE * d).zip(bits.chunks_mut(TILE * words)) {
+        let rows = at.len() / d;
+        z.resize(rows * l, 0.0);
+        lin.forward_into(p, at, rows, &mut z[..rows * l]);
+        for (zr, br) in z.chunks_exact(l).zip(bt.chunks_exact_mut(words)) {
+            for (p, &v) in pooled.iter_mut().zip(zr) {
+                *p += v.max(0.0);
+            }
+            mask::pack_positive(zr, br);
+        }
+    }
 }
 
 /// Backward from `dg` (`B x l`, the global descriptors' gradient): weight gradients into
@@ -86,12 +116,25 @@ pub(crate) fn backward(
     d: usize,
     grad: &mut [f32],
 ) -> Vec<f32> {
+    backward_by(agg, p, cache, dg, (batch, m, d), grad, true)
+}
+
+/// [`backward`], fused or not (the tests run both).
+fn backward_by(
+    agg: &AggregateParams,
+    p: &[f32],
+    cache: &AggregateCache,
+    dg: &[f32],
+    (batch, m, d): (usize, usize, usize),
+    grad: &mut [f32],
+    fuse: bool,
+) -> Vec<f32> {
     let lin: &Dense = &agg.linear;
     let l = lin.rows;
     let a = &cache.norm.out;
     let words = l.div_ceil(64);
     let mut da = vec![0.0; batch * m * d];
-    let panels = fused::Panels::new(lin.weight(p), lin.bias(p), l, d);
+    let panels = panels(lin, p, fuse);
     let row = panels.as_ref().map_or(l, |k| k.row());
     chunked_grad(
         batch,
@@ -201,18 +244,20 @@ mod tests {
             .collect();
         let dg: Vec<f32> = (0..batch * l).map(|i| (i as f32 * 0.53).sin()).collect();
 
-        let (pooled, cache) = forward(&agg, &p, &x, batch, m, d);
-        let mut grad = vec![0.0; n];
-        let dx = backward(&agg, &p, &cache, &dg, batch, m, d, &mut grad);
-
         let mut want_grad = vec![0.0; n];
         let (want_pooled, want_bits, want_dx) =
             untiled(&agg, &p, &x, &dg, (batch, m, d), &mut want_grad);
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&pooled), bits(&want_pooled));
-        assert_eq!(cache.positive, want_bits);
-        assert_eq!(bits(&grad), bits(&want_grad));
-        assert_eq!(bits(&dx), bits(&want_dx));
-        assert!(grad.iter().any(|&g| g != 0.0) && dx.iter().any(|&v| v != 0.0));
+        // Without the fused kernel, and with it where the CPU has AVX and FMA.
+        for fuse in [false, true] {
+            let (pooled, cache) = forward_by(&agg, &p, &x, (batch, m, d), fuse);
+            let mut grad = vec![0.0; n];
+            let dx = backward_by(&agg, &p, &cache, &dg, (batch, m, d), &mut grad, fuse);
+            assert_eq!(bits(&pooled), bits(&want_pooled), "fused {fuse}");
+            assert_eq!(cache.positive, want_bits, "fused {fuse}");
+            assert_eq!(bits(&grad), bits(&want_grad), "fused {fuse}");
+            assert_eq!(bits(&dx), bits(&want_dx), "fused {fuse}");
+        }
+        assert!(want_grad.iter().any(|&g| g != 0.0) && want_dx.iter().any(|&v| v != 0.0));
     }
 }
