@@ -135,7 +135,6 @@ fn backward_by(
     let words = l.div_ceil(64);
     let mut da = vec![0.0; batch * m * d];
     let panels = panels(lin, p, fuse);
-    let row = panels.as_ref().map_or(l, |k| k.row());
     chunked_grad(
         batch,
         &mut da,
@@ -143,7 +142,7 @@ fn backward_by(
         grad,
         &lin.ranges(),
         |samples, da_c, parts| {
-            let mut z = vec![0.0; TILE.min(m) * row];
+            let mut z = Vec::new();
             let [gw, gb] = parts else { return };
             for (j, b) in samples.enumerate() {
                 let ab = &a[b * m * d..(b + 1) * m * d];
@@ -157,16 +156,17 @@ fn backward_by(
                 let dab = &mut da_c[j * m * d..(j + 1) * m * d];
                 let tiles = ab.chunks(TILE * d).zip(dab.chunks_mut(TILE * d));
                 for ((at, dat), bt) in tiles.zip(bits.chunks(TILE * words)) {
-                    let rows = at.len() / d;
-                    let zt = &mut z[..rows * row];
-                    for (zr, br) in zt.chunks_exact_mut(row).zip(bt.chunks_exact(words)) {
-                        mask::select(br, &dp, &mut zr[..l]);
-                    }
                     let (gw, gb) = (&mut *gw, &mut *gb);
-                    match &panels {
-                        Some(k) => k.backward_tile(zt, at, (gw, gb), dat),
-                        None => lin.backward(p, at, zt, rows, (gw, gb), dat, Acc::Overwrite),
+                    if let Some(k) = &panels {
+                        k.backward_tile(bt, words, &dp, at, (gw, gb), dat, &mut z);
+                        continue;
                     }
+                    let rows = at.len() / d;
+                    z.resize(rows * l, 0.0);
+                    for (zr, br) in z.chunks_exact_mut(l).zip(bt.chunks_exact(words)) {
+                        mask::select(br, &dp, zr);
+                    }
+                    lin.backward(p, at, &z, rows, (gw, gb), dat, Acc::Overwrite);
                 }
             }
         },

@@ -10,6 +10,7 @@
 //! order, and the rectified values are added to the pooled sums token by token, as the
 //! unfused loop does. The tests compare each product with matrixmultiply's.
 
+use super::mask;
 use crate::gemm::chain::{KC, LANES, padded, panels, supported};
 
 /// The aggregation's weights, packed for the kernels, and its bias.
@@ -51,15 +52,6 @@ impl Panels {
         })
     }
 
-    /// The row length of the gradient tiles [`Panels::backward_tile`] takes: `l`
-    /// rounded up to whole panels, and one panel more. The weight gradient reads a
-    /// column of the tile, one 64-byte line per row; at a power-of-two row length
-    /// (4 KB for l = 1024) every such line falls in the same set of the L1 cache, which
-    /// then holds only 8 of the 256, and every load went to L2.
-    pub fn row(&self) -> usize {
-        padded(self.l) + LANES
-    }
-
     /// Forward over the tokens of `a` (`n x d`): `pooled[j] += max(z_tj, 0)` token by
     /// token, in order, and bit `j` of token `t`'s `words` words set where `z_tj > 0`
     /// (`bits` holds zeros there on entry).
@@ -79,36 +71,68 @@ impl Panels {
         unreachable!("panels are made only on x86-64");
     }
 
-    /// Backward over one tile of `n <= KC` tokens: with `dz` the tile's pre-activation
-    /// gradients (`n` rows of [`Panels::row`] values, zero past `l`) and `a` its inputs
-    /// (`n x d`), `gw += dz^T a`, `gb += ` each row of `dz` in order, and `da = dz W`
+    /// Backward over one tile of `n <= KC` tokens `a` (`n x d`), from their mask
+    /// (`words` words a token) and `dp`, the pooled gradient over M: with `dz` the
+    /// pre-activations' gradient (`dp` where the ReLU was on, else zero),
+    /// `gw += dz^T a`, `gb += ` each row of `dz` in order, and `da = dz W`
     /// (overwritten).
+    ///
+    /// `dz` is made a piece of [`KC`] outputs at a time (the pieces in which the input
+    /// gradient's inner dimension is summed) into `scratch`, 278 KB, so that it is
+    /// still in L2 when both products read it; a whole tile's (1 MB at l = 1024) was
+    /// not. Its rows are one panel longer than the piece: at a power-of-two length
+    /// the weight gradient's reads down a column all fell in one set of the L1 cache.
+    #[allow(clippy::too_many_arguments)]
     pub fn backward_tile(
         &self,
-        dz: &[f32],
+        bits: &[u64],
+        words: usize,
+        dp: &[f32],
         a: &[f32],
         (gw, gb): (&mut [f32], &mut [f32]),
         da: &mut [f32],
+        scratch: &mut Vec<f32>,
     ) {
         let (l, d) = (self.l, self.d);
         let n = a.len() / d;
-        let fits = dz.len() >= n * self.row() && da.len() >= n * d;
+        let fits = bits.len() >= n * words && words * 64 >= l && dp.len() >= l;
         assert!(
-            n <= KC && fits && gw.len() >= l * d && gb.len() >= l,
+            n <= KC && fits && da.len() >= n * d && gw.len() >= l * d && gb.len() >= l,
             "aggregation kernel operands too short"
         );
-        for row in dz.chunks_exact(self.row()).take(n) {
-            gb[..l].iter_mut().zip(row).for_each(|(g, v)| *g += v);
-        }
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as in `relu_pool`.
-        unsafe {
-            x86::weight_grad(self, dz, a, n, gw);
-            x86::input_grad(self, dz, n, da);
+        da[..n * d].iter_mut().for_each(|v| *v = 0.0);
+        let row = KC + LANES;
+        scratch.resize(n * row, 0.0);
+        for j in (0..l).step_by(KC) {
+            let len = (l - j).min(KC);
+            let dz = &mut scratch[..n * row];
+            for (zr, br) in dz.chunks_exact_mut(row).zip(bits.chunks_exact(words)) {
+                mask::select(&br[j / 64..], &dp[j..j + len], &mut zr[..len]);
+            }
+            for zr in dz.chunks_exact(row) {
+                gb[j..j + len].iter_mut().zip(zr).for_each(|(g, v)| *g += v);
+            }
+            let piece = Piece { dz, row, j, len, n };
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as in `relu_pool`.
+            unsafe {
+                x86::weight_grad(self, &piece, a, gw);
+                x86::input_grad(self, &piece, da);
+            }
         }
         #[cfg(not(target_arch = "x86_64"))]
         unreachable!("panels are made only on x86-64");
     }
+}
+
+/// One piece of a tile's pre-activation gradient: outputs `j .. j + len` of `n`
+/// tokens, token `t`'s at `dz[t * row ..][.. len]`.
+struct Piece<'z> {
+    dz: &'z [f32],
+    row: usize,
+    j: usize,
+    len: usize,
+    n: usize,
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -116,7 +140,7 @@ mod x86 {
     //! The kernels. Each is called once its caller has asserted the lengths it relies
     //! on, and only where the CPU has AVX and FMA.
 
-    use super::{KC, LANES, Panels};
+    use super::{LANES, Panels, Piece, padded};
     use crate::gemm::chain::x86::{ROWS, Scalars, add_to, chain, to_array};
     use std::arch::x86_64::{
         _CMP_GT_OQ, _mm256_add_ps, _mm256_cmp_ps, _mm256_loadu_ps, _mm256_max_ps,
@@ -171,62 +195,68 @@ mod x86 {
         }
     }
 
-    /// `gw += dz^T a`: output `(j, k)` is one chain over the tile's `n <= KC` tokens,
-    /// added to the gradient so far; chains of 6 inputs `k` by 16 outputs `j`.
+    /// `gw += dz^T a` for the piece's outputs: output `(j, k)` is one chain over the
+    /// tile's `n <= KC` tokens, added to the gradient so far; chains of 6 outputs `j`
+    /// (read across a row of `dz`) by 16 inputs `k` (a row of `a`, which a chain
+    /// reads 16 values at a time, so a `d` short of whole panels is first copied into
+    /// rows padded with zeros).
     #[target_feature(enable = "avx,fma")]
-    pub(super) unsafe fn weight_grad(p: &Panels, dz: &[f32], a: &[f32], n: usize, gw: &mut [f32]) {
-        let (l, d, row) = (p.l, p.d, p.row());
-        for j in (0..l).step_by(LANES) {
-            for k in (0..d).step_by(ROWS) {
-                let rows = (d - k).min(ROWS);
+    pub(super) unsafe fn weight_grad(p: &Panels, z: &Piece<'_>, a: &[f32], gw: &mut [f32]) {
+        let (d, n) = (p.d, z.n);
+        let dp = padded(d);
+        let copy;
+        let a = if dp == d {
+            a
+        } else {
+            let mut padded_rows = vec![0.0; n * dp];
+            for (o, r) in padded_rows.chunks_exact_mut(dp).zip(a.chunks_exact(d)) {
+                o[..d].copy_from_slice(r);
+            }
+            copy = padded_rows;
+            &copy
+        };
+        for j in (0..z.len).step_by(ROWS) {
+            let rows = (z.len - j).min(ROWS);
+            for k in (0..d).step_by(LANES) {
+                let cols = (d - k).min(LANES);
                 let x = Scalars {
-                    base: a[k..].as_ptr(),
+                    base: z.dz[j..].as_ptr(),
                     rows,
                     row: 1,
-                    step: d,
+                    step: z.row,
                 };
-                // SAFETY: rows stay below `d - k` and steps below `n`, inside `a`
-                // (`n x d`); each step reads 16 values of a row of `dz` (`n x row`,
-                // `j + 16 <= row`).
-                let acc = unsafe { chain::<ROWS>(x, dz[j..].as_ptr(), row, n) };
-                for (i, acc) in acc[..rows].iter().enumerate() {
-                    let valid = (l - j).min(LANES);
-                    // SAFETY: AVX is present (this function's contract).
-                    let acc = unsafe { to_array(*acc) };
-                    for (lane, v) in acc[..valid].iter().enumerate() {
-                        gw[(j + lane) * d + k + i] += v;
-                    }
+                // SAFETY: rows stay below `len - j` and steps below `n`, inside `dz`
+                // (`n x row`, `len <= row`); each step reads 16 values of a row of `a`
+                // (`n x dp`, `k + 16 <= dp`); AVX and FMA are present.
+                unsafe {
+                    let acc = chain::<ROWS>(x, a[k..].as_ptr(), dp, n);
+                    add_to(&acc, (rows, cols), gw, ((z.j + j) * d + k, d));
                 }
             }
         }
     }
 
-    /// `da = dz W`: output `(t, k)` is one chain per piece of [`KC`] outputs `j`, each
-    /// added to the sum so far, which starts at zero; chains of 6 tokens by 16
-    /// inputs `k`.
+    /// `da += dz W` for the piece: output `(t, k)` gains one chain over the piece's
+    /// outputs `j`; chains of 6 tokens by 16 inputs `k`.
     #[target_feature(enable = "avx,fma")]
-    pub(super) unsafe fn input_grad(p: &Panels, dz: &[f32], n: usize, da: &mut [f32]) {
-        let (l, d, row) = (p.l, p.d, p.row());
-        da[..n * d].iter_mut().for_each(|v| *v = 0.0);
+    pub(super) unsafe fn input_grad(p: &Panels, z: &Piece<'_>, da: &mut [f32]) {
+        let (l, d) = (p.l, p.d);
         for (q, w) in p.by_output.chunks_exact(l * LANES).enumerate() {
             let cols = (d - q * LANES).min(LANES);
-            for j in (0..l).step_by(KC) {
-                let len = (l - j).min(KC);
-                for t in (0..n).step_by(ROWS) {
-                    let rows = (n - t).min(ROWS);
-                    let x = Scalars {
-                        base: dz[t * row + j..].as_ptr(),
-                        rows,
-                        row,
-                        step: 1,
-                    };
-                    // SAFETY: rows stay below `n - t` and steps below `len`, inside
-                    // `dz` (`n x row`, `j + len <= l <= row`); each step reads 16 of
-                    // the panel's `l x 16` values.
-                    unsafe {
-                        let acc = chain::<ROWS>(x, w[j * LANES..].as_ptr(), LANES, len);
-                        add_to(&acc, (rows, cols), da, (t * d + q * LANES, d));
-                    }
+            for t in (0..z.n).step_by(ROWS) {
+                let rows = (z.n - t).min(ROWS);
+                let x = Scalars {
+                    base: z.dz[t * z.row..].as_ptr(),
+                    rows,
+                    row: z.row,
+                    step: 1,
+                };
+                // SAFETY: rows stay below `n - t` and steps below `len`, inside `dz`
+                // (`n x row`); each step reads 16 of the panel's `l x 16` values
+                // (`j + len <= l`); AVX and FMA are present.
+                unsafe {
+                    let acc = chain::<ROWS>(x, w[z.j * LANES..].as_ptr(), LANES, z.len);
+                    add_to(&acc, (rows, cols), da, (t * d + q * LANES, d));
                 }
             }
         }
@@ -287,27 +317,33 @@ mod tests {
 
     #[test]
     fn backward_equals_the_unfused_products_bit_for_bit() {
-        // l past one and several pieces of KC, and not a multiple of 16; d short of a
-        // panel, across one, and the reference's 32; tiles of one token to KC, with
-        // zeros in the gradient where a ReLU was off.
+        // l past one and several pieces of KC, and not a multiple of 16 or 64; d short
+        // of a panel, across one, and the reference's 32; tiles of one token to KC,
+        // with the ReLU off at about a third of the pre-activations.
         for (n, l, d) in [(1, 16, 1), (13, 600, 20), (KC, 1024, 32), (40, 70, 8)] {
             let w = values(l * d, 0.731);
             let a = values(n * d, 0.177);
-            let mut dz = values(n * l, 0.53);
-            dz.iter_mut().step_by(3).for_each(|v| *v = 0.0);
+            let dp = values(l, 0.53);
+            let words = l.div_ceil(64);
+            let on = |t: usize, j: usize| (t * 7 + j * 13) % 3 != 0;
+            let mut bits = vec![0u64; n * words];
+            let mut dz = vec![0.0; n * l];
+            for t in 0..n {
+                for j in (0..l).filter(|&j| on(t, j)) {
+                    bits[t * words + j / 64] |= 1 << (j % 64);
+                    dz[t * l + j] = dp[j];
+                }
+            }
             let Some(panels) = Panels::new(&w, &vec![0.0; l], l, d) else {
                 eprintln!("no AVX and FMA here: the unfused path runs, nothing to compare");
                 return;
             };
-            let row = panels.row();
-            let mut tile = vec![0.0; n * row];
-            for (t, r) in dz.chunks_exact(l).enumerate() {
-                tile[t * row..][..l].copy_from_slice(r);
-            }
             let gw0 = values(l * d, 0.29);
             let gb0 = values(l, 0.41);
             let (mut gw, mut gb, mut da) = (gw0.clone(), gb0.clone(), vec![7.0; n * d]);
-            panels.backward_tile(&tile, &a, (&mut gw, &mut gb), &mut da);
+            let mut scratch = vec![3.0; 5];
+            let grads = (&mut gw[..], &mut gb[..]);
+            panels.backward_tile(&bits, words, &dp, &a, grads, &mut da, &mut scratch);
 
             let (mut want_gw, mut want_gb, mut want_da) = (gw0, gb0, vec![7.0; n * d]);
             gemm(l, n, d, 1.0, &dz, Op::T, &a, Op::N, 1.0, &mut want_gw);
