@@ -3,7 +3,8 @@
 //! Trains the FlashMix scene regressor on a descriptor buffer and exports it for
 //! `flashmix-core`.
 //!
-//! - [`gemm`]: matrix products (matrixmultiply);
+//! - [`gemm`]: matrix products (matrixmultiply), and the FMA chains in its order on
+//!   which the aggregation's fused kernels are built;
 //! - [`layers`]: LayerNorm, GELU, BatchNorm forward and backward;
 //! - [`network`]: the regressor in f32 with its backward pass, stage by stage (Mixer,
 //!   aggregation, pose head, projector), and BatchNorm folding for export;

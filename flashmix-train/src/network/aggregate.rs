@@ -1,7 +1,9 @@
 //! Aggregation: `g = mean over points of ReLU(Linear(d -> l)(LN(x)))`, the global
 //! descriptor. The backward pass needs only where each of the `M x l` pre-activations of
 //! a sample is positive, so that is what the forward pass keeps: one bit each, where the
-//! pre-activations would be `B * M * l` floats.
+//! pre-activations would be `B * M * l` floats. On x86-64 with AVX and FMA its products
+//! run on kernels fused with the ReLU, the pooling and the mask ([`fused`]), with the
+//! same bits as the unfused path that runs elsewhere.
 
 mod fused;
 

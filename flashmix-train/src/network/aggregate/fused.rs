@@ -1,9 +1,10 @@
 //! The aggregation's products on x86-64 with AVX and FMA, fused with what is done to
 //! their outputs. Forward, each pre-activation `z = a . w + b` is made in registers,
 //! rectified and added to its pooled sum, and its sign packed into the ReLU mask, so the
-//! `M x l` pre-activations never reach memory. Backward, the two products of a tile's
-//! gradient `dz` (the weight gradient `dz^T a` and the input gradient `dz W`) read the
-//! weights from panels packed once per step, not once per product.
+//! `M x l` pre-activations never reach memory. Backward, a tile's gradient `dz` is made
+//! from the mask a piece at a time, and its two products (the weight gradient `dz^T a`
+//! and the input gradient `dz W`) read the weights from panels packed once per step,
+//! not once per product.
 //!
 //! Every value is the same bits as the unfused path's (matrixmultiply): the products
 //! are [`crate::gemm::chain`]'s chains, cut into the same pieces and added in the same
@@ -112,15 +113,22 @@ impl Panels {
             for zr in dz.chunks_exact(row) {
                 gb[j..j + len].iter_mut().zip(zr).for_each(|(g, v)| *g += v);
             }
-            let piece = Piece { dz, row, j, len, n };
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as in `relu_pool`.
-            unsafe {
-                x86::weight_grad(self, &piece, a, gw);
-                x86::input_grad(self, &piece, da);
-            }
+            self.piece_products(&Piece { dz, row, j, len, n }, a, gw, da);
         }
-        #[cfg(not(target_arch = "x86_64"))]
+    }
+
+    /// Both products of one piece: `gw += dz^T a` and `da += dz W`.
+    #[cfg(target_arch = "x86_64")]
+    fn piece_products(&self, piece: &Piece<'_>, a: &[f32], gw: &mut [f32], da: &mut [f32]) {
+        // SAFETY: as in `relu_pool`; `backward_tile` asserted the lengths.
+        unsafe {
+            x86::weight_grad(self, piece, a, gw);
+            x86::input_grad(self, piece, da);
+        }
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    fn piece_products(&self, _: &Piece<'_>, _: &[f32], _: &mut [f32], _: &mut [f32]) {
         unreachable!("panels are made only on x86-64");
     }
 }
