@@ -1,27 +1,32 @@
-//! Products made as matrixmultiply makes them, on x86-64 with AVX and FMA, for kernels
+//! Products made as matrixmultiply makes them, on x86-64 with AVX2 and FMA, for kernels
 //! that fuse a product with what is done to its outputs, or that keep its operands in
 //! a layout of their own.
 //!
-//! matrixmultiply's FMA kernels (the ones it runs on every CPU with FMA) make each
-//! element of `C = A B + beta C` as a chain of fused multiply-adds over the inner
-//! dimension, in order, started at zero, one chain per piece of [`KC`] inputs, each
-//! piece then added to the element (`beta C` for the first, the sum so far after).
-//! [`x86::chain`] is that chain for a block of rows by [`LANES`] outputs. A kernel that
-//! cuts its inner dimension into the same pieces and adds them in the same order gets
-//! the same bits as matrixmultiply; each kernel's tests compare the two.
+//! matrixmultiply's FMA kernels (AVX2 with FMA, and AVX-512, which it picks on every
+//! CPU that has them) make each element of `C = A B + beta C` as a chain of fused
+//! multiply-adds over the inner dimension, in order, started at zero, one chain per
+//! piece of [`KC`] inputs, each piece then added to the element (`beta C` for the
+//! first, the sum so far after). [`x86::chain`] is that chain for a block of rows by
+//! [`LANES`] outputs. A kernel that cuts its inner dimension into the same pieces and
+//! adds them in the same order gets the same bits as matrixmultiply; each kernel's
+//! tests compare the two (so they fail if matrixmultiply changes its kernels, or a
+//! build sets its `MATMUL_SGEMM_KC`).
 
 /// Outputs a chain makes side by side: two 8-wide registers.
 pub(crate) const LANES: usize = 16;
 /// matrixmultiply's f32 `kc`: a product's inner dimension is summed in pieces of this.
 pub(crate) const KC: usize = 256;
 
-/// Whether the kernels can run: x86-64 with AVX and FMA.
+/// Whether the kernels can run and match matrixmultiply: x86-64 with AVX2 and FMA,
+/// where matrixmultiply runs an FMA kernel (with FMA but not AVX2, as on AMD's
+/// Piledriver, it runs one without, whose sums round differently).
 #[cfg(target_arch = "x86_64")]
 pub(crate) fn supported() -> bool {
-    std::arch::is_x86_feature_detected!("avx") && std::arch::is_x86_feature_detected!("fma")
+    use std::arch::is_x86_feature_detected as has;
+    has!("avx") && has!("avx2") && has!("fma")
 }
 
-/// Whether the kernels can run: x86-64 with AVX and FMA.
+/// Whether the kernels can run: x86-64 with AVX2 and FMA.
 #[cfg(not(target_arch = "x86_64"))]
 pub(crate) fn supported() -> bool {
     false
@@ -75,9 +80,9 @@ pub(crate) mod x86 {
     /// fused multiply-adds in order of `s`, from zero.
     ///
     /// # Safety
-    /// AVX and FMA are present; every row below `x.rows` and step below `steps` lies
-    /// inside the slice `x.base` comes from, and so do the 16 values at `v` of every
-    /// step.
+    /// AVX and FMA are present; `x.rows >= 1`; every row below `x.rows` and step below
+    /// `steps` lies inside the slice `x.base` comes from, and so do the 16 values at
+    /// `v` of every step.
     #[target_feature(enable = "avx,fma")]
     #[inline]
     pub(crate) unsafe fn chain<const N: usize>(

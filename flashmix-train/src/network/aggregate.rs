@@ -1,7 +1,7 @@
 //! Aggregation: `g = mean over points of ReLU(Linear(d -> l)(LN(x)))`, the global
 //! descriptor. The backward pass needs only where each of the `M x l` pre-activations of
 //! a sample is positive, so that is what the forward pass keeps: one bit each, where the
-//! pre-activations would be `B * M * l` floats. On x86-64 with AVX and FMA its products
+//! pre-activations would be `B * M * l` floats. On x86-64 with AVX2 and FMA its products
 //! run on kernels fused with the ReLU, the pooling and the mask ([`fused`]), with the
 //! same bits as the unfused path that runs elsewhere.
 
@@ -250,7 +250,7 @@ mod tests {
         let (want_pooled, want_bits, want_dx) =
             untiled(&agg, &p, &x, &dg, (batch, m, d), &mut want_grad);
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        // Without the fused kernel, and with it where the CPU has AVX and FMA.
+        // Without the fused kernel, and with it where the CPU has AVX2 and FMA.
         for fuse in [false, true] {
             let (pooled, cache) = forward_by(&agg, &p, &x, (batch, m, d), fuse);
             let mut grad = vec![0.0; n];

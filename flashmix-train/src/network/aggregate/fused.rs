@@ -1,4 +1,4 @@
-//! The aggregation's products on x86-64 with AVX and FMA, fused with what is done to
+//! The aggregation's products on x86-64 with AVX2 and FMA, fused with what is done to
 //! their outputs. Forward, each pre-activation `z = a . w + b` is made in registers,
 //! rectified and added to its pooled sum, and its sign packed into the ReLU mask, so the
 //! `M x l` pre-activations never reach memory. Backward, a tile's gradient `dz` is made
@@ -30,7 +30,7 @@ pub(crate) struct Panels {
 
 impl Panels {
     /// The panels of `weight` (`l x d`, row-major) and `bias`, or `None` where the CPU
-    /// lacks AVX or FMA or `d` is past [`KC`] (then the unfused path runs).
+    /// lacks AVX2 or FMA or `d` is past [`KC`] (then the unfused path runs).
     pub fn new(weight: &[f32], bias: &[f32], l: usize, d: usize) -> Option<Panels> {
         if !supported() || d == 0 || l == 0 || d > KC || weight.len() < l * d {
             return None;
@@ -298,7 +298,7 @@ mod tests {
                 a[2 * d] = f32::NAN;
             }
             let Some(panels) = Panels::new(&w, &bias, l, d) else {
-                eprintln!("no AVX and FMA here: the unfused path runs, nothing to compare");
+                eprintln!("no AVX2 and FMA here: the unfused path runs, nothing to compare");
                 return;
             };
             let words = l.div_ceil(64);
@@ -343,7 +343,7 @@ mod tests {
                 }
             }
             let Some(panels) = Panels::new(&w, &vec![0.0; l], l, d) else {
-                eprintln!("no AVX and FMA here: the unfused path runs, nothing to compare");
+                eprintln!("no AVX2 and FMA here: the unfused path runs, nothing to compare");
                 return;
             };
             let gw0 = values(l * d, 0.29);
