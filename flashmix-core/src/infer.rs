@@ -6,6 +6,7 @@
 
 use crate::blob::{Blob, BlobError};
 use crate::fps::{self, FpsError};
+use crate::kernel::DotKernel;
 use crate::linear::{F32s, Linear, QuantBuf};
 use crate::model::{
     AGG_BLOCK, HEAD_OUT, MAX_MIXER_LAYERS, MAX_PREDICTOR_DEPTH, MAX_TENSORS, ModelConfig, NormPart,
@@ -173,6 +174,7 @@ pub struct Regressor<'a> {
     region_poses: Option<F32s<'a>>,
     translation_mean: F32s<'a>,
     translation_scale: f32,
+    kernel: Option<&'a dyn DotKernel>,
 }
 
 /// One tensor of a payload, parsed.
@@ -283,7 +285,19 @@ impl<'a> Regressor<'a> {
             },
             translation_mean: t.vector(TranslationMean)?,
             translation_scale: t.vector(TranslationScale)?.get(0),
+            kernel: None,
         })
+    }
+
+    /// The same regressor with an int8 model's dot products computed by `kernel`, a
+    /// target's own (see [`crate::kernel`]; check it with [`crate::kernel::self_test`]
+    /// first). A correct kernel gives the same poses bit for bit; f32 and f16 models do
+    /// not use it.
+    pub fn with_kernel(self, kernel: &'a dyn DotKernel) -> Self {
+        Regressor {
+            kernel: Some(kernel),
+            ..self
+        }
     }
 
     /// The model's shape.
@@ -445,6 +459,7 @@ impl<'a> Regressor<'a> {
             values: bytemuck::cast_slice_mut(values),
             scales,
             row: bytemuck::cast_slice_mut(row),
+            kernel: self.kernel,
         };
         obs.stage(Stage::Standardized, x);
         let mut work = Work { a, h, q };

@@ -11,6 +11,10 @@
 //! 3. decodes the head: the region anchor for a model with regions ([`region`]), and the
 //!    predicted log-quaternion as a rotation ([`pose`]).
 //!
+//! Every multiply-add of an int8 model is an exact integer dot product, which a target
+//! may compute with its own machine code ([`kernel`]: the boards' `SMLAD` assembly)
+//! and still give the same poses bit for bit.
+//!
 //! The regressor comes as a postcard blob ([`blob`]) that is read in place: weight slices
 //! borrow the blob's bytes, so on a board they stay in flash. Its shape is a
 //! [`model::ModelConfig`], with the reference's `paper` preset and a `compact` preset sized
@@ -34,6 +38,7 @@ pub mod blob;
 mod error;
 pub mod fps;
 pub mod infer;
+pub mod kernel;
 pub mod linear;
 pub mod model;
 pub mod pose;
@@ -44,5 +49,6 @@ pub mod scans;
 pub use blob::{Blob, BlobError};
 pub use fps::FpsError;
 pub use infer::{InferError, PoseBits, PoseEstimate, Regressor};
+pub use kernel::DotKernel;
 pub use model::{ModelConfig, Precision};
 pub use pose::{Pose, Quat};

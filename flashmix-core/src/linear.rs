@@ -9,6 +9,7 @@
 //! Arithmetic is deterministic on every target: the f32 dot product sums in eight fixed
 //! lanes, the int8 one in i32 (exact), so a board and a host give identical results.
 
+use crate::kernel::DotKernel;
 use crate::model::Precision;
 use crate::quant::{self, Codes};
 use half::f16;
@@ -66,7 +67,7 @@ pub enum Weights<'a> {
 }
 
 /// Working memory of the int8 path: the quantised inputs, one scale per input row, and
-/// one weight row widened to 16 bits.
+/// one weight row widened to 16 bits; and the dot-product kernel, if not the core's own.
 #[derive(Debug, Default)]
 pub struct QuantBuf<'s> {
     /// `n x cols` quantised inputs.
@@ -75,6 +76,8 @@ pub struct QuantBuf<'s> {
     pub scales: &'s mut [f32],
     /// `cols` entries: the weight row the batch is multiplied by.
     pub row: &'s mut [i16],
+    /// A target's own dot products (see [`crate::kernel`]); `None` runs the core's.
+    pub kernel: Option<&'s dyn DotKernel>,
 }
 
 /// A linear layer view.
@@ -197,6 +200,7 @@ impl<'a> Linear<'a> {
                 row_scale,
                 input_scale,
             } => {
+                let kernel = q.kernel;
                 let n = n.min(q.values.len() / cols).min(q.scales.len());
                 if q.row.len() < cols {
                     return;
@@ -207,7 +211,8 @@ impl<'a> Linear<'a> {
                 for (xb, (qb, sb)) in blocks.zip(codes) {
                     quantize(xb, cols, input_scale, qb, sb);
                 }
-                self.int8_rows(wq, row_scale, qx, scales, &mut q.row[..cols], out);
+                let wide = &mut q.row[..cols];
+                self.int8_rows(kernel, wq, row_scale, qx, scales, wide, out);
             }
         }
     }
@@ -218,9 +223,12 @@ impl<'a> Linear<'a> {
     /// batch pairs two 16-bit lanes (the M7's `SMLAD`, x86's `pmaddwd`); on the M7 a
     /// shorter batch (the predictor's one vector) reads the i8 weights directly, where
     /// widening would cost more than it saves.
+    /// A target's `kernel`, if given, computes the dot products; the scaling is the same.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn int8_rows(
         &self,
+        kernel: Option<&dyn DotKernel>,
         wq: &[u8],
         row_scale: F32s<'_>,
         qx: &[i16],
@@ -236,9 +244,15 @@ impl<'a> Linear<'a> {
                 for (o, &w) in wide.iter_mut().zip(wr) {
                     *o = w as i8 as i16;
                 }
-                batch_dots(wide, qx, scales, sr, b, out.row(r), dot_i16);
+                match kernel {
+                    None => batch_dots(wide, qx, scales, sr, b, out.row(r), dot_i16),
+                    Some(k) => kernel_dots(k, wide, qx, scales, sr, b, out.row(r)),
+                }
             } else {
-                batch_dots(wr, qx, scales, sr, b, out.row(r), dot_i8_i16);
+                match kernel {
+                    None => batch_dots(wr, qx, scales, sr, b, out.row(r), dot_i8_i16),
+                    Some(k) => batch_dots(wr, qx, scales, sr, b, out.row(r), |w, x| k.dot_i8(w, x)),
+                }
             }
         }
     }
@@ -399,6 +413,62 @@ fn batch_dots<W>(
     out.take(batch.map(|(xr, s)| dot(w, xr) as f32 * (row_scale * s) + bias));
 }
 
+/// Batch rows a [`DotKernel::dots`] call takes (the outputs wait on the stack).
+pub const KERNEL_BATCH: usize = 16;
+
+/// [`batch_dots`] with a target's kernel: the same exact dots, [`KERNEL_BATCH`] batch
+/// rows a call, scaled back the same way and stored or summed in the same order (a
+/// plain loop per call: through [`RowOut::take`]'s iterator the M7 spent about 16
+/// instructions more on each stored output and 2 on each summed one).
+fn kernel_dots(
+    kernel: &dyn DotKernel,
+    w: &[i16],
+    qx: &[i16],
+    scales: &[f32],
+    row_scale: f32,
+    bias: f32,
+    out: RowOut<'_>,
+) {
+    let cols = w.len();
+    if cols == 0 {
+        return;
+    }
+    let mut dots = [0i32; KERNEL_BATCH];
+    let batch = || {
+        qx.chunks(KERNEL_BATCH * cols)
+            .zip(scales.chunks(KERNEL_BATCH))
+    };
+    let fill = |xc: &[i16], sc: &[f32], dots: &mut [i32; KERNEL_BATCH]| {
+        let n = sc.len().min(xc.len() / cols);
+        kernel.dots(w, xc, &mut dots[..n]);
+        n
+    };
+    let scaled = |v: i32, s: f32| v as f32 * (row_scale * s) + bias;
+    match out {
+        RowOut::Store(y, stride) => {
+            let mut ys = y.iter_mut().step_by(stride);
+            for (xc, sc) in batch() {
+                let n = fill(xc, sc, &mut dots);
+                // The outputs last: `zip` takes from its first iterator first.
+                for ((&v, &s), o) in dots[..n].iter().zip(sc).zip(&mut ys) {
+                    *o = scaled(v, s);
+                }
+            }
+        }
+        RowOut::ReluSum(Some(p)) => {
+            let mut acc = 0.0f32;
+            for (xc, sc) in batch() {
+                let n = fill(xc, sc, &mut dots);
+                for (&v, &s) in dots[..n].iter().zip(sc) {
+                    acc += scaled(v, s).max(0.0);
+                }
+            }
+            *p = acc;
+        }
+        RowOut::ReluSum(None) => {}
+    }
+}
+
 /// Batch rows from which the int8 kernel widens each weight row to 16 bits first: four
 /// on 32-bit Arm, where a widened row costs about three instructions a weight; one
 /// elsewhere, where widening vectorises and the mixed-width dot product does not.
@@ -413,7 +483,7 @@ pub const WIDEN_BATCH: usize = if cfg!(target_arch = "arm") { 4 } else { 1 };
 /// instruction more per dot product on the M7 (31.29 M against 31.22 M a scan), so
 /// each is written out.
 #[inline(always)]
-fn dot_i8_i16(w: &[u8], x: &[i16]) -> i32 {
+pub(crate) fn dot_i8_i16(w: &[u8], x: &[i16]) -> i32 {
     let mul = |a: u8, b: i16| a as i8 as i32 * b as i32;
     let (wc, xc) = (w.chunks_exact(4), x.chunks_exact(4));
     let tail: i32 = wc
@@ -434,7 +504,7 @@ fn dot_i8_i16(w: &[u8], x: &[i16]) -> i32 {
 /// the pattern the compiler turns into `SMLAD` on a Cortex-M7 (two multiply-adds an
 /// instruction) and `pmaddwd` on x86.
 #[inline(always)]
-fn dot_i16(w: &[i16], x: &[i16]) -> i32 {
+pub(crate) fn dot_i16(w: &[i16], x: &[i16]) -> i32 {
     const BLOCK: usize = 8;
     let mul = |a: i16, b: i16| a as i32 * b as i32;
     let (wc, xc) = (w.chunks_exact(BLOCK), x.chunks_exact(BLOCK));
@@ -530,6 +600,7 @@ mod tests {
                 values: &mut values,
                 scales: &mut scales,
                 row: &mut row,
+                kernel: None,
             };
             let mut want = [0.0f32; 5];
             for xb in x.chunks(block * cols) {
@@ -549,6 +620,58 @@ mod tests {
                 want.map(f32::to_bits),
                 "{p:?} {input_scale}"
             );
+        }
+    }
+
+    /// The portable dot products, counting the outputs they give.
+    #[derive(Debug, Default)]
+    struct Counting(core::sync::atomic::AtomicUsize);
+    impl Counting {
+        fn add(&self, n: usize) {
+            self.0.fetch_add(n, core::sync::atomic::Ordering::Relaxed);
+        }
+    }
+    impl DotKernel for Counting {
+        fn dots(&self, w: &[i16], x: &[i16], out: &mut [i32]) {
+            self.add(out.len());
+            crate::kernel::Portable.dots(w, x, out)
+        }
+        fn dot_i8(&self, w: &[u8], x: &[i16]) -> i32 {
+            self.add(1);
+            dot_i8_i16(w, x)
+        }
+    }
+
+    #[test]
+    fn a_kernel_gives_the_core_paths_bits() {
+        let (rows, cols) = (5, 11);
+        let x: std::vec::Vec<f32> = (0..37 * cols)
+            .map(|i| ((i * 37 % 23) as f32 - 11.0) * 0.13)
+            .collect();
+        for input_scale in [0.0, 0.02] {
+            let bytes = layer_bytes(rows, cols, Precision::Int8, input_scale);
+            let (lin, _) = Linear::parse(&bytes, rows, cols, Precision::Int8, 0).unwrap();
+            let (mut values, mut scales, mut row) = ([0i16; 37 * 11], [0f32; 37], [0i16; 11]);
+            let counting = Counting::default();
+            let mut run = |kernel: Option<&dyn DotKernel>, n: usize| {
+                let mut q = QuantBuf {
+                    values: &mut values,
+                    scales: &mut scales,
+                    row: &mut row,
+                    kernel,
+                };
+                let mut y = [0f32; 37 * 5];
+                lin.forward(&x[..n * cols], &mut y[..n * rows], &mut q);
+                let mut pooled = [0f32; 5];
+                lin.relu_sum(&x[..n * cols], 16, &mut pooled, &mut q);
+                (y.map(f32::to_bits), pooled.map(f32::to_bits))
+            };
+            for n in [1, 3, 16, 37] {
+                assert_eq!(run(None, n), run(Some(&counting), n), "{n} {input_scale}");
+            }
+            // Every output of every call came from the kernel: 5 weight rows over batches
+            // of 1 + 3 + 16 + 37 rows, twice (forward and relu_sum).
+            assert_eq!(counting.0.into_inner(), 2 * 5 * (1 + 3 + 16 + 37));
         }
     }
 

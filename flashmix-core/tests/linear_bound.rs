@@ -67,7 +67,7 @@ proptest! {
         let mut yq = vec![0.0; n * rows];
         let (mut qv, mut qs, mut row) = (vec![0i16; n * cols], vec![0.0f32; n], vec![0i16; cols]);
         lf.forward(x, &mut yf, &mut QuantBuf::default());
-        lq.forward(x, &mut yq, &mut QuantBuf { values: &mut qv, scales: &mut qs, row: &mut row });
+        lq.forward(x, &mut yq, &mut QuantBuf { values: &mut qv, scales: &mut qs, row: &mut row, kernel: None });
         for i in 0..n {
             for r in 0..rows {
                 let wr = &w[r * cols..(r + 1) * cols];

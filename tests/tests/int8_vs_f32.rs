@@ -190,6 +190,66 @@ fn compact_preset() {
     }
 }
 
+/// The portable dot products with their sums taken in the other order, counting the
+/// multiply-adds they do: another correct kernel, as a board's would be.
+#[derive(Debug, Default)]
+struct Reversed(std::sync::atomic::AtomicUsize);
+
+impl Reversed {
+    fn add(&self, n: usize) {
+        self.0.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+impl flashmix_core::DotKernel for Reversed {
+    fn dots(&self, w: &[i16], x: &[i16], out: &mut [i32]) {
+        self.add(out.len() * w.len());
+        for (i, o) in out.iter_mut().enumerate() {
+            let xr = &x[i * w.len()..(i + 1) * w.len()];
+            *o = w
+                .iter()
+                .zip(xr)
+                .rev()
+                .map(|(&a, &b)| a as i32 * b as i32)
+                .sum();
+        }
+    }
+    fn dot_i8(&self, w: &[u8], x: &[i16]) -> i32 {
+        self.add(w.len());
+        w.iter()
+            .zip(x)
+            .rev()
+            .map(|(&a, &b)| a as i8 as i32 * b as i32)
+            .sum()
+    }
+}
+
+#[test]
+fn a_targets_kernel_gives_the_same_poses_bit_for_bit() {
+    use flashmix_core::kernel;
+    assert_eq!(kernel::self_test(&Reversed::default()), Ok(()));
+    for seed in 0..2 {
+        let cfg = ModelConfig::COMPACT;
+        let m = models(&cfg, seed);
+        let tokens = random_tokens(&cfg, cfg.m(), 50 + seed);
+        let mut scratch = vec![0.0; cfg.forward_scratch_len()];
+        for bytes in [&m.int8_dynamic, &m.int8_static] {
+            let b = Blob::new_checked(bytes).unwrap();
+            let r = Regressor::new(&b).unwrap();
+            let want = r.forward(&tokens, &mut scratch, &mut ()).unwrap();
+            let k = Reversed::default();
+            let got = r
+                .clone()
+                .with_kernel(&k)
+                .forward(&tokens, &mut scratch, &mut ())
+                .unwrap();
+            assert_eq!(got.bits(), want.bits(), "seed {seed}");
+            // Every multiply-add of the forward pass was the kernel's.
+            assert_eq!(k.0.into_inner(), cfg.multiply_adds(), "seed {seed}");
+        }
+    }
+}
+
 #[test]
 fn localize_is_sampling_then_forward() {
     let cfg = ModelConfig {
