@@ -10,14 +10,17 @@
 //! borrowed as `f32`s), the regressor's scratch and the sampler's [`FpsBuffers`], both
 //! sized by `board-build` at compile time, a clock and a way to report. Sampling is the
 //! core's bucketed farthest point sampling (the same picks as the plain loop the host's
-//! `localize` runs, in a fraction of the distance updates). `#![no_std]`, no allocator,
-//! no `unsafe`.
+//! `localize` runs, in a fraction of the distance updates). The int8 dot products are
+//! `flashmix-dsp`'s `SMLAD` kernel, checked against the core's own with
+//! `flashmix_core::kernel::self_test` before the first scan. `#![no_std]`, no
+//! allocator, no `unsafe` (the kernel's assembly is in `flashmix-dsp`).
 #![no_std]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
 use flashmix_core::fps::{self, BucketScratch, Node};
 use flashmix_core::infer::{Observer, Stage};
+use flashmix_core::kernel::{self, KernelMismatch};
 use flashmix_core::scans::{ScanSet, ScanSetError};
 use flashmix_core::{Blob, BlobError, InferError, PoseEstimate, Regressor};
 
@@ -83,6 +86,8 @@ pub enum FirmwareError {
     Model(BlobError),
     /// The scan set is damaged, misaligned or of another version.
     Scans(ScanSetError),
+    /// The dot-product kernel disagrees with the core's (a miscompiled or wrong build).
+    Kernel(KernelMismatch),
     /// The scan set's descriptors have another width than the model reads.
     Channels {
         /// The model's d.
@@ -104,6 +109,7 @@ impl core::fmt::Display for FirmwareError {
         match self {
             FirmwareError::Model(e) => write!(f, "model.fmx: {e}"),
             FirmwareError::Scans(e) => write!(f, "scans.fms: {e}"),
+            FirmwareError::Kernel(e) => write!(f, "{e}"),
             FirmwareError::Channels { model, scans } => write!(
                 f,
                 "the scan set's descriptors have {scans} channels, the model reads {model}"
@@ -191,7 +197,10 @@ pub fn run<const N: usize, const T: usize, const M: usize>(
     mut report: impl FnMut(&Localized),
 ) -> Result<usize, FirmwareError> {
     let blob = Blob::new_checked(model).map_err(FirmwareError::Model)?;
-    let reg = Regressor::new(&blob).map_err(FirmwareError::Model)?;
+    kernel::self_test(&flashmix_dsp::Smlad).map_err(FirmwareError::Kernel)?;
+    let reg = Regressor::new(&blob)
+        .map_err(FirmwareError::Model)?
+        .with_kernel(&flashmix_dsp::Smlad);
     let set = ScanSet::new_checked(scans).map_err(FirmwareError::Scans)?;
     if set.channels != blob.config.d() {
         return Err(FirmwareError::Channels {

@@ -1,0 +1,208 @@
+//! [`Smlad`]'s dot products: the checks and tails in Rust, the loops in assembly.
+
+use crate::{BLOCK, Smlad};
+use flashmix_core::DotKernel;
+use flashmix_core::kernel::Portable;
+
+impl DotKernel for Smlad {
+    fn dots(&self, w: &[i16], x: &[i16], out: &mut [i32]) {
+        let n = w.len();
+        let aligned = |p: *const i16| p as usize % 4 == 0;
+        if n < BLOCK || n % 2 != 0 || !aligned(w.as_ptr()) || !aligned(x.as_ptr()) {
+            return Portable.dots(w, x, out);
+        }
+        let rows = out.len().min(x.len() / n);
+        let (out, x) = (&mut out[..rows], &x[..rows * n]);
+        let body = n - n % BLOCK;
+        if body == n {
+            // Whole rows, stored one after the other: every pair in one pass of the
+            // assembly, an odd last row as both rows of one more.
+            let pairs = rows / 2;
+            let (x2, xl) = x.split_at(2 * pairs * n);
+            let (o2, ol) = out.split_at_mut(2 * pairs);
+            pair_rows(w, x2, o2);
+            if let Some(o) = ol.first_mut() {
+                *o = pair(w, xl, xl).0;
+            }
+            return;
+        }
+        let (wb, wt) = w.split_at(body);
+        let tail = |xr: &[i16]| -> i32 {
+            wt.iter()
+                .zip(&xr[body..])
+                .map(|(&a, &b)| a as i32 * b as i32)
+                .sum()
+        };
+        let mut xs = x.chunks_exact(n);
+        for o in out.chunks_mut(2) {
+            let Some(x0) = xs.next() else {
+                return;
+            };
+            let x1 = if o.len() == 2 { xs.next() } else { None };
+            let (a, b) = pair(wb, &x0[..body], &x1.unwrap_or(x0)[..body]);
+            o[0] = a + tail(x0);
+            if let (Some(o1), Some(x1)) = (o.get_mut(1), x1) {
+                *o1 = b + tail(x1);
+            }
+        }
+    }
+
+    fn dot_i8(&self, w: &[u8], x: &[i16]) -> i32 {
+        dot_i8_body(w, x)
+    }
+}
+
+/// `w . x` for i8 weights (as stored) against 16-bit codes, for rows of at least
+/// [`BLOCK`] values with `x` 4-byte aligned (else the portable sum). The weights may
+/// start at any byte: a blob's i8 rows need not be word aligned, and the M7 loads an
+/// unaligned word with `LDR` (as it does after reset; not with `CCR.UNALIGN_TRP` set).
+fn dot_i8_body(w: &[u8], x: &[i16]) -> i32 {
+    let n = w.len().min(x.len());
+    if n < BLOCK || x.as_ptr() as usize % 4 != 0 {
+        return Portable.dot_i8(w, x);
+    }
+    let body = n - n % BLOCK;
+    let tail: i32 = w[body..n]
+        .iter()
+        .zip(&x[body..n])
+        .map(|(&a, &b)| a as i8 as i32 * b as i32)
+        .sum();
+    dot_i8(&w[..body], &x[..body]) + tail
+}
+
+/// `w . x` for i8 weights and 16-bit codes of equal length, a positive multiple of
+/// [`BLOCK`], the codes 4-byte aligned (the caller checks).
+fn dot_i8(w: &[u8], x: &[i16]) -> i32 {
+    let turns = w.len() / BLOCK;
+    debug_assert!(turns > 0 && x.len() == w.len());
+    let mut acc = 0i32;
+    // SAFETY: each turn reads BLOCK weights (8 bytes) and BLOCK codes (16 bytes), inside
+    // the slices, which hold `turns * BLOCK` each; the codes are 4-byte aligned, as LDRD
+    // needs, the weights are read by LDR, which takes any address on Armv7-M unless
+    // unaligned accesses are set to trap. Registers and flags only, no stack.
+    //
+    // Four weights a word: SXTB16 widens bytes 0 and 2 into (w0, w2) and, rotated,
+    // 1 and 3 into (w1, w3); PKHBT/PKHTB pair the codes the same way, (x0, x2) and
+    // (x1, x3); two SMLAD then add the four products.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "ldr {wa}, [{pw}], #4",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "sxtb16 {t0}, {wa}",
+            "sxtb16 {wa}, {wa}, ror #8",
+            "pkhbt {t1}, {xa}, {xb}, lsl #16",
+            "pkhtb {xb}, {xb}, {xa}, asr #16",
+            "smlad {acc}, {t0}, {t1}, {acc}",
+            "smlad {acc}, {wa}, {xb}, {acc}",
+            "ldr {wa}, [{pw}], #4",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "sxtb16 {t0}, {wa}",
+            "sxtb16 {wa}, {wa}, ror #8",
+            "pkhbt {t1}, {xa}, {xb}, lsl #16",
+            "pkhtb {xb}, {xb}, {xa}, asr #16",
+            "smlad {acc}, {t0}, {t1}, {acc}",
+            "smlad {acc}, {wa}, {xb}, {acc}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            pw = inout(reg) w.as_ptr() => _,
+            px = inout(reg) x.as_ptr() => _,
+            n = inout(reg) turns => _,
+            acc = inout(reg) acc,
+            wa = out(reg) _,
+            xa = out(reg) _,
+            xb = out(reg) _,
+            t0 = out(reg) _,
+            t1 = out(reg) _,
+            options(pure, readonly, nostack),
+        );
+    }
+    acc
+}
+
+/// `(w . x0, w . x1)` for rows of equal length, a positive multiple of [`BLOCK`],
+/// 4-byte aligned (the caller checks all three).
+fn pair(w: &[i16], x0: &[i16], x1: &[i16]) -> (i32, i32) {
+    let mut o = [0i32; 2];
+    if w.len() % BLOCK == 0 && x0.len() == w.len() && x1.len() == w.len() {
+        // SAFETY: one pair of rows, each as long as `w`, a whole number of turns.
+        unsafe { smlad_pairs(w, x0.as_ptr(), x1.as_ptr(), 1, &mut o) };
+    }
+    (o[0], o[1])
+}
+
+/// `out[i] = w . x_i` for the `out.len()` (even) rows `x_i` of `x`, each `w.len()` long,
+/// a positive multiple of [`BLOCK`], 4-byte aligned (the caller checks).
+fn pair_rows(w: &[i16], x: &[i16], out: &mut [i32]) {
+    let pairs = out.len() / 2;
+    if pairs == 0 || w.len() % BLOCK != 0 || x.len() != 2 * pairs * w.len() {
+        return;
+    }
+    // SAFETY: `x` holds the 2 * pairs rows, one after the other, the second row of
+    // each pair right after the first.
+    unsafe { smlad_pairs(w, x.as_ptr(), x[w.len()..].as_ptr(), pairs, out) };
+}
+
+/// For `pairs` pairs of rows: `out[2k] = w . a_k`, `out[2k + 1] = w . b_k`, where the first
+/// pair is at `a` and `b` and each later pair starts right after the previous `b` row.
+///
+/// # Safety
+///
+/// `w` is a positive multiple of [`BLOCK`] long and 4-byte aligned; `a` and `b` are
+/// 4-byte aligned and each starts a row of `w.len()` readable values; if `pairs > 1`,
+/// `b` is `a + w.len()` and the `2 * pairs` rows from `a` are readable; `out` holds
+/// `2 * pairs` values and is 4-byte aligned (as any `[i32]` is).
+unsafe fn smlad_pairs(w: &[i16], a: *const i16, b: *const i16, pairs: usize, out: &mut [i32]) {
+    let turns = w.len() / BLOCK;
+    debug_assert!(turns > 0 && pairs > 0 && out.len() >= 2 * pairs);
+    // SAFETY: each turn reads BLOCK values (16 bytes) of `w` and of the pair's two rows,
+    // `turns` turns a pair, all inside what the caller guarantees readable; LDRD and
+    // STRD get the 4-byte alignment they need. Between pairs the weights pointer goes
+    // back by the row's 16 * turns bytes and the next pair starts where `b` ended. The
+    // turn count is kept in the one stack word the block pushes and pops.
+    unsafe {
+        core::arch::asm!(
+            "push {{{n}}}",
+            "3:",
+            "movs {sa}, #0",
+            "movs {sb}, #0",
+            "2:",
+            "ldrd {w0}, {w1}, [{pw}], #8",
+            "ldrd {x0}, {x1}, [{pa}], #8",
+            "smlad {sa}, {w0}, {x0}, {sa}",
+            "smlad {sa}, {w1}, {x1}, {sa}",
+            "ldrd {x0}, {x1}, [{pb}], #8",
+            "smlad {sb}, {w0}, {x0}, {sb}",
+            "smlad {sb}, {w1}, {x1}, {sb}",
+            "ldrd {w0}, {w1}, [{pw}], #8",
+            "ldrd {x0}, {x1}, [{pa}], #8",
+            "smlad {sa}, {w0}, {x0}, {sa}",
+            "smlad {sa}, {w1}, {x1}, {sa}",
+            "ldrd {x0}, {x1}, [{pb}], #8",
+            "smlad {sb}, {w0}, {x0}, {sb}",
+            "smlad {sb}, {w1}, {x1}, {sb}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            "strd {sa}, {sb}, [{po}], #8",
+            "ldr {n}, [sp]",
+            "sub {pw}, {pw}, {n}, lsl #4",
+            "mov {pa}, {pb}",
+            "add {pb}, {pb}, {n}, lsl #4",
+            "subs {pairs}, {pairs}, #1",
+            "bne 3b",
+            "add sp, sp, #4",
+            pw = inout(reg) w.as_ptr() => _,
+            pa = inout(reg) a => _,
+            pb = inout(reg) b => _,
+            n = inout(reg) turns => _,
+            pairs = inout(reg) pairs => _,
+            po = inout(reg) out.as_mut_ptr() => _,
+            sa = out(reg) _,
+            sb = out(reg) _,
+            w0 = out(reg) _,
+            w1 = out(reg) _,
+            x0 = out(reg) _,
+            x1 = out(reg) _,
+        );
+    }
+}
