@@ -26,12 +26,21 @@ pub trait DotKernel: core::fmt::Debug + Sync {
     /// `x` holds at least `out.len() * w.len()` codes.
     fn dots(&self, w: &[i16], x: &[i16], out: &mut [i32]);
 
-    /// One row of i8 weights (as stored, a byte each) against one row of codes as long:
-    /// the sum of `w[k] as i8 * x[k]`. The int8 layers use it for batches of one row on
-    /// 32-bit Arm (the pose predictor), where widening the weights first costs more than
-    /// it saves. The provided method is the portable one.
-    fn dot_i8(&self, w: &[u8], x: &[i16]) -> i32 {
-        dot_i8_i16(w, x)
+    /// The `out.len()` rows of i8 weights (as stored, a byte each) in `w`, each
+    /// `x.len()` long and stored one after the other, against one row of codes `x`:
+    /// `out[r] = sum over k of (w[r * x.len() + k] as i8) * x[k]`. `w` holds at least
+    /// `out.len() * x.len()` bytes. The int8 layers use it for a batch of fewer than
+    /// [`crate::linear::WIDEN_BATCH`] rows (on 32-bit Arm, the pose predictor's one
+    /// vector), where widening each weight row first costs more than it saves. The
+    /// provided method is the portable one.
+    fn dots_i8(&self, w: &[u8], x: &[i16], out: &mut [i32]) {
+        if x.is_empty() {
+            out.fill(0);
+            return;
+        }
+        for (o, wr) in out.iter_mut().zip(w.chunks_exact(x.len())) {
+            *o = dot_i8_i16(wr, x);
+        }
     }
 }
 
@@ -61,13 +70,13 @@ pub struct KernelMismatch {
     pub rows: usize,
     /// Offset, in 16-bit values, of the weight row from an aligned start.
     pub offset: usize,
-    /// Whether it was [`DotKernel::dot_i8`] (else [`DotKernel::dots`]).
+    /// Whether it was [`DotKernel::dots_i8`] (else [`DotKernel::dots`]).
     pub i8_weights: bool,
 }
 
 impl core::fmt::Display for KernelMismatch {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        let which = if self.i8_weights { "dot_i8" } else { "dots" };
+        let which = if self.i8_weights { "dots_i8" } else { "dots" };
         write!(
             f,
             "the dot-product kernel's {which} differs from the portable sum for rows of {} \
@@ -95,7 +104,7 @@ pub fn self_test(kernel: &dyn DotKernel) -> Result<(), KernelMismatch> {
     let mut wa = Aligned([0i16; SELF_TEST_LEN + 1]);
     let mut xa = Aligned([0i16; ROWS * SELF_TEST_LEN + 1]);
     let (w, x) = (&mut wa.0, &mut xa.0);
-    let mut wb = [0u8; SELF_TEST_LEN + 1];
+    let mut wb = [0u8; ROWS * SELF_TEST_LEN + 3];
     let mut seed = 0x9e37_79b9u32;
     let mut next = |m: i32| {
         seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
@@ -107,34 +116,41 @@ pub fn self_test(kernel: &dyn DotKernel) -> Result<(), KernelMismatch> {
     for (i, v) in x.iter_mut().enumerate() {
         *v = if i % 13 == 5 { -255 } else { next(255) as i16 };
     }
-    for (b, &v) in wb.iter_mut().zip(w.iter()) {
-        *b = v as i8 as u8;
+    for (i, b) in wb.iter_mut().enumerate() {
+        *b = if i % 7 == 2 {
+            -127i8 as u8
+        } else {
+            next(127) as i8 as u8
+        };
     }
     for len in 0..=SELF_TEST_LEN {
         for offset in 0..2 {
             let wr = &w[offset..offset + len];
+            let mismatch = |rows, i8_weights| KernelMismatch {
+                len,
+                rows,
+                offset,
+                i8_weights,
+            };
             for rows in 0..=ROWS {
                 let xs = &x[offset..offset + rows * len];
                 let (mut got, mut want) = ([i32::MIN; ROWS], [0i32; ROWS]);
                 kernel.dots(wr, xs, &mut got[..rows]);
                 Portable.dots(wr, xs, &mut want[..rows]);
                 if got[..rows] != want[..rows] {
-                    return Err(KernelMismatch {
-                        len,
-                        rows,
-                        offset,
-                        i8_weights: false,
-                    });
+                    return Err(mismatch(rows, false));
                 }
-            }
-            let (wi, xs) = (&wb[offset..offset + len], &x[offset..offset + len]);
-            if kernel.dot_i8(wi, xs) != dot_i8_i16(wi, xs) {
-                return Err(KernelMismatch {
-                    len,
-                    rows: 1,
-                    offset,
-                    i8_weights: true,
-                });
+                // i8 weights at an odd byte, or aligned, against one row of codes.
+                let (wi, xs) = (
+                    &wb[3 * offset..3 * offset + rows * len],
+                    &x[offset..offset + len],
+                );
+                let (mut got, mut want) = ([i32::MIN; ROWS], [0i32; ROWS]);
+                kernel.dots_i8(wi, xs, &mut got[..rows]);
+                Portable.dots_i8(wi, xs, &mut want[..rows]);
+                if got[..rows] != want[..rows] {
+                    return Err(mismatch(rows, true));
+                }
             }
         }
     }
@@ -173,15 +189,17 @@ mod tests {
         assert!(e.to_string().contains("rows of 41 values"), "{e}");
     }
 
-    /// A kernel whose i8 dot product wraps the weights as unsigned.
+    /// A kernel whose i8 dot products take the weights as unsigned.
     #[derive(Debug)]
     struct UnsignedI8;
     impl DotKernel for UnsignedI8 {
         fn dots(&self, w: &[i16], x: &[i16], out: &mut [i32]) {
             Portable.dots(w, x, out)
         }
-        fn dot_i8(&self, w: &[u8], x: &[i16]) -> i32 {
-            w.iter().zip(x).map(|(&a, &b)| a as i32 * b as i32).sum()
+        fn dots_i8(&self, w: &[u8], x: &[i16], out: &mut [i32]) {
+            for (o, wr) in out.iter_mut().zip(w.chunks_exact(x.len().max(1))) {
+                *o = wr.iter().zip(x).map(|(&a, &b)| a as i32 * b as i32).sum();
+            }
         }
     }
 

@@ -238,6 +238,9 @@ impl<'a> Linear<'a> {
     ) {
         let cols = self.cols;
         let widen = scales.len() >= WIDEN_BATCH;
+        if let (Some(k), false, Out::Store { y, .. }) = (kernel, widen, &mut *out) {
+            return self.kernel_vectors(k, wq, row_scale, qx, scales, y);
+        }
         for (r, wr) in wq.chunks_exact(cols).enumerate().take(self.rows) {
             let (sr, b) = (row_scale.get(r), self.bias.get(r));
             if widen {
@@ -251,7 +254,46 @@ impl<'a> Linear<'a> {
             } else {
                 match kernel {
                     None => batch_dots(wr, qx, scales, sr, b, out.row(r), dot_i8_i16),
-                    Some(k) => batch_dots(wr, qx, scales, sr, b, out.row(r), |w, x| k.dot_i8(w, x)),
+                    Some(k) => batch_dots(wr, qx, scales, sr, b, out.row(r), |w, x| {
+                        let mut dot = [0];
+                        k.dots_i8(w, x, &mut dot);
+                        dot[0]
+                    }),
+                }
+            }
+        }
+    }
+
+    /// [`Linear::int8_rows`] for a short batch into stored outputs, with a target's
+    /// kernel: for each batch row, [`KERNEL_BATCH`] weight rows (i8, as stored) a call
+    /// against its codes, each output scaled back as [`batch_dots`] does. The same
+    /// values into the same places; only the loops are turned round, so that a kernel
+    /// can share the codes' loads among weight rows.
+    fn kernel_vectors(
+        &self,
+        kernel: &dyn DotKernel,
+        wq: &[u8],
+        row_scale: F32s<'_>,
+        qx: &[i16],
+        scales: &[f32],
+        y: &mut [f32],
+    ) {
+        let (rows, cols) = (self.rows, self.cols);
+        let Some(wq) = wq.get(..rows * cols) else {
+            return;
+        };
+        let mut dots = [0i32; KERNEL_BATCH];
+        let batch = qx.chunks_exact(cols).zip(scales).zip(y.chunks_mut(rows));
+        for ((xr, &s), yr) in batch {
+            let blocks = wq
+                .chunks(KERNEL_BATCH * cols)
+                .zip(yr.chunks_mut(KERNEL_BATCH));
+            for (k, (wb, yb)) in blocks.enumerate() {
+                let n = yb.len().min(wb.len() / cols);
+                kernel.dots_i8(wb, xr, &mut dots[..n]);
+                for (j, (o, &v)) in yb.iter_mut().zip(&dots[..n]).enumerate() {
+                    let r = k * KERNEL_BATCH + j;
+                    *o = v as f32 * (row_scale.get(r) * s) + self.bias.get(r);
                 }
             }
         }
@@ -636,9 +678,11 @@ mod tests {
             self.add(out.len());
             crate::kernel::Portable.dots(w, x, out)
         }
-        fn dot_i8(&self, w: &[u8], x: &[i16]) -> i32 {
-            self.add(1);
-            dot_i8_i16(w, x)
+        fn dots_i8(&self, w: &[u8], x: &[i16], out: &mut [i32]) {
+            self.add(out.len());
+            for (o, wr) in out.iter_mut().zip(w.chunks_exact(x.len())) {
+                *o = dot_i8_i16(wr, x);
+            }
         }
     }
 
@@ -672,6 +716,33 @@ mod tests {
             // Every output of every call came from the kernel: 5 weight rows over batches
             // of 1 + 3 + 16 + 37 rows, twice (forward and relu_sum).
             assert_eq!(counting.0.into_inner(), 2 * 5 * (1 + 3 + 16 + 37));
+        }
+    }
+
+    #[test]
+    fn kernel_vectors_are_the_row_by_row_outputs() {
+        // More weight rows than two kernel calls take, and not a multiple of them.
+        let (rows, cols) = (2 * KERNEL_BATCH + 5, 11);
+        let bytes = layer_bytes(rows, cols, Precision::Int8, 0.0);
+        let (lin, _) = Linear::parse(&bytes, rows, cols, Precision::Int8, 0).unwrap();
+        let Weights::Int8 { q, row_scale, .. } = *lin.weights() else {
+            unreachable!()
+        };
+        let qx: std::vec::Vec<i16> = (0..3 * cols).map(|i| (i * 37 % 511) as i16 - 255).collect();
+        let scales = [0.011, 0.023, 0.037];
+        for n in 1..=3 {
+            let mut want = std::vec![0f32; n * rows];
+            for (r, wr) in q.chunks_exact(cols).enumerate() {
+                let (sr, b) = (row_scale.get(r), lin.bias.get(r));
+                let out = RowOut::Store(&mut want[r..], rows);
+                batch_dots(wr, &qx[..n * cols], &scales[..n], sr, b, out, dot_i8_i16);
+            }
+            let mut got = std::vec![f32::NAN; n * rows];
+            let k = Counting::default();
+            lin.kernel_vectors(&k, q, row_scale, &qx[..n * cols], &scales[..n], &mut got);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<std::vec::Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "{n}");
+            assert_eq!(k.0.into_inner(), n * rows);
         }
     }
 

@@ -214,13 +214,19 @@ impl flashmix_core::DotKernel for Reversed {
                 .sum();
         }
     }
-    fn dot_i8(&self, w: &[u8], x: &[i16]) -> i32 {
-        self.add(w.len());
-        w.iter()
-            .zip(x)
-            .rev()
-            .map(|(&a, &b)| a as i8 as i32 * b as i32)
-            .sum()
+    fn dots_i8(&self, w: &[u8], x: &[i16], out: &mut [i32]) {
+        self.add(out.len() * x.len());
+        if x.is_empty() {
+            return out.fill(0);
+        }
+        for (o, wr) in out.iter_mut().zip(w.chunks_exact(x.len())) {
+            *o = wr
+                .iter()
+                .zip(x)
+                .rev()
+                .map(|(&a, &b)| a as i8 as i32 * b as i32)
+                .sum();
+        }
     }
 }
 

@@ -33,91 +33,122 @@ impl DotKernel for Smlad {
                 .map(|(&a, &b)| a as i32 * b as i32)
                 .sum()
         };
-        let mut xs = x.chunks_exact(n);
-        for o in out.chunks_mut(2) {
-            let Some(x0) = xs.next() else {
-                return;
-            };
-            let x1 = if o.len() == 2 { xs.next() } else { None };
-            let (a, b) = pair(wb, &x0[..body], &x1.unwrap_or(x0)[..body]);
-            o[0] = a + tail(x0);
-            if let (Some(o1), Some(x1)) = (o.get_mut(1), x1) {
-                *o1 = b + tail(x1);
-            }
+        let pair_body = |x0: &[i16], x1: &[i16]| pair(wb, &x0[..body], &x1[..body]);
+        by_pairs(x.chunks_exact(n), out, pair_body, tail);
+    }
+
+    fn dots_i8(&self, w: &[u8], x: &[i16], out: &mut [i32]) {
+        let n = x.len();
+        if n < BLOCK || x.as_ptr() as usize % 4 != 0 {
+            return Portable.dots_i8(w, x, out);
+        }
+        let rows = out.len().min(w.len() / n);
+        let body = n - n % BLOCK;
+        let tail = |wr: &[u8]| -> i32 {
+            wr[body..]
+                .iter()
+                .zip(&x[body..])
+                .map(|(&a, &b)| a as i8 as i32 * b as i32)
+                .sum()
+        };
+        let pair_body = |w0: &[u8], w1: &[u8]| pair_i8(&w0[..body], &w1[..body], &x[..body]);
+        by_pairs(
+            w[..rows * n].chunks_exact(n),
+            &mut out[..rows],
+            pair_body,
+            tail,
+        );
+    }
+}
+
+/// `out[i]` for each row `i` of `rows`: `pair` on the rows two at a time (an odd last row
+/// as both rows of one more), plus each row's `tail`.
+fn by_pairs<'r, T: 'r>(
+    mut rows: impl Iterator<Item = &'r [T]>,
+    out: &mut [i32],
+    pair: impl Fn(&[T], &[T]) -> (i32, i32),
+    tail: impl Fn(&[T]) -> i32,
+) {
+    for o in out.chunks_mut(2) {
+        let Some(r0) = rows.next() else {
+            return;
+        };
+        let r1 = if o.len() == 2 { rows.next() } else { None };
+        let (a, b) = pair(r0, r1.unwrap_or(r0));
+        o[0] = a + tail(r0);
+        if let (Some(o1), Some(r1)) = (o.get_mut(1), r1) {
+            *o1 = b + tail(r1);
         }
     }
-
-    fn dot_i8(&self, w: &[u8], x: &[i16]) -> i32 {
-        dot_i8_body(w, x)
-    }
 }
 
-/// `w . x` for i8 weights (as stored) against 16-bit codes, for rows of at least
-/// [`BLOCK`] values with `x` 4-byte aligned (else the portable sum). The weights may
-/// start at any byte: a blob's i8 rows need not be word aligned, and the M7 loads an
-/// unaligned word with `LDR` (as it does after reset; not with `CCR.UNALIGN_TRP` set).
-fn dot_i8_body(w: &[u8], x: &[i16]) -> i32 {
-    let n = w.len().min(x.len());
-    if n < BLOCK || x.as_ptr() as usize % 4 != 0 {
-        return Portable.dot_i8(w, x);
+/// `(w0 . x, w1 . x)` for two rows of i8 weights (as stored) and one row of 16-bit codes,
+/// all of one length, a positive multiple of [`BLOCK`], the codes 4-byte aligned (the
+/// caller checks). The weights may start at any byte: a blob's i8 rows need not be word
+/// aligned, and the M7 loads an unaligned word with `LDR` (as it does after reset; not
+/// with `CCR.UNALIGN_TRP` set).
+fn pair_i8(w0: &[u8], w1: &[u8], x: &[i16]) -> (i32, i32) {
+    let turns = x.len() / BLOCK;
+    if turns == 0 || x.len() % BLOCK != 0 || w0.len() != x.len() || w1.len() != x.len() {
+        return (0, 0);
     }
-    let body = n - n % BLOCK;
-    let tail: i32 = w[body..n]
-        .iter()
-        .zip(&x[body..n])
-        .map(|(&a, &b)| a as i8 as i32 * b as i32)
-        .sum();
-    dot_i8(&w[..body], &x[..body]) + tail
-}
-
-/// `w . x` for i8 weights and 16-bit codes of equal length, a positive multiple of
-/// [`BLOCK`], the codes 4-byte aligned (the caller checks).
-fn dot_i8(w: &[u8], x: &[i16]) -> i32 {
-    let turns = w.len() / BLOCK;
-    debug_assert!(turns > 0 && x.len() == w.len());
-    let mut acc = 0i32;
-    // SAFETY: each turn reads BLOCK weights (8 bytes) and BLOCK codes (16 bytes), inside
-    // the slices, which hold `turns * BLOCK` each; the codes are 4-byte aligned, as LDRD
-    // needs, the weights are read by LDR, which takes any address on Armv7-M unless
-    // unaligned accesses are set to trap. Registers and flags only, no stack.
+    let (mut a, mut b) = (0i32, 0i32);
+    // SAFETY: each turn reads BLOCK weights (8 bytes) of each weight row and BLOCK codes
+    // (16 bytes), inside the slices, which hold `turns * BLOCK` each; the codes are
+    // 4-byte aligned, as LDRD needs; the weights are read by LDR, which takes any
+    // address on Armv7-M unless unaligned accesses are set to trap. Registers and flags
+    // only, no stack.
     //
-    // Four weights a word: SXTB16 widens bytes 0 and 2 into (w0, w2) and, rotated,
-    // 1 and 3 into (w1, w3); PKHBT/PKHTB pair the codes the same way, (x0, x2) and
-    // (x1, x3); two SMLAD then add the four products.
+    // Four values a step: PKHBT/PKHTB pair the codes as (x0, x2) and (x1, x3), once for
+    // both rows; SXTB16 widens a word of four weights into (w0, w2) and, rotated, (w1, w3);
+    // two SMLAD a row add the four products.
     unsafe {
         core::arch::asm!(
             "2:",
-            "ldr {wa}, [{pw}], #4",
             "ldrd {xa}, {xb}, [{px}], #8",
-            "sxtb16 {t0}, {wa}",
-            "sxtb16 {wa}, {wa}, ror #8",
+            "ldr {wa}, [{p0}], #4",
+            "ldr {wb}, [{p1}], #4",
             "pkhbt {t1}, {xa}, {xb}, lsl #16",
             "pkhtb {xb}, {xb}, {xa}, asr #16",
-            "smlad {acc}, {t0}, {t1}, {acc}",
-            "smlad {acc}, {wa}, {xb}, {acc}",
-            "ldr {wa}, [{pw}], #4",
-            "ldrd {xa}, {xb}, [{px}], #8",
             "sxtb16 {t0}, {wa}",
             "sxtb16 {wa}, {wa}, ror #8",
+            "smlad {sa}, {t0}, {t1}, {sa}",
+            "smlad {sa}, {wa}, {xb}, {sa}",
+            "sxtb16 {t0}, {wb}",
+            "sxtb16 {wb}, {wb}, ror #8",
+            "smlad {sb}, {t0}, {t1}, {sb}",
+            "smlad {sb}, {wb}, {xb}, {sb}",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {wa}, [{p0}], #4",
+            "ldr {wb}, [{p1}], #4",
             "pkhbt {t1}, {xa}, {xb}, lsl #16",
             "pkhtb {xb}, {xb}, {xa}, asr #16",
-            "smlad {acc}, {t0}, {t1}, {acc}",
-            "smlad {acc}, {wa}, {xb}, {acc}",
+            "sxtb16 {t0}, {wa}",
+            "sxtb16 {wa}, {wa}, ror #8",
+            "smlad {sa}, {t0}, {t1}, {sa}",
+            "smlad {sa}, {wa}, {xb}, {sa}",
+            "sxtb16 {t0}, {wb}",
+            "sxtb16 {wb}, {wb}, ror #8",
+            "smlad {sb}, {t0}, {t1}, {sb}",
+            "smlad {sb}, {wb}, {xb}, {sb}",
             "subs {n}, {n}, #1",
             "bne 2b",
-            pw = inout(reg) w.as_ptr() => _,
             px = inout(reg) x.as_ptr() => _,
+            p0 = inout(reg) w0.as_ptr() => _,
+            p1 = inout(reg) w1.as_ptr() => _,
             n = inout(reg) turns => _,
-            acc = inout(reg) acc,
-            wa = out(reg) _,
+            sa = inout(reg) a,
+            sb = inout(reg) b,
             xa = out(reg) _,
             xb = out(reg) _,
+            wa = out(reg) _,
+            wb = out(reg) _,
             t0 = out(reg) _,
             t1 = out(reg) _,
             options(pure, readonly, nostack),
         );
     }
-    acc
+    (a, b)
 }
 
 /// `(w . x0, w . x1)` for rows of equal length, a positive multiple of [`BLOCK`],

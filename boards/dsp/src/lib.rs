@@ -9,9 +9,9 @@
 //! rows and `LDRD` loads four 16-bit values at once: per sixteen multiply-adds, six
 //! loads, eight `SMLAD` and the loop's two instructions, where the core's loop spends
 //! about thirty-two; and one call runs every pair of rows of a batch, so the set-up of
-//! a short (32-wide) dot product is a handful of instructions. The i8 weights of a
-//! single vector (the pose predictor) are widened four at a time with `SXTB16`, the
-//! codes paired to match with `PKHBT`/`PKHTB`. None of this can be had from safe Rust
+//! a short (32-wide) dot product is a handful of instructions. Against a single vector
+//! (the pose predictor) two rows of i8 weights are widened four at a time with
+//! `SXTB16`, the codes paired to match with `PKHBT`/`PKHTB` once for both rows. None of this can be had from safe Rust
 //! on stable (the DSP intrinsics are unstable, and LLVM pairs only single-accumulator
 //! sums), so the loops are inline assembly, the firmware's only `unsafe` code; the
 //! core stays free of it.
@@ -51,7 +51,7 @@ impl DotKernel for Smlad {
     fn dots(&self, w: &[i16], x: &[i16], out: &mut [i32]) {
         Portable.dots(w, x, out)
     }
-    fn dot_i8(&self, w: &[u8], x: &[i16]) -> i32 {
-        Portable.dot_i8(w, x)
+    fn dots_i8(&self, w: &[u8], x: &[i16], out: &mut [i32]) {
+        Portable.dots_i8(w, x, out)
     }
 }
