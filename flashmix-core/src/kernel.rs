@@ -13,13 +13,14 @@
 
 use crate::linear::{dot_i8_i16, dot_i16};
 
-/// Exact integer dot products of 16-bit weights and input codes.
+/// Exact integer dot products of weights (widened to 16 bits, or i8 as stored) and
+/// 16-bit input codes.
 ///
-/// A kernel must give, for every input, the sums [`Portable`] gives: each product of two
-/// `i16` values exact, summed in `i32` (which the int8 layers never overflow: their
-/// codes are at most 255 in magnitude, their weights 127, see [`crate::quant`]).
-/// Slices may start at any even address and be of any length, including zero. A kernel
-/// is `Sync`: a host shares one regressor across threads.
+/// A kernel must give, for every input, the sums [`Portable`] gives: each product
+/// exact, summed in `i32` (which the int8 layers never overflow: their codes are at
+/// most 255 in magnitude, their weights 127, see [`crate::quant`]). Slices may be of any
+/// length, including zero, and start at any address their type allows (any byte for i8
+/// weights). A kernel is `Sync`: a host shares one regressor across threads.
 pub trait DotKernel: core::fmt::Debug + Sync {
     /// One weight row `w` against each of the `out.len()` rows of `x`, each `w.len()`
     /// long and stored one after the other: `out[i] = sum over k of w[k] * x[i * w.len() + k]`.
@@ -68,7 +69,8 @@ pub struct KernelMismatch {
     pub len: usize,
     /// The batch rows of that call.
     pub rows: usize,
-    /// Offset, in 16-bit values, of the weight row from an aligned start.
+    /// 0 for rows at an 8-byte aligned start, 1 for rows one 16-bit value past it (and
+    /// i8 weights three bytes past it).
     pub offset: usize,
     /// Whether it was [`DotKernel::dots_i8`] (else [`DotKernel::dots`]).
     pub i8_weights: bool,

@@ -223,6 +223,7 @@ impl<'a> Linear<'a> {
     /// batch pairs two 16-bit lanes (the M7's `SMLAD`, x86's `pmaddwd`); on the M7 a
     /// shorter batch (the predictor's one vector) reads the i8 weights directly, where
     /// widening would cost more than it saves.
+    ///
     /// A target's `kernel`, if given, computes the dot products; the scaling is the same.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
@@ -238,8 +239,8 @@ impl<'a> Linear<'a> {
     ) {
         let cols = self.cols;
         let widen = scales.len() >= WIDEN_BATCH;
-        if let (Some(k), false, Out::Store { y, .. }) = (kernel, widen, &mut *out) {
-            return self.kernel_vectors(k, wq, row_scale, qx, scales, y);
+        if let (Some(k), false, Out::Store { y, rows }) = (kernel, widen, &mut *out) {
+            return self.kernel_vectors(k, wq, row_scale, qx, scales, y, *rows);
         }
         for (r, wr) in wq.chunks_exact(cols).enumerate().take(self.rows) {
             let (sr, b) = (row_scale.get(r), self.bias.get(r));
@@ -264,11 +265,12 @@ impl<'a> Linear<'a> {
         }
     }
 
-    /// [`Linear::int8_rows`] for a short batch into stored outputs, with a target's
-    /// kernel: for each batch row, [`KERNEL_BATCH`] weight rows (i8, as stored) a call
-    /// against its codes, each output scaled back as [`batch_dots`] does. The same
-    /// values into the same places; only the loops are turned round, so that a kernel
-    /// can share the codes' loads among weight rows.
+    /// [`Linear::int8_rows`] for a short batch into stored outputs (batch row `i`'s at
+    /// `y[i * stride..]`), with a target's kernel: for each batch row, [`KERNEL_BATCH`]
+    /// weight rows (i8, as stored) a call against its codes, each output scaled back as
+    /// [`batch_dots`] does. The same values into the same places; only the loops are
+    /// turned round, so that a kernel can share the codes' loads among weight rows.
+    #[allow(clippy::too_many_arguments)]
     fn kernel_vectors(
         &self,
         kernel: &dyn DotKernel,
@@ -277,13 +279,18 @@ impl<'a> Linear<'a> {
         qx: &[i16],
         scales: &[f32],
         y: &mut [f32],
+        stride: usize,
     ) {
         let (rows, cols) = (self.rows, self.cols);
         let Some(wq) = wq.get(..rows * cols) else {
             return;
         };
         let mut dots = [0i32; KERNEL_BATCH];
-        let batch = qx.chunks_exact(cols).zip(scales).zip(y.chunks_mut(rows));
+        let outs = y.chunks_mut(stride.max(1)).map(|yr| {
+            let n = yr.len().min(rows);
+            &mut yr[..n]
+        });
+        let batch = qx.chunks_exact(cols).zip(scales).zip(outs);
         for ((xr, &s), yr) in batch {
             let blocks = wq
                 .chunks(KERNEL_BATCH * cols)
@@ -680,9 +687,7 @@ mod tests {
         }
         fn dots_i8(&self, w: &[u8], x: &[i16], out: &mut [i32]) {
             self.add(out.len());
-            for (o, wr) in out.iter_mut().zip(w.chunks_exact(x.len())) {
-                *o = dot_i8_i16(wr, x);
-            }
+            crate::kernel::Portable.dots_i8(w, x, out)
         }
     }
 
@@ -739,7 +744,8 @@ mod tests {
             }
             let mut got = std::vec![f32::NAN; n * rows];
             let k = Counting::default();
-            lin.kernel_vectors(&k, q, row_scale, &qx[..n * cols], &scales[..n], &mut got);
+            let (qn, sn) = (&qx[..n * cols], &scales[..n]);
+            lin.kernel_vectors(&k, q, row_scale, qn, sn, &mut got, rows);
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<std::vec::Vec<_>>();
             assert_eq!(bits(&got), bits(&want), "{n}");
             assert_eq!(k.0.into_inner(), n * rows);

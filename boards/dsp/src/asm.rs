@@ -7,7 +7,6 @@ use flashmix_core::kernel::Portable;
 impl DotKernel for Smlad {
     fn dots(&self, w: &[i16], x: &[i16], out: &mut [i32]) {
         let n = w.len();
-        let aligned = |p: *const i16| p as usize % 4 == 0;
         if n < BLOCK || n % 2 != 0 || !aligned(w.as_ptr()) || !aligned(x.as_ptr()) {
             return Portable.dots(w, x, out);
         }
@@ -39,7 +38,7 @@ impl DotKernel for Smlad {
 
     fn dots_i8(&self, w: &[u8], x: &[i16], out: &mut [i32]) {
         let n = x.len();
-        if n < BLOCK || x.as_ptr() as usize % 4 != 0 {
+        if n < BLOCK || !aligned(x.as_ptr()) {
             return Portable.dots_i8(w, x, out);
         }
         let rows = out.len().min(w.len() / n);
@@ -83,13 +82,14 @@ fn by_pairs<'r, T: 'r>(
 }
 
 /// `(w0 . x, w1 . x)` for two rows of i8 weights (as stored) and one row of 16-bit codes,
-/// all of one length, a positive multiple of [`BLOCK`], the codes 4-byte aligned (the
-/// caller checks). The weights may start at any byte: a blob's i8 rows need not be word
-/// aligned, and the M7 loads an unaligned word with `LDR` (as it does after reset; not
-/// with `CCR.UNALIGN_TRP` set).
+/// all of one length, a positive multiple of [`BLOCK`], the codes 4-byte aligned; (0, 0)
+/// for anything else (the caller sees to it). The weights may start at any byte: a
+/// blob's i8 rows need not be word aligned, and the M7 loads an unaligned word with
+/// `LDR` (as it does after reset; not with `CCR.UNALIGN_TRP` set).
 fn pair_i8(w0: &[u8], w1: &[u8], x: &[i16]) -> (i32, i32) {
     let turns = x.len() / BLOCK;
-    if turns == 0 || x.len() % BLOCK != 0 || w0.len() != x.len() || w1.len() != x.len() {
+    let fits = turns > 0 && x.len() % BLOCK == 0 && aligned(x.as_ptr());
+    if !fits || w0.len() != x.len() || w1.len() != x.len() {
         return (0, 0);
     }
     let (mut a, mut b) = (0i32, 0i32);
@@ -151,11 +151,22 @@ fn pair_i8(w0: &[u8], w1: &[u8], x: &[i16]) -> (i32, i32) {
     (a, b)
 }
 
+/// Whether `p` is 4-byte aligned, as `LDRD` needs.
+fn aligned<T>(p: *const T) -> bool {
+    p as usize % 4 == 0
+}
+
+/// Whether `w` is a whole, positive number of turns of the assembly loop, aligned.
+fn whole_turns(w: &[i16]) -> bool {
+    !w.is_empty() && w.len() % BLOCK == 0 && aligned(w.as_ptr())
+}
+
 /// `(w . x0, w . x1)` for rows of equal length, a positive multiple of [`BLOCK`],
-/// 4-byte aligned (the caller checks all three).
+/// 4-byte aligned; (0, 0) for anything else (the caller sees to it).
 fn pair(w: &[i16], x0: &[i16], x1: &[i16]) -> (i32, i32) {
     let mut o = [0i32; 2];
-    if w.len() % BLOCK == 0 && x0.len() == w.len() && x1.len() == w.len() {
+    let rows_fit = x0.len() == w.len() && x1.len() == w.len();
+    if whole_turns(w) && rows_fit && aligned(x0.as_ptr()) && aligned(x1.as_ptr()) {
         // SAFETY: one pair of rows, each as long as `w`, a whole number of turns.
         unsafe { smlad_pairs(w, x0.as_ptr(), x1.as_ptr(), 1, &mut o) };
     }
@@ -163,10 +174,12 @@ fn pair(w: &[i16], x0: &[i16], x1: &[i16]) -> (i32, i32) {
 }
 
 /// `out[i] = w . x_i` for the `out.len()` (even) rows `x_i` of `x`, each `w.len()` long,
-/// a positive multiple of [`BLOCK`], 4-byte aligned (the caller checks).
+/// a positive multiple of [`BLOCK`], 4-byte aligned; nothing for anything else (the
+/// caller sees to it).
 fn pair_rows(w: &[i16], x: &[i16], out: &mut [i32]) {
     let pairs = out.len() / 2;
-    if pairs == 0 || w.len() % BLOCK != 0 || x.len() != 2 * pairs * w.len() {
+    let rows_fit = pairs > 0 && x.len() == 2 * pairs * w.len() && aligned(x.as_ptr());
+    if !whole_turns(w) || !rows_fit {
         return;
     }
     // SAFETY: `x` holds the 2 * pairs rows, one after the other, the second row of

@@ -11,10 +11,11 @@
 //! about thirty-two; and one call runs every pair of rows of a batch, so the set-up of
 //! a short (32-wide) dot product is a handful of instructions. Against a single vector
 //! (the pose predictor) two rows of i8 weights are widened four at a time with
-//! `SXTB16`, the codes paired to match with `PKHBT`/`PKHTB` once for both rows. None of this can be had from safe Rust
-//! on stable (the DSP intrinsics are unstable, and LLVM pairs only single-accumulator
-//! sums), so the loops are inline assembly, the firmware's only `unsafe` code; the
-//! core stays free of it.
+//! `SXTB16`, the codes paired to match with `PKHBT`/`PKHTB` once for both rows. None
+//! of this can be had from safe Rust on stable (the DSP intrinsics are unstable, and
+//! LLVM pairs only single-accumulator sums), so the loops are inline assembly: two
+//! `asm!` blocks, reached only through safe functions that check the lengths and
+//! alignment they rely on. The core and the firmware crate stay free of `unsafe`.
 //!
 //! The sums are exact integers, so the poses equal the core kernel's bit for bit
 //! (`tests/tests/board_qemu.rs` runs the firmware with this kernel against the host),
