@@ -300,7 +300,7 @@ impl<'a> Linear<'a> {
                 kernel.dots_i8(wb, xr, &mut dots[..n]);
                 for (j, (o, &v)) in yb.iter_mut().zip(&dots[..n]).enumerate() {
                     let r = k * KERNEL_BATCH + j;
-                    *o = v as f32 * (row_scale.get(r) * s) + self.bias.get(r);
+                    *o = rescale(v, row_scale.get(r), s, self.bias.get(r));
                 }
             }
         }
@@ -459,7 +459,15 @@ fn batch_dots<W>(
         return;
     }
     let batch = qx.chunks_exact(w.len()).zip(scales);
-    out.take(batch.map(|(xr, s)| dot(w, xr) as f32 * (row_scale * s) + bias));
+    out.take(batch.map(|(xr, &s)| rescale(dot(w, xr), row_scale, s, bias)));
+}
+
+/// An exact int8 dot product scaled back to the layer's output: every int8 path (the
+/// core's and a kernel's, any loop order) scales with this one expression, so that
+/// they give the same bits.
+#[inline(always)]
+fn rescale(dot: i32, row_scale: f32, input_scale: f32, bias: f32) -> f32 {
+    dot as f32 * (row_scale * input_scale) + bias
 }
 
 /// Batch rows a [`DotKernel::dots`] call takes (the outputs wait on the stack).
@@ -492,7 +500,7 @@ fn kernel_dots(
         kernel.dots(w, xc, &mut dots[..n]);
         n
     };
-    let scaled = |v: i32, s: f32| v as f32 * (row_scale * s) + bias;
+    let scaled = |v: i32, s: f32| rescale(v, row_scale, s, bias);
     match out {
         RowOut::Store(y, stride) => {
             let mut ys = y.iter_mut().step_by(stride);

@@ -4,6 +4,45 @@ use crate::{BLOCK, Smlad};
 use flashmix_core::DotKernel;
 use flashmix_core::kernel::Portable;
 
+/// One step of [`pair_i8`]'s loop, four values of each row (a turn is two steps): the
+/// codes paired as (x0, x2) and (x1, x3) by PKHBT/PKHTB once for both rows, a word of
+/// four weights widened into (w0, w2) and, rotated, (w1, w3) by SXTB16, two SMLAD a row.
+macro_rules! i8_step {
+    () => {
+        concat!(
+            "ldrd {xa}, {xb}, [{px}], #8\n",
+            "ldr {wa}, [{p0}], #4\n",
+            "ldr {wb}, [{p1}], #4\n",
+            "pkhbt {t1}, {xa}, {xb}, lsl #16\n",
+            "pkhtb {xb}, {xb}, {xa}, asr #16\n",
+            "sxtb16 {t0}, {wa}\n",
+            "sxtb16 {wa}, {wa}, ror #8\n",
+            "smlad {sa}, {t0}, {t1}, {sa}\n",
+            "smlad {sa}, {wa}, {xb}, {sa}\n",
+            "sxtb16 {t0}, {wb}\n",
+            "sxtb16 {wb}, {wb}, ror #8\n",
+            "smlad {sb}, {t0}, {t1}, {sb}\n",
+            "smlad {sb}, {wb}, {xb}, {sb}\n",
+        )
+    };
+}
+
+/// One step of [`smlad_pairs`]'s loop, four values of each row (a turn is two steps):
+/// the weights once, each row's codes, two SMLAD a row.
+macro_rules! i16_step {
+    () => {
+        concat!(
+            "ldrd {w0}, {w1}, [{pw}], #8\n",
+            "ldrd {x0}, {x1}, [{pa}], #8\n",
+            "smlad {sa}, {w0}, {x0}, {sa}\n",
+            "smlad {sa}, {w1}, {x1}, {sa}\n",
+            "ldrd {x0}, {x1}, [{pb}], #8\n",
+            "smlad {sb}, {w0}, {x0}, {sb}\n",
+            "smlad {sb}, {w1}, {x1}, {sb}\n",
+        )
+    };
+}
+
 impl DotKernel for Smlad {
     fn dots(&self, w: &[i16], x: &[i16], out: &mut [i32]) {
         let n = w.len();
@@ -98,39 +137,11 @@ fn pair_i8(w0: &[u8], w1: &[u8], x: &[i16]) -> (i32, i32) {
     // 4-byte aligned, as LDRD needs; the weights are read by LDR, which takes any
     // address on Armv7-M unless unaligned accesses are set to trap. Registers and flags
     // only, no stack.
-    //
-    // Four values a step: PKHBT/PKHTB pair the codes as (x0, x2) and (x1, x3), once for
-    // both rows; SXTB16 widens a word of four weights into (w0, w2) and, rotated, (w1, w3);
-    // two SMLAD a row add the four products.
     unsafe {
         core::arch::asm!(
             "2:",
-            "ldrd {xa}, {xb}, [{px}], #8",
-            "ldr {wa}, [{p0}], #4",
-            "ldr {wb}, [{p1}], #4",
-            "pkhbt {t1}, {xa}, {xb}, lsl #16",
-            "pkhtb {xb}, {xb}, {xa}, asr #16",
-            "sxtb16 {t0}, {wa}",
-            "sxtb16 {wa}, {wa}, ror #8",
-            "smlad {sa}, {t0}, {t1}, {sa}",
-            "smlad {sa}, {wa}, {xb}, {sa}",
-            "sxtb16 {t0}, {wb}",
-            "sxtb16 {wb}, {wb}, ror #8",
-            "smlad {sb}, {t0}, {t1}, {sb}",
-            "smlad {sb}, {wb}, {xb}, {sb}",
-            "ldrd {xa}, {xb}, [{px}], #8",
-            "ldr {wa}, [{p0}], #4",
-            "ldr {wb}, [{p1}], #4",
-            "pkhbt {t1}, {xa}, {xb}, lsl #16",
-            "pkhtb {xb}, {xb}, {xa}, asr #16",
-            "sxtb16 {t0}, {wa}",
-            "sxtb16 {wa}, {wa}, ror #8",
-            "smlad {sa}, {t0}, {t1}, {sa}",
-            "smlad {sa}, {wa}, {xb}, {sa}",
-            "sxtb16 {t0}, {wb}",
-            "sxtb16 {wb}, {wb}, ror #8",
-            "smlad {sb}, {t0}, {t1}, {sb}",
-            "smlad {sb}, {wb}, {xb}, {sb}",
+            i8_step!(),
+            i8_step!(),
             "subs {n}, {n}, #1",
             "bne 2b",
             px = inout(reg) x.as_ptr() => _,
@@ -211,20 +222,8 @@ unsafe fn smlad_pairs(w: &[i16], a: *const i16, b: *const i16, pairs: usize, out
             "movs {sa}, #0",
             "movs {sb}, #0",
             "2:",
-            "ldrd {w0}, {w1}, [{pw}], #8",
-            "ldrd {x0}, {x1}, [{pa}], #8",
-            "smlad {sa}, {w0}, {x0}, {sa}",
-            "smlad {sa}, {w1}, {x1}, {sa}",
-            "ldrd {x0}, {x1}, [{pb}], #8",
-            "smlad {sb}, {w0}, {x0}, {sb}",
-            "smlad {sb}, {w1}, {x1}, {sb}",
-            "ldrd {w0}, {w1}, [{pw}], #8",
-            "ldrd {x0}, {x1}, [{pa}], #8",
-            "smlad {sa}, {w0}, {x0}, {sa}",
-            "smlad {sa}, {w1}, {x1}, {sa}",
-            "ldrd {x0}, {x1}, [{pb}], #8",
-            "smlad {sb}, {w0}, {x0}, {sb}",
-            "smlad {sb}, {w1}, {x1}, {sb}",
+            i16_step!(),
+            i16_step!(),
             "subs {n}, {n}, #1",
             "bne 2b",
             "strd {sa}, {sb}, [{po}], #8",
