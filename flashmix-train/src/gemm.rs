@@ -56,6 +56,22 @@ pub fn gemm(
         Op::T => (1, k),
     };
     let c = &mut c[..m * n];
+    if alpha != 1.0 {
+        // matrixmultiply scales the products of a whole tile of `C` and of a tile cut
+        // short by its edge in two different roundings, so with `alpha` other than one
+        // an element's bits would depend on where the rows are split across threads.
+        // The product is made unscaled and scaled after.
+        let mut ab = vec![0.0; m * n];
+        gemm(m, k, n, 1.0, a, ta, b, tb, 0.0, &mut ab);
+        for (c, &v) in c.iter_mut().zip(&ab) {
+            *c = if beta == 0.0 {
+                alpha * v
+            } else {
+                alpha * v + beta * *c
+            };
+        }
+        return;
+    }
     let threads = rayon::current_num_threads();
     let small = threads < 2 || m < 2 * threads || m * k * n < PARALLEL_MACS;
     if small || rayon::current_thread_index().is_some() {
@@ -160,6 +176,40 @@ mod tests {
                 .zip(&serial)
                 .all(|(x, y)| x.to_bits() == y.to_bits());
             assert!(same, "{ta:?}");
+        }
+    }
+
+    #[test]
+    fn a_scaled_product_does_not_depend_on_the_split() {
+        // An `alpha` that is not a power of two, and row counts whose split leaves tiles
+        // cut short by an edge: matrixmultiply rounds those differently.
+        let (m, k, n) = (40, 200, 64);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.91).cos()).collect();
+        let c0: Vec<f32> = (0..m * n).map(|i| (i as f32 * 0.13).sin()).collect();
+        for beta in [0.0, 0.75] {
+            let mut whole = c0.clone();
+            gemm(m, k, n, 1.0 / 40.0, &a, Op::N, &b, Op::N, beta, &mut whole);
+            let mut split = c0.clone();
+            let (top, bottom) = split.split_at_mut(20 * n);
+            gemm(20, k, n, 1.0 / 40.0, &a, Op::N, &b, Op::N, beta, top);
+            gemm(
+                20,
+                k,
+                n,
+                1.0 / 40.0,
+                &a[20 * k..],
+                Op::N,
+                &b,
+                Op::N,
+                beta,
+                bottom,
+            );
+            let same = whole
+                .iter()
+                .zip(&split)
+                .all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same, "beta {beta}");
         }
     }
 
