@@ -12,11 +12,14 @@ in bfloat16, the weights, gradients and optimiser state in fp32).
     pip install torch numpy
     cargo build --release -p flashmix-host
     python3 bench/torch_regressor.py [--points 512 1024] [--batch 256] [--steps 3]
+                                     [--no-bf16] [--flashmix target/release/flashmix]
 
 Prints one table: samples/s of both, the ratios to fp32 and to bf16, and GFLOP/s of each against this
 machine's fp32 GEMM peak as PyTorch's own 2048^3 matmul measures it, on all cores. Both
 use every core (flashmix: rayon over the samples of the batch); PyTorch runs again on
-one thread for reference.
+one thread for reference. `--no-bf16` leaves out the bf16 column: on a CPU without bf16
+products PyTorch emulates them, at a small fraction of its fp32 speed, which says nothing
+of a bf16 path and takes minutes.
 """
 
 import argparse
@@ -104,9 +107,9 @@ def flops_per_sample(m):
     return 3 * 2 * macs
 
 
-def flashmix_samples_per_s(m, batch, steps):
+def flashmix_samples_per_s(binary, m, batch, steps):
     out = subprocess.run(
-        ["target/release/flashmix", "bench", "train", "--points", str(m), "--batch", str(batch),
+        [binary, "bench", "train", "--points", str(m), "--batch", str(batch),
          "--steps", str(steps)],
         check=True, capture_output=True, text=True,
     ).stdout
@@ -118,6 +121,8 @@ def main():
     ap.add_argument("--points", type=int, nargs="+", default=[512, 1024])
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--no-bf16", action="store_true", help="leave out the bf16 autocast column")
+    ap.add_argument("--flashmix", default="target/release/flashmix", help="the binary to time")
     args = ap.parse_args()
     cores = torch.get_num_threads()
     peak1, peak_all = gemm_peak_gflops(1), gemm_peak_gflops(cores)
@@ -129,13 +134,18 @@ def main():
           f"| torch fp32 GFLOP/s (% of fp32 peak) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for m in args.points:
-        ours = flashmix_samples_per_s(m, args.batch, args.steps)
+        ours = flashmix_samples_per_s(args.flashmix, m, args.batch, args.steps)
         t_all = torch_samples_per_s(m, args.batch, args.steps, cores)
-        t_bf16 = torch_samples_per_s(m, args.batch, args.steps, cores, bf16=True)
+        if args.no_bf16:
+            t_bf16 = float("nan")
+        else:
+            t_bf16 = torch_samples_per_s(m, args.batch, args.steps, cores, bf16=True)
         t_one = torch_samples_per_s(m, args.batch, args.steps, 1)
         f = flops_per_sample(m) / 1e9
-        print(f"| {m} | {ours:.1f} | {t_all:.1f} | {t_bf16:.1f} | {t_one:.1f} | "
-              f"{ours / t_all:.2f} | {ours / t_bf16:.2f} | "
+        bf16 = "-" if args.no_bf16 else f"{t_bf16:.1f}"
+        ratio_bf16 = "-" if args.no_bf16 else f"{ours / t_bf16:.2f}"
+        print(f"| {m} | {ours:.1f} | {t_all:.1f} | {bf16} | {t_one:.1f} | "
+              f"{ours / t_all:.2f} | {ratio_bf16} | "
               f"{ours * f:.0f} ({100 * ours * f / peak_all:.0f} %) | "
               f"{t_all * f:.0f} ({100 * t_all * f / peak_all:.0f} %) |")
 
