@@ -7,6 +7,7 @@ use crate::regularise::Regulariser;
 use flashmix_core::model::ModelConfig;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 
 /// The benchmark's training step on random data of one shape: the network with the
 /// reference's projector (2048, 2048), pose L1 plus the Barlow Twins regulariser
@@ -55,7 +56,7 @@ impl RandomStep {
         let (_, d_out) = pose_l1(&cache.out, &self.target, net.config.head_out(), 50.0);
         let r = reg.loss(&cache.projection, 2048, &self.labels, [0.0; 2]);
         let d_proj: Vec<f32> = r.d_embed.iter().map(|g| g * 1e-4).collect();
-        self.grad.iter_mut().for_each(|g| *g = 0.0);
+        self.grad.par_iter_mut().for_each(|g| *g = 0.0);
         net.backward_with(&cache, &d_out, Some(&d_proj), &mut self.grad);
         self.adam.step(&mut net.params, &self.grad, 1e-3);
     }

@@ -29,22 +29,43 @@ pub fn layer_norm(
         .zip(xhat.par_chunks_mut(LN_ROWS * n));
     let pieces = pieces.zip(y.par_chunks_mut(LN_ROWS * n));
     let pieces = pieces.zip(rstd.par_chunks_mut(LN_ROWS));
-    pieces.for_each(|(((x, xhat), y), rstd)| {
-        for (((xr, hr), yr), rs) in x
-            .chunks_exact(n)
-            .zip(xhat.chunks_exact_mut(n))
-            .zip(y.chunks_exact_mut(n))
-            .zip(rstd.iter_mut())
-        {
-            let mean = xr.iter().sum::<f32>() / n as f32;
-            let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
-            *rs = 1.0 / (var + LN_EPS).sqrt();
-            for c in 0..n {
-                hr[c] = (xr[c] - mean) * *rs;
-                yr[c] = hr[c] * g[c] + b[c];
-            }
+    pieces.for_each(|(((x, xhat), y), rstd)| layer_norm_rows(x, n, g, b, xhat, y, rstd));
+}
+
+/// [`layer_norm`] on the calling thread.
+pub fn layer_norm_rows(
+    x: &[f32],
+    n: usize,
+    g: &[f32],
+    b: &[f32],
+    xhat: &mut [f32],
+    y: &mut [f32],
+    rstd: &mut [f32],
+) {
+    for (((xr, hr), yr), rs) in x
+        .chunks_exact(n)
+        .zip(xhat.chunks_exact_mut(n))
+        .zip(y.chunks_exact_mut(n))
+        .zip(rstd.iter_mut())
+    {
+        let mean = xr.iter().sum::<f32>() / n as f32;
+        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
+        *rs = 1.0 / (var + LN_EPS).sqrt();
+        for c in 0..n {
+            hr[c] = (xr[c] - mean) * *rs;
+            yr[c] = hr[c] * g[c] + b[c];
         }
-    });
+    }
+}
+
+/// A LayerNorm's output `xhat * g + b` again, from the normalised values it kept: the
+/// same bits as the `y` of [`layer_norm`].
+pub fn layer_norm_output(xhat: &[f32], n: usize, g: &[f32], b: &[f32], y: &mut [f32]) {
+    for (yr, hr) in y.chunks_exact_mut(n).zip(xhat.chunks_exact(n)) {
+        for c in 0..n {
+            yr[c] = hr[c] * g[c] + b[c];
+        }
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -61,34 +82,90 @@ pub fn layer_norm_backward(
     db: &mut [f32],
     dx: &mut [f32],
 ) {
+    // The gain and bias gradients a piece of columns at a time (each column's sum over
+    // the rows in order), beside the input gradients a piece of rows at a time.
+    let params = || {
+        let columns = dg
+            .par_chunks_mut(LN_COLUMNS)
+            .zip(db.par_chunks_mut(LN_COLUMNS));
+        columns.enumerate().for_each(|(k, (dg, db))| {
+            let first = k * LN_COLUMNS;
+            let rows = dy.chunks_exact(n).zip(xhat.chunks_exact(n));
+            for (dyr, hr) in rows {
+                let (dyr, hr) = (&dyr[first..][..dg.len()], &hr[first..][..dg.len()]);
+                for c in 0..dg.len() {
+                    dg[c] += dyr[c] * hr[c];
+                    db[c] += dyr[c];
+                }
+            }
+        });
+    };
+    let inputs = || {
+        let pieces = dy.par_chunks(LN_ROWS * n).zip(xhat.par_chunks(LN_ROWS * n));
+        let pieces = pieces.zip(rstd.par_chunks(LN_ROWS));
+        let pieces = pieces.zip(dx.par_chunks_mut(LN_ROWS * n));
+        pieces
+            .for_each(|(((dy, xhat), rstd), dx)| layer_norm_input_grads(dy, xhat, rstd, n, g, dx));
+    };
+    rayon::join(params, inputs);
+}
+
+/// Columns per piece of [`layer_norm_backward`]'s gain and bias gradients: 16 values,
+/// one cache line of each row.
+const LN_COLUMNS: usize = 16;
+
+#[allow(clippy::too_many_arguments)]
+/// [`layer_norm_backward`] on the calling thread.
+pub fn layer_norm_backward_rows(
+    dy: &[f32],
+    xhat: &[f32],
+    rstd: &[f32],
+    n: usize,
+    g: &[f32],
+    dg: &mut [f32],
+    db: &mut [f32],
+    dx: &mut [f32],
+) {
+    layer_norm_param_grads(dy, xhat, n, dg, db);
+    layer_norm_input_grads(dy, xhat, rstd, n, g, dx);
+}
+
+/// The gain's and the bias's gradients, summed over the rows in order.
+fn layer_norm_param_grads(dy: &[f32], xhat: &[f32], n: usize, dg: &mut [f32], db: &mut [f32]) {
     for (dyr, hr) in dy.chunks_exact(n).zip(xhat.chunks_exact(n)) {
         for c in 0..n {
             dg[c] += dyr[c] * hr[c];
             db[c] += dyr[c];
         }
     }
-    let pieces = dy.par_chunks(LN_ROWS * n).zip(xhat.par_chunks(LN_ROWS * n));
-    let pieces = pieces.zip(rstd.par_chunks(LN_ROWS));
-    let pieces = pieces.zip(dx.par_chunks_mut(LN_ROWS * n));
-    pieces.for_each(|(((dy, xhat), rstd), dx)| {
-        for (((dyr, hr), &rs), dxr) in dy
-            .chunks_exact(n)
-            .zip(xhat.chunks_exact(n))
-            .zip(rstd)
-            .zip(dx.chunks_exact_mut(n))
-        {
-            let (mut m1, mut m2) = (0.0f32, 0.0f32);
-            for c in 0..n {
-                let dh = dyr[c] * g[c];
-                m1 += dh;
-                m2 += dh * hr[c];
-            }
-            let (m1, m2) = (m1 / n as f32, m2 / n as f32);
-            for c in 0..n {
-                dxr[c] += rs * (dyr[c] * g[c] - m1 - hr[c] * m2);
-            }
+}
+
+/// The input gradients of rows, added to `dx`.
+fn layer_norm_input_grads(
+    dy: &[f32],
+    xhat: &[f32],
+    rstd: &[f32],
+    n: usize,
+    g: &[f32],
+    dx: &mut [f32],
+) {
+    for (((dyr, hr), &rs), dxr) in dy
+        .chunks_exact(n)
+        .zip(xhat.chunks_exact(n))
+        .zip(rstd)
+        .zip(dx.chunks_exact_mut(n))
+    {
+        let (mut m1, mut m2) = (0.0f32, 0.0f32);
+        for c in 0..n {
+            let dh = dyr[c] * g[c];
+            m1 += dh;
+            m2 += dh * hr[c];
         }
-    });
+        let (m1, m2) = (m1 / n as f32, m2 / n as f32);
+        for c in 0..n {
+            dxr[c] += rs * (dyr[c] * g[c] - m1 - hr[c] * m2);
+        }
+    }
 }
 
 /// `Phi(x)`, the standard normal CDF by which exact GELU (PyTorch's default, and the

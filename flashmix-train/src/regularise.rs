@@ -21,6 +21,7 @@
 #![allow(clippy::needless_range_loop)] // index arithmetic over rows and columns
 
 use crate::gemm::{Op, gemm};
+use rayon::prelude::*;
 
 /// Which regulariser, with its settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -268,51 +269,80 @@ pub fn barlow_twins(a: &[f32], b: &[f32], p: usize, off: f32) -> (f32, Vec<f32>,
     let (bh, bc, bsd, bden) = standardise(b, p);
     let mut c = vec![0.0f32; p * p];
     gemm(p, n, p, 1.0 / n as f32, &ah, Op::T, &bh, Op::N, 0.0, &mut c);
-    let mut loss = 0.0f32;
-    let mut g = vec![0.0f32; p * p];
-    for i in 0..p {
-        for j in 0..p {
-            let v = c[i * p + j];
-            if i == j {
-                loss += (v - 1.0).powi(2);
-                g[i * p + j] = 2.0 * (v - 1.0);
-            } else {
-                loss += off * v * v;
-                g[i * p + j] = 2.0 * off * v;
-            }
+    // The loss is one sum over C in order, on one thread; its gradient, row by row, on
+    // the others.
+    let term = |i: usize, j: usize, v: f32| {
+        if i == j {
+            ((v - 1.0).powi(2), 2.0 * (v - 1.0))
+        } else {
+            (off * v * v, 2.0 * off * v)
         }
-    }
-    // C = A^T B / n: dA = B G^T / n, dB = A G / n.
-    let (mut dah, mut dbh) = (vec![0.0; n * p], vec![0.0; n * p]);
+    };
+    let mut g = vec![0.0f32; p * p];
+    let (loss, ()) = rayon::join(
+        || {
+            let mut loss = 0.0f32;
+            for (i, row) in c.chunks_exact(p).enumerate() {
+                for (j, &v) in row.iter().enumerate() {
+                    loss += term(i, j, v).0;
+                }
+            }
+            loss
+        },
+        || {
+            let rows = g.par_chunks_mut(p).zip(c.par_chunks(p));
+            rows.enumerate().for_each(|(i, (gr, cr))| {
+                for (j, (o, &v)) in gr.iter_mut().zip(cr).enumerate() {
+                    *o = term(i, j, v).1;
+                }
+            });
+        },
+    );
+    // C = A^T B / n: dA = B G^T / n and dB = A G / n, made transposed (dA^T = G B^T / n,
+    // dB^T = G^T A^T / n): each element is the same sum, and the `p x p` gradient is
+    // then split by its rows across the threads instead of packed whole by each.
+    let (mut dat, mut dbt) = (vec![0.0; p * n], vec![0.0; p * n]);
     gemm(
+        p,
+        p,
         n,
-        p,
-        p,
         1.0 / n as f32,
-        &bh,
-        Op::N,
         &g,
+        Op::N,
+        &bh,
         Op::T,
         0.0,
-        &mut dah,
+        &mut dat,
     );
     gemm(
+        p,
+        p,
         n,
-        p,
-        p,
         1.0 / n as f32,
-        &ah,
-        Op::N,
         &g,
-        Op::N,
+        Op::T,
+        &ah,
+        Op::T,
         0.0,
-        &mut dbh,
+        &mut dbt,
     );
+    let (dah, dbh) = (transpose(&dat, p, n), transpose(&dbt, p, n));
     (
         loss,
         standardise_backward(&ac, &asd, &aden, &dah, p),
         standardise_backward(&bc, &bsd, &bden, &dbh, p),
     )
+}
+
+/// `x` (`rows x cols`, row-major) transposed.
+fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0; x.len()];
+    for (i, row) in x.chunks_exact(cols).enumerate() {
+        for (j, &v) in row.iter().enumerate() {
+            t[j * rows + i] = v;
+        }
+    }
+    t
 }
 
 /// NT-Xent of pair rows `a`, `b` (`n x p`) at temperature `tau`.

@@ -20,6 +20,7 @@ use flashmix_core::region;
 use rand::rngs::SmallRng;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 use std::path::Path;
 
 /// Training samples: standardised `M x d` descriptors and a pose per scan.
@@ -426,7 +427,7 @@ pub fn train_resumable(
                     &mut d_out,
                 );
             }
-            grad.iter_mut().for_each(|g| *g = 0.0);
+            grad.par_iter_mut().for_each(|g| *g = 0.0);
             if let (true, Some(sc)) = (regularised, net.siglip_scalars()) {
                 let s = cfg.reg_weight;
                 let scalars = [net.params[sc], net.params[sc + 1]];

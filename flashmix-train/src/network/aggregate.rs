@@ -9,7 +9,7 @@ mod fused;
 
 use super::dense::{Acc, Dense};
 use super::layout::AggregateParams;
-use super::{NormCache, chunked_grad, mask};
+use super::{NormCache, chunked_grad, mask, zeros};
 use rayon::prelude::*;
 
 /// Tokens per tile: a sample's `M x l` pre-activations (and their gradient) are made and
@@ -60,7 +60,7 @@ fn forward_by(
     let a = &norm.out;
     let words = l.div_ceil(64);
     let mut pooled = vec![0.0; batch * l];
-    let mut positive = vec![0u64; batch * m * words];
+    let mut positive = zeros(batch * m * words);
     let lin = &agg.linear;
     let panels = panels(lin, p, fuse);
     let samples = pooled
@@ -135,10 +135,11 @@ fn backward_by(
     let l = lin.rows;
     let a = &cache.norm.out;
     let words = l.div_ceil(64);
-    let mut da = vec![0.0; batch * m * d];
+    let mut da = zeros(batch * m * d);
     let panels = panels(lin, p, fuse);
     chunked_grad(
         batch,
+        1,
         &mut da,
         m * d,
         grad,
@@ -173,7 +174,7 @@ fn backward_by(
             }
         },
     );
-    let mut dx = vec![0.0; batch * m * d];
+    let mut dx = zeros(batch * m * d);
     cache.norm.backward(&da, agg.norm, p, grad, &mut dx);
     dx
 }

@@ -2,11 +2,12 @@
 //! `Linear -> GELU -> Linear`. Token mixing multiplies each sample's tokens by its
 //! weights (`W1 (th x M) * LN(X_b)`, the sample's d channels as columns), [`GROUP`]
 //! samples to a product, their channels side by side, in parallel over the batch; channel
-//! mixing runs on all `B * M` rows at once.
+//! mixing ([`channel`]) runs on blocks of the batch's `B * M` rows.
 
-use super::dense::Acc;
+mod channel;
+
 use super::layout::MixerParams;
-use super::{NormCache, chunked_grad};
+use super::{NormCache, chunked_grad, zeros};
 use crate::layers::{gelu_backward, gelu_cdf, gelu_from_cdf};
 use rayon::prelude::*;
 
@@ -14,11 +15,10 @@ use rayon::prelude::*;
 #[derive(Debug, Default)]
 pub(crate) struct MixerCache {
     token_norm: NormCache,
-    /// Token-mixing activations, `B x th x d`.
+    /// Token-mixing activations, `B x th x d`, each [`GROUP`] of samples side by side
+    /// (`th x (GROUP d)`) as its products make and use them.
     token_hidden: Hidden,
-    channel_norm: NormCache,
-    /// Channel-mixing activations, `B*M x ch`.
-    channel_hidden: Hidden,
+    channel: channel::ChannelCache,
 }
 
 /// A hidden layer's pre-GELU activations and their `Phi`, from which the backward pass
@@ -32,8 +32,8 @@ struct Hidden {
 /// Samples whose token-mixing products run as one, their channels side by side as the
 /// columns: a product packs its weight once, and with 32 channels a sample's columns
 /// alone would use each packed value only 32 times. Every output element is the same
-/// sum as in a product of its own sample. The weights' gradients are still summed
-/// sample by sample, in order.
+/// sum as in a product of its own sample; a weight's gradient is one product over the
+/// group's `GROUP d` columns, added to the chunk's sum group by group.
 const GROUP: usize = 8;
 
 /// `n` samples of `rows x d` values each, side by side: `rows x (n d)`.
@@ -58,17 +58,6 @@ fn one_by_one(columns: &[f32], rows: usize, d: usize, samples: &mut [f32]) {
     }
 }
 
-/// Elements per piece of the elementwise loops run in parallel.
-const PIECE: usize = 1 << 14;
-
-/// Runs `f` on matching pieces of `x`, `y` and `out` (all as long) in parallel.
-fn par_pieces(x: &[f32], y: &[f32], out: &mut [f32], f: fn(&[f32], &[f32], &mut [f32])) {
-    let pieces = x.par_chunks(PIECE).zip(y.par_chunks(PIECE));
-    pieces
-        .zip(out.par_chunks_mut(PIECE))
-        .for_each(|((x, y), o)| f(x, y, o));
-}
-
 /// One Mixer layer on the residual stream `x` (`B x M x d`), in place.
 pub(crate) fn forward(
     mx: &MixerParams,
@@ -82,40 +71,31 @@ pub(crate) fn forward(
     let token_norm = NormCache::new(x, d, mx.token_norm, p);
     let a = &token_norm.out;
     let th = mx.token_in.rows;
-    let mut h = vec![0.0; batch * th * d];
-    let mut cdf = vec![0.0; batch * th * d];
+    let mut h = zeros(batch * th * d);
+    let mut cdf = zeros(batch * th * d);
     let hidden = h.par_chunks_mut(GROUP * th * d);
     let hidden = hidden.zip(cdf.par_chunks_mut(GROUP * th * d));
     let groups = hidden.zip(x.par_chunks_mut(GROUP * m * d));
-    groups.enumerate().for_each(|(i, ((hg, cg), yg))| {
+    groups.enumerate().for_each(|(i, ((hc, cc), yg))| {
         let cols = yg.len() / m;
         let first = i * GROUP * m * d;
         let ag = side_by_side(&a[first..first + yg.len()], m, d);
-        let mut hc = vec![0.0; th * cols];
-        mx.token_in.forward_columns(p, &ag, cols, &mut hc);
-        let cc: Vec<f32> = hc.iter().map(|&v| gelu_cdf(v)).collect();
+        mx.token_in.forward_columns(p, &ag, cols, hc);
+        for (c, &h) in cc.iter_mut().zip(hc.iter()) {
+            *c = gelu_cdf(h);
+        }
         let mut gc = vec![0.0; th * cols];
-        gelu_from_cdf(&hc, &cc, &mut gc);
+        gelu_from_cdf(hc, cc, &mut gc);
         let mut yc = side_by_side(yg, m, d);
         mx.token_out.forward_columns(p, &gc, cols, &mut yc);
         one_by_one(&yc, m, d, yg);
-        one_by_one(&hc, th, d, hg);
-        one_by_one(&cc, th, d, cg);
     });
     let token_hidden = Hidden { pre: h, cdf };
-    // Channel mixing.
-    let rows = batch * m;
-    let channel_norm = NormCache::new(x, d, mx.channel_norm, p);
-    let h = mx.channel_in.forward(p, &channel_norm.out, rows);
-    let cdf: Vec<f32> = h.par_iter().map(|&v| gelu_cdf(v)).collect();
-    let mut g = vec![0.0; h.len()];
-    par_pieces(&h, &cdf, &mut g, gelu_from_cdf);
-    mx.channel_out.forward_residual(p, &g, rows, x);
+    let channel = channel::forward(mx, p, x, d);
     MixerCache {
         token_norm,
         token_hidden,
-        channel_norm,
-        channel_hidden: Hidden { pre: h, cdf },
+        channel,
     }
 }
 
@@ -132,33 +112,19 @@ pub(crate) fn backward(
     dx: &mut [f32],
     grad: &mut [f32],
 ) {
-    let rows = batch * m;
-    // Channel mixing.
-    let ch = mx.channel_in.rows;
-    let Hidden { pre, cdf } = &cache.channel_hidden;
-    let mut g = vec![0.0; rows * ch];
-    par_pieces(pre, cdf, &mut g, gelu_from_cdf);
-    let mut dh = vec![0.0; rows * ch];
-    let out = &mx.channel_out;
-    out.backward(p, &g, dx, rows, out.grads(grad), &mut dh, Acc::Overwrite);
-    par_pieces(pre, cdf, &mut dh, gelu_backward);
-    let mut da = vec![0.0; rows * d];
-    let inp = &mx.channel_in;
-    let a = &cache.channel_norm.out;
-    inp.backward(p, a, &dh, rows, inp.grads(grad), &mut da, Acc::Overwrite);
-    cache
-        .channel_norm
-        .backward(&da, mx.channel_norm, p, grad, dx);
-    // Token mixing, in groups of samples within fixed batch chunks; weight gradients
-    // summed sample by sample over each chunk.
+    channel::backward(mx, p, &cache.channel, d, dx, grad);
+    // Token mixing, in the forward pass's groups of samples within fixed batch chunks
+    // (each a whole number of groups); weight gradients summed group by group over each
+    // chunk.
     let th = mx.token_in.rows;
-    let mut da = vec![0.0; rows * d];
+    let mut da = zeros(batch * m * d);
     let [w2, b2] = mx.token_out.ranges();
     let [w1, b1] = mx.token_in.ranges();
     let dx_in = &*dx;
     let hidden = &cache.token_hidden;
     chunked_grad(
         batch,
+        GROUP,
         &mut da,
         m * d,
         grad,
@@ -170,33 +136,99 @@ pub(crate) fn backward(
             for (first, dag) in (start..samples.end).step_by(GROUP).zip(das) {
                 let n = dag.len() / (m * d);
                 let cols = n * d;
-                let dyg = &dx_in[first * m * d..(first + n) * m * d];
-                let mut dhc = vec![0.0; th * cols];
+                let dyc = side_by_side(&dx_in[first * m * d..(first + n) * m * d], m, d);
+                let group = first * th * d..(first + n) * th * d;
+                let (hc, cc) = (&hidden.pre[group.clone()], &hidden.cdf[group]);
+                let mut gc = vec![0.0; th * cols];
+                gelu_from_cdf(hc, cc, &mut gc);
                 mx.token_out
-                    .input_grad_columns(p, &side_by_side(dyg, m, d), cols, &mut dhc);
-                let mut dh = vec![0.0; n * th * d];
-                one_by_one(&dhc, th, d, &mut dh);
-                for (j, dhb) in dh.chunks_exact_mut(th * d).enumerate() {
-                    let b = first + j;
-                    let dyb = &dx_in[b * m * d..(b + 1) * m * d];
-                    let sample = b * th * d..(b + 1) * th * d;
-                    let hb = &hidden.pre[sample.clone()];
-                    let cb = &hidden.cdf[sample];
-                    let mut g = vec![0.0; th * d];
-                    gelu_from_cdf(hb, cb, &mut g);
-                    mx.token_out
-                        .weight_grads_columns(&g, dyb, d, (&mut *g2w, &mut *g2b));
-                    gelu_backward(hb, cb, dhb);
-                    let ab = &cache.token_norm.out[b * m * d..(b + 1) * m * d];
-                    mx.token_in
-                        .weight_grads_columns(ab, dhb, d, (&mut *g1w, &mut *g1b));
-                }
-                let mut dac = vec![0.0; m * cols];
+                    .weight_grads_columns(&gc, &dyc, cols, (&mut *g2w, &mut *g2b));
+                let mut dhc = vec![0.0; th * cols];
+                mx.token_out.input_grad_columns(p, &dyc, cols, &mut dhc);
+                gelu_backward(hc, cc, &mut dhc);
+                let a = &cache.token_norm.out[first * m * d..(first + n) * m * d];
+                let ac = side_by_side(a, m, d);
                 mx.token_in
-                    .input_grad_columns(p, &side_by_side(&dh, th, d), cols, &mut dac);
+                    .weight_grads_columns(&ac, &dhc, cols, (&mut *g1w, &mut *g1b));
+                let mut dac = vec![0.0; m * cols];
+                mx.token_in.input_grad_columns(p, &dhc, cols, &mut dac);
                 one_by_one(&dac, m, d, dag);
             }
         },
     );
     cache.token_norm.backward(&da, mx.token_norm, p, grad, dx);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::network::layout::Layout;
+    use flashmix_core::model::ModelConfig;
+
+    /// A Mixer layer over tokens of 4 channels (token MLP 5 wide, channel MLP 3 wide).
+    const SHAPE: ModelConfig = ModelConfig {
+        points: 6,
+        channels: 4,
+        mixer_layers: 1,
+        token_hidden: 5,
+        channel_hidden: 3,
+        descriptor: 8,
+        predictor_depth: 1,
+        predictor_width: 7,
+        regions: 0,
+    };
+
+    /// The layer's output and input gradient for `x`, and its weights' gradients.
+    fn run(mx: &MixerParams, p: &[f32], x: &[f32], dy: &[f32], shape: [usize; 3]) -> [Vec<f32>; 3] {
+        let [batch, m, d] = shape;
+        let mut y = x.to_vec();
+        let cache = forward(mx, p, &mut y, batch, m, d);
+        let mut dx = dy.to_vec();
+        let mut grad = vec![0.0; p.len()];
+        backward(mx, p, &cache, batch, m, d, &mut dx, &mut grad);
+        [y, dx, grad]
+    }
+
+    #[test]
+    fn a_batch_in_groups_and_blocks_gives_each_samples_own_values() {
+        // 20 samples: chunks of whole groups (8, 8 and 4), the last group short. With 60
+        // tokens, channel mixing's 1200 rows make chunks of 512, 512 and 176 rows, in
+        // blocks of 256 and a short one.
+        for points in [6, 60] {
+            let shape = ModelConfig { points, ..SHAPE };
+            let (batch, m, d) = (20, shape.m(), shape.d());
+            let layout = Layout::new(&shape, None);
+            let mx = &layout.mixers[0];
+            let p: Vec<f32> = (0..layout.total)
+                .map(|i| (i as f32 * 0.731).sin())
+                .collect();
+            let x: Vec<f32> = (0..batch * m * d)
+                .map(|i| (i as f32 * 0.177).cos())
+                .collect();
+            let dy: Vec<f32> = (0..batch * m * d)
+                .map(|i| (i as f32 * 0.53).sin())
+                .collect();
+            let [y, dx, grad] = run(mx, &p, &x, &dy, [batch, m, d]);
+            let mut summed = vec![0.0f32; p.len()];
+            let per = m * d;
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            for b in 0..batch {
+                let one = b * per..(b + 1) * per;
+                let [yb, dxb, gb] = run(mx, &p, &x[one.clone()], &dy[one.clone()], [1, m, d]);
+                // Outputs and input gradients are each sample's own sums: the same bits.
+                assert_eq!(bits(&y[one.clone()]), bits(&yb), "output of sample {b}");
+                assert_eq!(bits(&dx[one]), bits(&dxb), "input gradient of sample {b}");
+                summed.iter_mut().zip(&gb).for_each(|(s, g)| *s += g);
+            }
+            // The weights' gradients are the samples' sums in another order.
+            for (i, (g, s)) in grad.iter().zip(&summed).enumerate() {
+                let close = (g - s).abs() <= 1e-4 * (1.0 + s.abs());
+                assert!(close, "{points} points, gradient {i}: {g} vs {s}");
+            }
+            let layers = [mx.token_in, mx.token_out, mx.channel_in, mx.channel_out];
+            for range in layers.iter().flat_map(|l| l.ranges()) {
+                assert!(grad[range].iter().all(|&g| g != 0.0));
+            }
+        }
+    }
 }

@@ -72,9 +72,9 @@ impl NormCache {
     fn new(x: &[f32], d: usize, norm: Norm, p: &[f32]) -> NormCache {
         let rows = x.len() / d;
         let mut c = NormCache {
-            hat: vec![0.0; rows * d],
-            rstd: vec![0.0; rows],
-            out: vec![0.0; rows * d],
+            hat: zeros(rows * d),
+            rstd: zeros(rows),
+            out: zeros(rows * d),
         };
         layer_norm(
             x,
@@ -218,37 +218,45 @@ impl Network {
 
     /// Forward pass on `x` (`B x M x d`, standardised). `train` selects batch statistics
     /// and dropout (with masks drawn from `seed`) over running statistics and no dropout.
-    pub fn forward(&mut self, x: &[f32], batch: usize, train: bool, seed: u64) -> Cache {
+    pub fn forward(&mut self, input: &[f32], batch: usize, train: bool, seed: u64) -> Cache {
         let (m, d) = (self.config.m(), self.config.d());
         assert_eq!(
-            x.len(),
+            input.len(),
             batch * m * d,
             "batch of {batch} needs {} values",
             batch * m * d
         );
         let (lay, p) = (&self.layout, &self.params);
-        let mut x = x.to_vec();
+        let mut x = zeros(input.len());
+        x.par_chunks_mut(SUM_PIECE)
+            .zip(input.par_chunks(SUM_PIECE))
+            .for_each(|(o, i)| o.copy_from_slice(i));
         let mixers = lay
             .mixers
             .iter()
             .map(|mx| mixer::forward(mx, p, &mut x, batch, m, d))
             .collect();
         let (pooled, aggregate) = aggregate::forward(&lay.aggregate, p, &x, batch, m, d);
-        let (projection, projector) = match &lay.projector {
-            Some(pr) => {
-                let (z, c) = projector::forward(pr, p, &pooled, batch);
-                (z, Some(c))
-            }
-            None => (Vec::new(), None),
-        };
         let mode = head::Mode {
             train,
             seed,
             dropout: self.dropout,
             bn_momentum: self.bn_momentum,
         };
-        let (out, head) =
-            head::forward(&lay.head, p, &mut self.running, pooled.clone(), batch, mode);
+        // The projector and the head read the same descriptors: each runs on a thread of
+        // its own, the head's serial BatchNorm and dropout beside the projector's
+        // products (each product is the same sum on one thread as split).
+        let running = &mut self.running;
+        let ((projection, projector), (out, head)) = rayon::join(
+            || match &lay.projector {
+                Some(pr) => {
+                    let (z, c) = projector::forward(pr, p, &pooled, batch);
+                    (z, Some(c))
+                }
+                None => (Vec::new(), None),
+            },
+            || head::forward(&lay.head, p, running, pooled.clone(), batch, mode),
+        );
         Cache {
             batch,
             mixers,
@@ -292,6 +300,22 @@ impl Network {
     }
 }
 
+/// Buffers of at least this many values are zeroed by [`zeros`] on all threads.
+const PARALLEL_ZEROS: usize = 1 << 18;
+
+/// `n` zeros, written on all of the pool's threads for a large buffer. A step's buffers
+/// come back from the allocator as memory already used (freed memory is kept), which a
+/// zeroed allocation clears on one thread: 32 MB for each of a batch's `B x M x d`
+/// intermediates at M = 1024.
+pub(crate) fn zeros<T: Copy + Default + Send + Sync>(n: usize) -> Vec<T> {
+    if n < PARALLEL_ZEROS {
+        return vec![T::default(); n];
+    }
+    let mut v = Vec::with_capacity(n);
+    v.par_extend(rayon::iter::repeat_n(T::default(), n));
+    v
+}
+
 /// Fixed number of contiguous batch chunks that the backward loops summing weight
 /// gradients over samples run on in parallel. Each chunk sums its samples in order and
 /// the chunks are added in order, so gradients do not depend on the thread count.
@@ -300,16 +324,20 @@ const CHUNKS: usize = 4;
 /// Runs `f(samples, out_chunk, partial_gradients)` on the [`CHUNKS`] chunks of a batch
 /// in parallel; `out` holds `per` values per sample (each chunk writes its own), the
 /// partial gradients are zeroed buffers for `ranges` of `grad`, added into it in chunk
-/// order afterwards.
+/// order afterwards. Each chunk starts at a multiple of `unit` samples (the groups of a
+/// stage that lays out its cache a group at a time).
+#[allow(clippy::too_many_arguments)]
 fn chunked_grad(
     batch: usize,
+    unit: usize,
     out: &mut [f32],
     per: usize,
     grad: &mut [f32],
     ranges: &[std::ops::Range<usize>],
     f: impl Fn(std::ops::Range<usize>, &mut [f32], &mut [Vec<f32>]) + Sync,
 ) {
-    let size = batch.div_ceil(CHUNKS).max(1);
+    let unit = unit.max(1);
+    let size = batch.div_ceil(CHUNKS).div_ceil(unit).max(1) * unit;
     let parts: Vec<Vec<Vec<f32>>> = out
         .par_chunks_mut(size * per)
         .enumerate()
@@ -320,9 +348,18 @@ fn chunked_grad(
             p
         })
         .collect();
-    for p in parts {
-        for (r, v) in ranges.iter().zip(p) {
-            grad[r.clone()].iter_mut().zip(v).for_each(|(g, x)| *g += x);
-        }
+    // Each element adds the chunks' parts in chunk order; pieces of elements run in
+    // parallel.
+    for (k, r) in ranges.iter().enumerate() {
+        let pieces = grad[r.clone()].par_chunks_mut(SUM_PIECE).enumerate();
+        pieces.for_each(|(i, g)| {
+            for part in &parts {
+                let v = &part[k][i * SUM_PIECE..][..g.len()];
+                g.iter_mut().zip(v).for_each(|(g, x)| *g += x);
+            }
+        });
     }
 }
+
+/// Gradient values per piece of [`chunked_grad`]'s parallel sum of the chunks.
+const SUM_PIECE: usize = 1 << 15;
