@@ -19,6 +19,9 @@ pub enum Op {
 /// split by rows of `C` across its threads.
 const PARALLEL_MACS: usize = 1 << 22;
 
+/// Elements per piece of a scaled product's scaling, run in parallel.
+const SCALE_PIECE: usize = 1 << 15;
+
 /// `C = alpha * op(A) * op(B) + beta * C`, where `op(A)` is `m x k` and `op(B)` is
 /// `k x n`, all row-major: `A` is stored `m x k` (or `k x m` for [`Op::T`]), `B` is stored
 /// `k x n` (or `n x k`), `C` is `m x n`.
@@ -63,12 +66,22 @@ pub fn gemm(
         // The product is made unscaled and scaled after.
         let mut ab = vec![0.0; m * n];
         gemm(m, k, n, 1.0, a, ta, b, tb, 0.0, &mut ab);
-        for (c, &v) in c.iter_mut().zip(&ab) {
-            *c = if beta == 0.0 {
-                alpha * v
-            } else {
-                alpha * v + beta * *c
-            };
+        let scale = |c: &mut [f32], ab: &[f32]| {
+            for (c, &v) in c.iter_mut().zip(ab) {
+                *c = if beta == 0.0 {
+                    alpha * v
+                } else {
+                    alpha * v + beta * *c
+                };
+            }
+        };
+        if rayon::current_thread_index().is_some() {
+            scale(c, &ab);
+        } else {
+            let pieces = c
+                .par_chunks_mut(SCALE_PIECE)
+                .zip(ab.par_chunks(SCALE_PIECE));
+            pieces.for_each(|(c, ab)| scale(c, ab));
         }
         return;
     }

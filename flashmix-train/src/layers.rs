@@ -204,9 +204,14 @@ fn libm_erf(x: f32) -> f32 {
     libm::erff(x)
 }
 
+/// Columns per piece of the BatchNorm loops over columns run in parallel.
+const BN_COLUMNS: usize = 64;
+
 /// BatchNorm over a `rows x n` batch (training mode): per-column batch statistics,
 /// writes `xhat`, `y`, each column's `1 / std`, and updates the running statistics with
-/// `momentum` (PyTorch's convention, unbiased running variance).
+/// `momentum` (PyTorch's convention, unbiased running variance). Each column's sums run
+/// over the rows in order, pieces of columns in parallel; the rows are then normalised
+/// in parallel.
 #[allow(clippy::too_many_arguments)]
 pub fn batch_norm_train(
     z: &[f32],
@@ -220,33 +225,38 @@ pub fn batch_norm_train(
     running: &mut [f32],
     momentum: f32,
 ) {
-    // Row by row, each column's sums still run over the rows in order.
-    let mut mean = vec![0.0f32; n];
-    for zr in z.chunks_exact(n) {
-        mean.iter_mut().zip(zr).for_each(|(m, v)| *m += v);
-    }
-    mean.iter_mut().for_each(|m| *m /= rows as f32);
-    let mut var = vec![0.0f32; n];
-    for zr in z.chunks_exact(n) {
-        for c in 0..n {
-            var[c] += (zr[c] - mean[c]).powi(2);
+    let (mut mean, mut var) = (vec![0.0f32; n], vec![0.0f32; n]);
+    let columns = mean
+        .par_chunks_mut(BN_COLUMNS)
+        .zip(var.par_chunks_mut(BN_COLUMNS));
+    columns.enumerate().for_each(|(k, (mean, var))| {
+        let piece = k * BN_COLUMNS..k * BN_COLUMNS + mean.len();
+        for zr in z.chunks_exact(n) {
+            mean.iter_mut()
+                .zip(&zr[piece.clone()])
+                .for_each(|(m, v)| *m += v);
         }
-    }
-    var.iter_mut().for_each(|v| *v /= rows as f32);
+        mean.iter_mut().for_each(|m| *m /= rows as f32);
+        for zr in z.chunks_exact(n) {
+            let zr = &zr[piece.clone()];
+            for c in 0..mean.len() {
+                var[c] += (zr[c] - mean[c]).powi(2);
+            }
+        }
+        var.iter_mut().for_each(|v| *v /= rows as f32);
+    });
     for c in 0..n {
         rstd[c] = 1.0 / (var[c] + BN_EPS).sqrt();
     }
-    for ((zr, hr), yr) in z
-        .chunks_exact(n)
-        .zip(xhat.chunks_exact_mut(n))
-        .zip(y.chunks_exact_mut(n))
-    {
+    let rstd = &*rstd;
+    let out = xhat.par_chunks_mut(n).zip(y.par_chunks_mut(n));
+    out.zip(z.par_chunks(n)).for_each(|((hr, yr), zr)| {
         for c in 0..n {
             let h = (zr[c] - mean[c]) * rstd[c];
             hr[c] = h;
             yr[c] = h * g[c] + b[c];
         }
-    }
+    });
     for c in 0..n {
         let unbiased = if rows > 1 {
             var[c] * rows as f32 / (rows - 1) as f32
@@ -267,7 +277,8 @@ pub fn batch_norm_eval(z: &[f32], n: usize, g: &[f32], b: &[f32], running: &[f32
     }
 }
 
-/// BatchNorm backward (training mode): accumulates `dg`, `db`, writes `dz`.
+/// BatchNorm backward (training mode): accumulates `dg`, `db`, writes `dz`. Each
+/// column's sums run over the rows in order, pieces of columns in parallel.
 #[allow(clippy::too_many_arguments)]
 pub fn batch_norm_backward(
     dy: &[f32],
@@ -280,26 +291,36 @@ pub fn batch_norm_backward(
     db: &mut [f32],
     dz: &mut [f32],
 ) {
-    // Row by row, each column's sums still run over the rows in order.
-    let (mut s1, mut s2) = (vec![0.0f32; n], vec![0.0f32; n]);
-    for (dyr, hr) in dy.chunks_exact(n).zip(xhat.chunks_exact(n)) {
-        for c in 0..n {
-            let dh = dyr[c] * g[c];
-            dg[c] += dyr[c] * hr[c];
-            db[c] += dyr[c];
-            s1[c] += dh;
-            s2[c] += dh * hr[c];
+    let (mut m1, mut m2) = (vec![0.0f32; n], vec![0.0f32; n]);
+    let columns = m1
+        .par_chunks_mut(BN_COLUMNS)
+        .zip(m2.par_chunks_mut(BN_COLUMNS));
+    let columns = columns.zip(
+        dg.par_chunks_mut(BN_COLUMNS)
+            .zip(db.par_chunks_mut(BN_COLUMNS)),
+    );
+    columns.enumerate().for_each(|(k, ((s1, s2), (dg, db)))| {
+        let first = k * BN_COLUMNS;
+        let piece = first..first + s1.len();
+        for (dyr, hr) in dy.chunks_exact(n).zip(xhat.chunks_exact(n)) {
+            let (dyr, hr) = (&dyr[piece.clone()], &hr[piece.clone()]);
+            for c in 0..s1.len() {
+                let dh = dyr[c] * g[first + c];
+                dg[c] += dyr[c] * hr[c];
+                db[c] += dyr[c];
+                s1[c] += dh;
+                s2[c] += dh * hr[c];
+            }
         }
-    }
-    let m1: Vec<f32> = s1.iter().map(|s| s / rows as f32).collect();
-    let m2: Vec<f32> = s2.iter().map(|s| s / rows as f32).collect();
-    for ((dyr, hr), dzr) in dy
-        .chunks_exact(n)
-        .zip(xhat.chunks_exact(n))
-        .zip(dz.chunks_exact_mut(n))
-    {
-        for c in 0..n {
-            dzr[c] = rstd[c] * (dyr[c] * g[c] - m1[c] - hr[c] * m2[c]);
-        }
-    }
+        s1.iter_mut().for_each(|s| *s /= rows as f32);
+        s2.iter_mut().for_each(|s| *s /= rows as f32);
+    });
+    let rows_in = dy.par_chunks(n).zip(xhat.par_chunks(n));
+    rows_in
+        .zip(dz.par_chunks_mut(n))
+        .for_each(|((dyr, hr), dzr)| {
+            for c in 0..n {
+                dzr[c] = rstd[c] * (dyr[c] * g[c] - m1[c] - hr[c] * m2[c]);
+            }
+        });
 }

@@ -21,7 +21,6 @@
 #![allow(clippy::needless_range_loop)] // index arithmetic over rows and columns
 
 use crate::gemm::{Op, gemm};
-use rayon::prelude::*;
 
 /// Which regulariser, with its settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -263,86 +262,60 @@ fn standardise_backward(c: &[f32], sd: &[f32], den: &[f32], dhat: &[f32], p: usi
 }
 
 /// Barlow Twins of pair rows `a`, `b` (`n x p`): loss and gradients.
+///
+/// The `p x p` cross-correlation `C = A^T B / n` is never made: with `D` the diagonal of
+/// `dL/dC` off its `2 off C` part, `dA = (2 off B B^T A / n + B D) / n` and
+/// `dB = (2 off A A^T B / n + A D) / n`, and `sum C_ij^2 = <A A^T, B B^T> / n^2`, so
+/// the products are of the `n x n` Gram matrices: `4 n^2 p` multiply-adds where `C`
+/// and its two gradient products took `3 n p^2` (for 128 pairs of 2048 values, 134 M
+/// against 1.6 G).
 pub fn barlow_twins(a: &[f32], b: &[f32], p: usize, off: f32) -> (f32, Vec<f32>, Vec<f32>) {
     let n = a.len() / p;
     let (ah, ac, asd, aden) = standardise(a, p);
     let (bh, bc, bsd, bden) = standardise(b, p);
-    let mut c = vec![0.0f32; p * p];
-    gemm(p, n, p, 1.0 / n as f32, &ah, Op::T, &bh, Op::N, 0.0, &mut c);
-    // The loss is one sum over C in order, on one thread; its gradient, row by row, on
-    // the others.
-    let term = |i: usize, j: usize, v: f32| {
-        if i == j {
-            ((v - 1.0).powi(2), 2.0 * (v - 1.0))
-        } else {
-            (off * v * v, 2.0 * off * v)
+    let (mut ka, mut kb) = (vec![0.0f32; n * n], vec![0.0f32; n * n]);
+    gemm(n, p, n, 1.0, &ah, Op::N, &ah, Op::T, 0.0, &mut ka);
+    gemm(n, p, n, 1.0, &bh, Op::N, &bh, Op::T, 0.0, &mut kb);
+    // The diagonal of C, each a sum over the pairs in order.
+    let mut diag = vec![0.0f32; p];
+    for (ar, br) in ah.chunks_exact(p).zip(bh.chunks_exact(p)) {
+        for ((c, &x), &y) in diag.iter_mut().zip(ar).zip(br) {
+            *c += x * y;
         }
-    };
-    let mut g = vec![0.0f32; p * p];
-    let (loss, ()) = rayon::join(
-        || {
-            let mut loss = 0.0f32;
-            for (i, row) in c.chunks_exact(p).enumerate() {
-                for (j, &v) in row.iter().enumerate() {
-                    loss += term(i, j, v).0;
-                }
-            }
-            loss
-        },
-        || {
-            let rows = g.par_chunks_mut(p).zip(c.par_chunks(p));
-            rows.enumerate().for_each(|(i, (gr, cr))| {
-                for (j, (o, &v)) in gr.iter_mut().zip(cr).enumerate() {
-                    *o = term(i, j, v).1;
-                }
-            });
-        },
-    );
-    // C = A^T B / n: dA = B G^T / n and dB = A G / n, made transposed (dA^T = G B^T / n,
-    // dB^T = G^T A^T / n): each element is the same sum, and the `p x p` gradient is
-    // then split by its rows across the threads instead of packed whole by each.
-    let (mut dat, mut dbt) = (vec![0.0; p * n], vec![0.0; p * n]);
-    gemm(
-        p,
-        p,
-        n,
-        1.0 / n as f32,
-        &g,
-        Op::N,
-        &bh,
-        Op::T,
-        0.0,
-        &mut dat,
-    );
-    gemm(
-        p,
-        p,
-        n,
-        1.0 / n as f32,
-        &g,
-        Op::T,
-        &ah,
-        Op::T,
-        0.0,
-        &mut dbt,
-    );
-    let (dah, dbh) = (transpose(&dat, p, n), transpose(&dbt, p, n));
+    }
+    diag.iter_mut().for_each(|c| *c /= n as f32);
+    let nf = n as f64;
+    let frobenius = ka
+        .iter()
+        .zip(&kb)
+        .map(|(&x, &y)| x as f64 * y as f64)
+        .sum::<f64>()
+        / (nf * nf);
+    let on_diag: f64 = diag
+        .iter()
+        .map(|&c| (c as f64 - 1.0).powi(2) - off as f64 * (c as f64).powi(2))
+        .sum();
+    let loss = (on_diag + off as f64 * frobenius) as f32;
+    let scale: Vec<f32> = diag
+        .iter()
+        .map(|&c| (2.0 * (c - 1.0) - 2.0 * off * c) / n as f32)
+        .collect();
+    let cross = 2.0 * off / (n * n) as f32;
+    let (mut dah, mut dbh) = (vec![0.0; n * p], vec![0.0; n * p]);
+    gemm(n, n, p, cross, &kb, Op::N, &ah, Op::N, 0.0, &mut dah);
+    gemm(n, n, p, cross, &ka, Op::N, &bh, Op::N, 0.0, &mut dbh);
+    let rows = dah.chunks_exact_mut(p).zip(dbh.chunks_exact_mut(p));
+    for ((da, db), (ar, br)) in rows.zip(ah.chunks_exact(p).zip(bh.chunks_exact(p))) {
+        for j in 0..p {
+            da[j] += br[j] * scale[j];
+            db[j] += ar[j] * scale[j];
+        }
+    }
     (
         loss,
         standardise_backward(&ac, &asd, &aden, &dah, p),
         standardise_backward(&bc, &bsd, &bden, &dbh, p),
     )
-}
-
-/// `x` (`rows x cols`, row-major) transposed.
-fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    let mut t = vec![0.0; x.len()];
-    for (i, row) in x.chunks_exact(cols).enumerate() {
-        for (j, &v) in row.iter().enumerate() {
-            t[j * rows + i] = v;
-        }
-    }
-    t
 }
 
 /// NT-Xent of pair rows `a`, `b` (`n x p`) at temperature `tau`.
@@ -464,6 +437,41 @@ mod tests {
         assert!(l > 0.0);
         check(&|x| barlow_twins(x, &b, p, 0.005).0, &a, &da, 3, "BT dA");
         check(&|x| barlow_twins(&a, x, p, 0.005).0, &b, &db, 4, "BT dB");
+        // Fewer pairs than dimensions, as in training (128 pairs of 2048), and the loss
+        // against its definition over C.
+        let (n2, p2) = (4, 9);
+        let (a2, b2) = (data(n2, p2, 21), data(n2, p2, 22));
+        let (l2, da2, db2) = barlow_twins(&a2, &b2, p2, 0.3);
+        check(
+            &|x| barlow_twins(x, &b2, p2, 0.3).0,
+            &a2,
+            &da2,
+            23,
+            "BT dA, n < p",
+        );
+        check(
+            &|x| barlow_twins(&a2, x, p2, 0.3).0,
+            &b2,
+            &db2,
+            24,
+            "BT dB, n < p",
+        );
+        let (ah, bh) = (standardise(&a2, p2).0, standardise(&b2, p2).0);
+        let mut want = 0.0f32;
+        for i in 0..p2 {
+            for j in 0..p2 {
+                let c: f32 = (0..n2)
+                    .map(|k| ah[k * p2 + i] * bh[k * p2 + j])
+                    .sum::<f32>()
+                    / n2 as f32;
+                want += if i == j {
+                    (c - 1.0).powi(2)
+                } else {
+                    0.3 * c * c
+                };
+            }
+        }
+        assert!((l2 - want).abs() < 1e-4 * want.max(1.0), "{l2} vs {want}");
         // Identical twins without the off-diagonal term: C_ii = (n - 1) / n (unbiased
         // std), so the loss is p / n^2.
         let (l0, _, _) = barlow_twins(&a, &a, p, 0.0);

@@ -8,6 +8,7 @@ use crate::layers::{batch_norm_backward, batch_norm_eval, batch_norm_train};
 use flashmix_core::model::HEAD_OUT;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 
 /// What one predictor layer keeps for its backward pass.
 #[derive(Debug, Default)]
@@ -74,11 +75,17 @@ pub(crate) fn forward(
             batch_norm_eval(&zp, w, gain, bias, &running[k], &mut y);
         }
         let scale = 1.0 / (1.0 - mode.dropout);
+        // One draw per value in order, from one stream; the masks from them in parallel.
+        let dropping = mode.train && mode.dropout != 0.0;
+        let draws: Vec<f32> = match dropping {
+            true => (0..y.len()).map(|_| rng.random::<f32>()).collect(),
+            false => Vec::new(),
+        };
         let keep: Vec<f32> = y
-            .iter()
-            .map(|&yv| {
-                let alive =
-                    !mode.train || mode.dropout == 0.0 || rng.random::<f32>() >= mode.dropout;
+            .par_iter()
+            .enumerate()
+            .map(|(i, &yv)| {
+                let alive = !dropping || draws[i] >= mode.dropout;
                 if yv > 0.0 && alive {
                     if mode.train { scale } else { 1.0 }
                 } else {
@@ -86,7 +93,7 @@ pub(crate) fn forward(
                 }
             })
             .collect();
-        let next = y.iter().zip(&keep).map(|(a, k)| a * k).collect();
+        let next = y.par_iter().zip(&keep).map(|(a, k)| a * k).collect();
         layers.push(LayerCache {
             input: std::mem::replace(&mut v, next),
             bn_hat: xh,
@@ -122,7 +129,7 @@ pub(crate) fn backward(
     debug_assert!(h.rows >= HEAD_OUT);
     for ((lin, bn), lc) in hp.predictor.iter().zip(&cache.layers).rev() {
         let w = lin.rows;
-        let dy: Vec<f32> = dv.iter().zip(&lc.keep).map(|(a, b)| a * b).collect();
+        let dy: Vec<f32> = dv.par_iter().zip(&lc.keep).map(|(a, b)| a * b).collect();
         let mut dz = vec![0.0; batch * w];
         let (dg, db) = bn.grads(grad);
         batch_norm_backward(
