@@ -88,17 +88,9 @@ pub fn layer_norm_backward(
         let columns = dg
             .par_chunks_mut(LN_COLUMNS)
             .zip(db.par_chunks_mut(LN_COLUMNS));
-        columns.enumerate().for_each(|(k, (dg, db))| {
-            let first = k * LN_COLUMNS;
-            let rows = dy.chunks_exact(n).zip(xhat.chunks_exact(n));
-            for (dyr, hr) in rows {
-                let (dyr, hr) = (&dyr[first..][..dg.len()], &hr[first..][..dg.len()]);
-                for c in 0..dg.len() {
-                    dg[c] += dyr[c] * hr[c];
-                    db[c] += dyr[c];
-                }
-            }
-        });
+        columns
+            .enumerate()
+            .for_each(|(k, (dg, db))| layer_norm_param_grads(dy, xhat, n, k * LN_COLUMNS, dg, db));
     };
     let inputs = || {
         let pieces = dy.par_chunks(LN_ROWS * n).zip(xhat.par_chunks(LN_ROWS * n));
@@ -114,8 +106,8 @@ pub fn layer_norm_backward(
 /// one cache line of each row.
 const LN_COLUMNS: usize = 16;
 
-#[allow(clippy::too_many_arguments)]
 /// [`layer_norm_backward`] on the calling thread.
+#[allow(clippy::too_many_arguments)]
 pub fn layer_norm_backward_rows(
     dy: &[f32],
     xhat: &[f32],
@@ -126,14 +118,24 @@ pub fn layer_norm_backward_rows(
     db: &mut [f32],
     dx: &mut [f32],
 ) {
-    layer_norm_param_grads(dy, xhat, n, dg, db);
+    layer_norm_param_grads(dy, xhat, n, 0, dg, db);
     layer_norm_input_grads(dy, xhat, rstd, n, g, dx);
 }
 
-/// The gain's and the bias's gradients, summed over the rows in order.
-fn layer_norm_param_grads(dy: &[f32], xhat: &[f32], n: usize, dg: &mut [f32], db: &mut [f32]) {
+/// The gain's and the bias's gradients of the columns from `first` on (as many as `dg`
+/// holds), each summed over the rows in order.
+fn layer_norm_param_grads(
+    dy: &[f32],
+    xhat: &[f32],
+    n: usize,
+    first: usize,
+    dg: &mut [f32],
+    db: &mut [f32],
+) {
+    let w = dg.len();
     for (dyr, hr) in dy.chunks_exact(n).zip(xhat.chunks_exact(n)) {
-        for c in 0..n {
+        let (dyr, hr) = (&dyr[first..first + w], &hr[first..first + w]);
+        for c in 0..w {
             dg[c] += dyr[c] * hr[c];
             db[c] += dyr[c];
         }
