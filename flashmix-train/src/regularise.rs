@@ -263,8 +263,9 @@ fn standardise_backward(c: &[f32], sd: &[f32], den: &[f32], dhat: &[f32], p: usi
 
 /// Barlow Twins of pair rows `a`, `b` (`n x p`): loss and gradients.
 ///
-/// The `p x p` cross-correlation `C = A^T B / n` is never made: with `D` the diagonal of
-/// `dL/dC` off its `2 off C` part, `dA = (2 off B B^T A / n + B D) / n` and
+/// The `p x p` cross-correlation `C = A^T B / n` is never made: with
+/// `D = diag(2 (C_ii - 1) - 2 off C_ii)`, `dL/dC = 2 off C + D`, so
+/// `dA = (2 off B B^T A / n + B D) / n` and
 /// `dB = (2 off A A^T B / n + A D) / n`, and `sum C_ij^2 = <A A^T, B B^T> / n^2`, so
 /// the products are of the `n x n` Gram matrices: `4 n^2 p` multiply-adds where `C`
 /// and its two gradient products took `3 n p^2` (for 128 pairs of 2048 values, 134 M
