@@ -53,8 +53,8 @@ pub fn layer_norm_rows(
         *rs = 1.0 / (var + LN_EPS).sqrt();
         for c in 0..n {
             hr[c] = (xr[c] - mean) * *rs;
-            yr[c] = hr[c] * g[c] + b[c];
         }
+        layer_norm_output(hr, n, g, b, yr);
     }
 }
 
@@ -176,6 +176,13 @@ fn layer_norm_input_grads(
 /// halving being exact.
 pub fn gelu_cdf(x: f32) -> f32 {
     0.5 * (1.0 + libm_erf(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+/// [`gelu_cdf`] of each pre-activation of `h`, into `cdf`.
+pub fn gelu_cdfs(h: &[f32], cdf: &mut [f32]) {
+    for (c, &x) in cdf.iter_mut().zip(h) {
+        *c = gelu_cdf(x);
+    }
 }
 
 /// d GELU / dx at `x` from its `Phi(x)`, kept by the forward pass so that the backward

@@ -8,7 +8,7 @@ mod channel;
 
 use super::layout::MixerParams;
 use super::{NormCache, chunked_grad, zeros};
-use crate::layers::{gelu_backward, gelu_cdf, gelu_from_cdf};
+use crate::layers::{gelu_backward, gelu_cdfs, gelu_from_cdf};
 use rayon::prelude::*;
 
 /// What one Mixer layer keeps for its backward pass.
@@ -81,9 +81,7 @@ pub(crate) fn forward(
         let first = i * GROUP * m * d;
         let ag = side_by_side(&a[first..first + yg.len()], m, d);
         mx.token_in.forward_columns(p, &ag, cols, hc);
-        for (c, &h) in cc.iter_mut().zip(hc.iter()) {
-            *c = gelu_cdf(h);
-        }
+        gelu_cdfs(hc, cc);
         let mut gc = vec![0.0; th * cols];
         gelu_from_cdf(hc, cc, &mut gc);
         let mut yc = side_by_side(yg, m, d);

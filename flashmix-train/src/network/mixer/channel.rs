@@ -10,7 +10,7 @@
 //! on the thread count.
 
 use crate::layers::{
-    gelu_backward, gelu_cdf, gelu_from_cdf, layer_norm_backward_rows, layer_norm_output,
+    gelu_backward, gelu_cdfs, gelu_from_cdf, layer_norm_backward_rows, layer_norm_output,
     layer_norm_rows,
 };
 use crate::network::dense::Acc;
@@ -57,9 +57,7 @@ pub(crate) fn forward(mx: &MixerParams, p: &[f32], x: &mut [f32], d: usize) -> C
         let (a, g) = (&mut a[..n * d], &mut g[..n * ch]);
         layer_norm_rows(xb, d, gain, bias, hat, a, rstd);
         mx.channel_in.forward_into(p, a, n, pre);
-        for (c, &h) in cdf.iter_mut().zip(pre.iter()) {
-            *c = gelu_cdf(h);
-        }
+        gelu_cdfs(pre, cdf);
         gelu_from_cdf(pre, cdf, g);
         mx.channel_out.forward_residual(p, g, n, xb);
     });
