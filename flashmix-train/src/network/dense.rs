@@ -128,6 +128,19 @@ impl Dense {
         gemm(r, c, n, 1.0, self.weight(p), Op::N, x, Op::N, 1.0, y);
     }
 
+    /// Columns, the product alone: `y = W x` (overwritten), for `x` of `cols x n` and `y`
+    /// of `rows x n`.
+    pub fn product_columns(&self, p: &[f32], x: &[f32], n: usize, y: &mut [f32]) {
+        let (r, c) = (self.rows, self.cols);
+        gemm(r, c, n, 1.0, self.weight(p), Op::N, x, Op::N, 0.0, y);
+    }
+
+    /// The sums of the weight's rows, `W 1`.
+    pub fn row_sums(&self, p: &[f32]) -> Vec<f32> {
+        let w = self.weight(p).chunks_exact(self.cols);
+        w.map(|row| row.iter().sum()).collect()
+    }
+
     /// Columns backward, the weights' part: `dW += dy x^T` and `db += sum of dy's
     /// columns`, for `x` of `cols x n` and `dy` of `rows x n`.
     pub fn weight_grads_columns(

@@ -293,8 +293,12 @@ impl Network {
         }
         let mut dx =
             aggregate::backward(&lay.aggregate, p, &cache.aggregate, &dg, batch, m, d, grad);
-        for (mx, mc) in lay.mixers.iter().zip(&cache.mixers).rev() {
-            mixer::backward(mx, p, mc, batch, m, d, &mut dx, grad);
+        for (k, (mx, mc)) in lay.mixers.iter().zip(&cache.mixers).enumerate().rev() {
+            let input = match k {
+                0 => mixer::InputGrad::Unread,
+                _ => mixer::InputGrad::Wanted,
+            };
+            mixer::backward(mx, p, mc, [batch, m, d], input, &mut dx, grad);
         }
     }
 }
@@ -321,9 +325,9 @@ pub(crate) fn zeros<T: Copy + Default + Send + Sync>(n: usize) -> Vec<T> {
 const CHUNKS: usize = 4;
 
 /// Runs `f(samples, out_chunk, partial_gradients)` on the [`CHUNKS`] chunks of a batch
-/// in parallel; `out` holds `per` values per sample (each chunk writes its own), the
-/// partial gradients are zeroed buffers for `ranges` of `grad`, added into it in chunk
-/// order afterwards. Each chunk starts at a multiple of `unit` samples (the groups of a
+/// in parallel; `out` holds `per` values per sample (each chunk writes its own; with
+/// `per` zero, each chunk gets an empty one), the partial gradients are zeroed buffers
+/// for `ranges` of `grad`, added into it in chunk order afterwards. Each chunk starts at a multiple of `unit` samples (the groups of a
 /// stage that lays out its cache a group at a time).
 #[allow(clippy::too_many_arguments)]
 fn chunked_grad(
@@ -337,8 +341,15 @@ fn chunked_grad(
 ) {
     let unit = unit.max(1);
     let size = batch.div_ceil(CHUNKS).div_ceil(unit).max(1) * unit;
-    let parts: Vec<Vec<Vec<f32>>> = out
-        .par_chunks_mut(size * per)
+    // A stage whose input gradient nothing reads passes no output (`per` zero).
+    let outs: Vec<&mut [f32]> = match per {
+        0 => (0..batch.div_ceil(size))
+            .map(|_| Default::default())
+            .collect(),
+        _ => out.chunks_mut(size * per).collect(),
+    };
+    let parts: Vec<Vec<Vec<f32>>> = outs
+        .into_par_iter()
         .enumerate()
         .map(|(c, o)| {
             let mut p: Vec<Vec<f32>> = ranges.iter().map(|r| vec![0.0; r.len()]).collect();
