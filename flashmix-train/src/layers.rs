@@ -3,6 +3,7 @@
 
 #![allow(clippy::needless_range_loop)] // index arithmetic over rows and columns
 
+use crate::normal;
 use rayon::prelude::*;
 
 /// LayerNorm epsilon (PyTorch's, and the core's).
@@ -171,25 +172,26 @@ fn layer_norm_input_grads(
 }
 
 /// `Phi(x)`, the standard normal CDF by which exact GELU (PyTorch's default, and the
-/// core's) scales its input. `x * gelu_cdf(x)` is bit for bit the core's
-/// `0.5 * x * (1 + erf(x / sqrt 2))`: both are one rounding of the same product, the
-/// halving being exact.
+/// core's) scales its input: [`crate::normal::cdf`], within 1e-7 of the core's
+/// `(1 + erf(x / sqrt 2)) / 2`, in a form whose loops vectorise.
 pub fn gelu_cdf(x: f32) -> f32 {
-    0.5 * (1.0 + libm_erf(x * std::f32::consts::FRAC_1_SQRT_2))
+    normal::cdf(x)
 }
 
-/// [`gelu_cdf`] of each pre-activation of `h`, into `cdf`.
-pub fn gelu_cdfs(h: &[f32], cdf: &mut [f32]) {
-    for (c, &x) in cdf.iter_mut().zip(h) {
-        *c = gelu_cdf(x);
+normal::wide! {
+    /// [`gelu_cdf`] of each pre-activation of `h`, into `cdf`.
+    pub fn gelu_cdfs(h: &[f32], cdf: &mut [f32]) {
+        for (c, &x) in cdf.iter_mut().zip(h) {
+            *c = gelu_cdf(x);
+        }
     }
 }
 
 /// d GELU / dx at `x` from its `Phi(x)`, kept by the forward pass so that the backward
 /// pass needs no other `erf`.
+#[inline(always)]
 fn gelu_grad(x: f32, cdf: f32) -> f32 {
-    let pdf = (-0.5 * x * x).exp() / (2.0 * std::f32::consts::PI).sqrt();
-    cdf + x * pdf
+    cdf + x * normal::pdf(x)
 }
 
 /// The GELU outputs `g = h * Phi(h)` of the pre-activations `h` from their CDF (kept by
@@ -200,17 +202,14 @@ pub fn gelu_from_cdf(h: &[f32], cdf: &[f32], g: &mut [f32]) {
     }
 }
 
-/// Multiplies the output gradient `dg` in place by GELU's derivative at `h`, from the
-/// kept CDF: `dg` becomes the pre-activations' gradient.
-pub fn gelu_backward(h: &[f32], cdf: &[f32], dg: &mut [f32]) {
-    for ((&x, &c), v) in h.iter().zip(cdf).zip(dg) {
-        *v *= gelu_grad(x, c);
+normal::wide! {
+    /// Multiplies the output gradient `dg` in place by GELU's derivative at `h`, from
+    /// the kept CDF: `dg` becomes the pre-activations' gradient.
+    pub fn gelu_backward(h: &[f32], cdf: &[f32], dg: &mut [f32]) {
+        for ((&x, &c), v) in h.iter().zip(cdf).zip(dg) {
+            *v *= gelu_grad(x, c);
+        }
     }
-}
-
-/// The same `erf` as the core's GELU, so trained and exported models agree.
-fn libm_erf(x: f32) -> f32 {
-    libm::erff(x)
 }
 
 /// Columns per piece of the BatchNorm loops over columns run in parallel.

@@ -5,7 +5,8 @@
 //!
 //! - [`gemm`]: matrix products (matrixmultiply), and the FMA chains in its order on
 //!   which the aggregation's fused kernels are built;
-//! - [`layers`]: LayerNorm, GELU, BatchNorm forward and backward;
+//! - [`layers`]: LayerNorm, GELU, BatchNorm forward and backward, and [`normal`]: the
+//!   standard normal CDF and density of GELU in a form whose loops vectorise;
 //! - [`network`]: the regressor in f32 with its backward pass, stage by stage (Mixer,
 //!   aggregation, pose head, projector), and BatchNorm folding for export;
 //! - [`loss`]: the pose L1 loss and the region cross-entropy;
@@ -26,6 +27,7 @@ pub mod gemm;
 pub mod layers;
 pub mod loss;
 pub mod network;
+pub mod normal;
 pub mod optim;
 pub mod region;
 pub mod regularise;

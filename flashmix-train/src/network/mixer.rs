@@ -303,7 +303,10 @@ mod tests {
         // With the input's gradient, the token norm's gain and bias gradients come from
         // W1^T dZ through the norm's backward pass; without it, from the kept product
         // and W1's row sums. A norm gain and bias away from 1 and 0, so that both enter.
-        let shape = ModelConfig { points: 60, ..SHAPE };
+        let shape = ModelConfig {
+            points: 60,
+            ..SHAPE
+        };
         let (batch, m, d) = (20, shape.m(), shape.d());
         let layout = Layout::new(&shape, None);
         let mx = &layout.mixers[0];
@@ -329,7 +332,10 @@ mod tests {
         for i in ranges.clone().into_iter().flatten() {
             let (a, b) = (wanted[i], unread[i]);
             assert!(a.abs() > 1e-2, "norm gradient {i} is {a}");
-            assert!((a - b).abs() <= 1e-4 * (1.0 + a.abs()), "gradient {i}: {a} vs {b}");
+            assert!(
+                (a - b).abs() <= 1e-4 * (1.0 + a.abs()),
+                "gradient {i}: {a} vs {b}"
+            );
         }
         // Every other gradient is the same computation.
         for (i, (a, b)) in wanted.iter().zip(&unread).enumerate() {
