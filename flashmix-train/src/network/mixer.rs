@@ -180,9 +180,8 @@ pub(crate) enum InputGrad {
 }
 
 /// Backward through one Mixer layer: `dx` holds the gradient of its output and is
-/// replaced by that of its input (with [`InputGrad::Unread`], left as a gradient of
-/// the token-mixing output nobody reads); weight gradients accumulate into `grad`.
-#[allow(clippy::too_many_arguments)]
+/// replaced by that of its input (with [`InputGrad::Unread`], by that of the token
+/// mixing's output, which nothing reads); weight gradients accumulate into `grad`.
 pub(crate) fn backward(
     mx: &MixerParams,
     p: &[f32],
@@ -241,13 +240,13 @@ pub(crate) fn backward(
                 let ac = side_by_side(a, m, d);
                 mx.token_in
                     .weight_grads_columns(&ac, &dhc, cols, (&mut *g1w, &mut *g1b));
-                if let [dg, db] = norm_parts {
-                    affine.norm_grads(pc, &dhc, cols, dg, db);
-                } else {
+                if wanted {
                     let mut dac = vec![0.0; m * cols];
                     mx.token_in.input_grad_columns(p, &dhc, cols, &mut dac);
                     let at = (first - samples.start) * m * d;
                     one_by_one(&dac, m, d, &mut da_c[at..at + n * m * d]);
+                } else if let [dg, db] = norm_parts {
+                    affine.norm_grads(pc, &dhc, cols, dg, db);
                 }
             }
         },

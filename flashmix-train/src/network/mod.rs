@@ -327,8 +327,9 @@ const CHUNKS: usize = 4;
 /// Runs `f(samples, out_chunk, partial_gradients)` on the [`CHUNKS`] chunks of a batch
 /// in parallel; `out` holds `per` values per sample (each chunk writes its own; with
 /// `per` zero, each chunk gets an empty one), the partial gradients are zeroed buffers
-/// for `ranges` of `grad`, added into it in chunk order afterwards. Each chunk starts at a multiple of `unit` samples (the groups of a
-/// stage that lays out its cache a group at a time).
+/// for `ranges` of `grad`, added into it in chunk order afterwards. Each chunk starts at
+/// a multiple of `unit` samples (the groups of a stage that lays out its cache a group
+/// at a time).
 #[allow(clippy::too_many_arguments)]
 fn chunked_grad(
     batch: usize,
