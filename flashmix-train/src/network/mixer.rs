@@ -51,14 +51,13 @@ struct Affine {
 }
 
 impl Affine {
-    fn new(mx: &MixerParams, p: &[f32], d: usize) -> Affine {
+    fn new(mx: &MixerParams, p: &[f32]) -> Affine {
         let row_sums = mx.token_in.row_sums(p);
         let (gain, bias) = (mx.token_norm.gain(p), mx.token_norm.bias(p));
         let rows = row_sums.iter().zip(mx.token_in.bias(p));
         let shift = rows
             .flat_map(|(&u, &b1)| bias.iter().map(move |&b| b * u + b1))
             .collect();
-        debug_assert_eq!(gain.len(), d);
         Affine {
             gain: gain.to_vec(),
             shift,
@@ -139,7 +138,7 @@ pub(crate) fn forward(
 ) -> MixerCache {
     // Token mixing.
     let token_norm = NormCache::new(x, d, mx.token_norm, p);
-    let token_affine = Affine::new(mx, p, d);
+    let token_affine = Affine::new(mx, p);
     let hat = &token_norm.hat;
     let th = mx.token_in.rows;
     let mut product = zeros(batch * th * d);
@@ -275,12 +274,19 @@ mod tests {
         regions: 0,
     };
 
-    /// The layer's output and input gradient for `x`, and its weights' gradients.
-    fn run(mx: &MixerParams, p: &[f32], x: &[f32], dy: &[f32], shape: [usize; 3]) -> [Vec<f32>; 3] {
-        run_with(mx, p, x, dy, shape, InputGrad::Wanted)
+    /// Parameters, inputs and output gradients for `batch` samples of `shape`'s layer.
+    fn inputs(layout: &Layout, batch: usize, shape: &ModelConfig) -> [Vec<f32>; 3] {
+        let len = batch * shape.m() * shape.d();
+        let p = (0..layout.total)
+            .map(|i| (i as f32 * 0.731).sin())
+            .collect();
+        let x = (0..len).map(|i| (i as f32 * 0.177).cos()).collect();
+        let dy = (0..len).map(|i| (i as f32 * 0.53).sin()).collect();
+        [p, x, dy]
     }
 
-    fn run_with(
+    /// The layer's output and input gradient for `x`, and its weights' gradients.
+    fn run(
         mx: &MixerParams,
         p: &[f32],
         x: &[f32],
@@ -309,23 +315,15 @@ mod tests {
         let (batch, m, d) = (20, shape.m(), shape.d());
         let layout = Layout::new(&shape, None);
         let mx = &layout.mixers[0];
-        let mut p: Vec<f32> = (0..layout.total)
-            .map(|i| (i as f32 * 0.731).sin())
-            .collect();
+        let [mut p, x, dy] = inputs(&layout, batch, &shape);
         let norm = mx.token_norm;
         for c in 0..norm.n {
             p[norm.g + c] = 1.0 + 0.3 * c as f32;
             p[norm.b + c] = 0.5 - 0.2 * c as f32;
         }
-        let x: Vec<f32> = (0..batch * m * d)
-            .map(|i| (i as f32 * 0.177).cos())
-            .collect();
-        let dy: Vec<f32> = (0..batch * m * d)
-            .map(|i| (i as f32 * 0.53).sin())
-            .collect();
         let shape = [batch, m, d];
-        let [y, _, wanted] = run_with(mx, &p, &x, &dy, shape, InputGrad::Wanted);
-        let [y2, _, unread] = run_with(mx, &p, &x, &dy, shape, InputGrad::Unread);
+        let [y, _, wanted] = run(mx, &p, &x, &dy, shape, InputGrad::Wanted);
+        let [y2, _, unread] = run(mx, &p, &x, &dy, shape, InputGrad::Unread);
         assert_eq!(y, y2);
         let ranges = [norm.g..norm.g + norm.n, norm.b..norm.b + norm.n];
         for i in ranges.clone().into_iter().flatten() {
@@ -354,22 +352,16 @@ mod tests {
             let (batch, m, d) = (20, shape.m(), shape.d());
             let layout = Layout::new(&shape, None);
             let mx = &layout.mixers[0];
-            let p: Vec<f32> = (0..layout.total)
-                .map(|i| (i as f32 * 0.731).sin())
-                .collect();
-            let x: Vec<f32> = (0..batch * m * d)
-                .map(|i| (i as f32 * 0.177).cos())
-                .collect();
-            let dy: Vec<f32> = (0..batch * m * d)
-                .map(|i| (i as f32 * 0.53).sin())
-                .collect();
-            let [y, dx, grad] = run(mx, &p, &x, &dy, [batch, m, d]);
+            let [p, x, dy] = inputs(&layout, batch, &shape);
+            let wanted = InputGrad::Wanted;
+            let [y, dx, grad] = run(mx, &p, &x, &dy, [batch, m, d], wanted);
             let mut summed = vec![0.0f32; p.len()];
             let per = m * d;
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             for b in 0..batch {
                 let one = b * per..(b + 1) * per;
-                let [yb, dxb, gb] = run(mx, &p, &x[one.clone()], &dy[one.clone()], [1, m, d]);
+                let (xb, dyb) = (&x[one.clone()], &dy[one.clone()]);
+                let [yb, dxb, gb] = run(mx, &p, xb, dyb, [1, m, d], wanted);
                 // Outputs and input gradients are each sample's own sums: the same bits.
                 assert_eq!(bits(&y[one.clone()]), bits(&yb), "output of sample {b}");
                 assert_eq!(bits(&dx[one]), bits(&dxb), "input gradient of sample {b}");
