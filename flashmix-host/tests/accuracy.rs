@@ -3,19 +3,17 @@
 //! and closer than descriptor retrieval, and on the real nuScenes sample (train on even scans, test on odd ones) closer than
 //! descriptor retrieval and the mean pose; refined, centimetres on the town and well below
 //! the nearest training pose on nuScenes. An untrained or broken model passes neither.
+//! Without the nuScenes sample (`flashmix_tests::data::external`) the town is checked
+//! alone.
 
 use flashmix_host::accuracy::{AccuracyLine, Protocol};
 use flashmix_host::config::Config;
 use indicatif::ProgressBar;
 
-mod common;
-
 #[test]
 fn quick_protocol_beats_its_baselines() {
-    let data = common::real_data("nuscenes-39")
-        .parent()
-        .unwrap()
-        .to_path_buf();
+    let real = flashmix_tests::data::external("quick_protocol_beats_its_baselines", "nuscenes-39");
+    let data = flashmix_tests::data::external_root();
     let work = tempfile::tempdir().unwrap();
     let protocol = Protocol {
         base: Config::resolve(None).unwrap(),
@@ -24,11 +22,14 @@ fn quick_protocol_beats_its_baselines() {
         work: work.path().to_path_buf(),
         backbone: flashmix_host::backbone::Choice::Geometric,
     };
-    let sets = ["town".to_string(), "nuscenes-39".to_string()];
+    let mut sets = vec!["town".to_string()];
+    if real.is_some() {
+        sets.push("nuscenes-39".to_string());
+    }
     let lines = protocol
         .run(&sets, |_| ProgressBar::hidden(), |l| eprintln!("{l}"))
         .unwrap();
-    assert_eq!(lines.len(), 6);
+    assert_eq!(lines.len(), 3 * sets.len());
     let get = |set: &str, model: &str| -> &AccuracyLine {
         lines
             .iter()
@@ -43,9 +44,11 @@ fn quick_protocol_beats_its_baselines() {
         // baseline, and most scans within 5 m / 5 deg.
         assert!(town.t_median_m < town.retrieval_t_median_m, "{town}");
         assert!(town.reloc_5m5deg > 0.75, "{town}");
-        let real = get("nuscenes-39", model);
-        assert!(real.t_median_m < real.retrieval_t_median_m, "{real}");
-        assert!(real.t_median_m < 0.2 * real.mean_pose_t_median_m, "{real}");
+        if real.is_some() {
+            let real = get("nuscenes-39", model);
+            assert!(real.t_median_m < real.retrieval_t_median_m, "{real}");
+            assert!(real.t_median_m < 0.2 * real.mean_pose_t_median_m, "{real}");
+        }
     }
     // Refinement against the training scans' stored points: on the town centimetres and
     // most scans within 0.25 m (measured: 0.009 m, 84.7 %; the regressed poses: 2.1 m,
@@ -55,14 +58,16 @@ fn quick_protocol_beats_its_baselines() {
     let (q, r) = (get("town", "int8"), get("town", "int8+refine"));
     assert!(r.t_median_m < 0.05 && r.reloc_025m5deg > 0.75, "{r}");
     assert!(r.reloc_5m5deg >= q.reloc_5m5deg, "{r} vs {q}");
-    let (q, r) = (
-        get("nuscenes-39", "int8"),
-        get("nuscenes-39", "int8+refine"),
-    );
-    assert!(
-        r.t_median_m < 0.5 * q.t_median_m && r.t_median_m < 0.5 * r.oracle_t_median_m,
-        "{r} vs {q}"
-    );
+    if real.is_some() {
+        let (q, r) = (
+            get("nuscenes-39", "int8"),
+            get("nuscenes-39", "int8+refine"),
+        );
+        assert!(
+            r.t_median_m < 0.5 * q.t_median_m && r.t_median_m < 0.5 * r.oracle_t_median_m,
+            "{r} vs {q}"
+        );
+    }
     // int8 stays near f32.
     let (f, q) = (get("town", "f32"), get("town", "int8"));
     assert!((q.t_median_m - f.t_median_m).abs() < 0.2 * f.t_median_m + 0.5);

@@ -5,10 +5,9 @@ use flashmix_host::backbone::{Backbone, Geometric, GeometricConfig};
 use flashmix_host::buffer::{self, Buffer, BufferError, BuildConfig};
 use flashmix_host::dataset::{self, Format};
 use flashmix_host::sim::{self, SimConfig};
+use flashmix_tests::data;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
-
-mod common;
 
 fn sim_world(dir: &Path, scans: usize) -> PathBuf {
     let mut cfg = SimConfig::outdoor();
@@ -143,7 +142,9 @@ fn a_torn_partial_file_resumes_from_its_complete_records() {
 
 #[test]
 fn nuscenes_sample_builds() {
-    let data = common::real_data("nuscenes-39");
+    let Some(data) = data::external("nuscenes_sample_builds", "nuscenes-39") else {
+        return;
+    };
     let d = tempfile::tempdir().unwrap();
     // Folders above the output that do not exist yet are made.
     let out = d.path().join("new/folder/nuscenes.fmb");

@@ -1,5 +1,5 @@
 //! The learned backbone's GPU path (feature `wgpu`) against its CPU path. Without a
-//! Vulkan adapter the test says so and passes, except under CI (`CI` set), which
+//! Vulkan adapter the test says so and passes, except under CI (`CI=true`), which
 //! installs Mesa's lavapipe and so must find one.
 #![cfg(feature = "wgpu")]
 
@@ -8,11 +8,16 @@ use flashmix_host::backbone::{Backbone, Choice, Device, Learned};
 use flashmix_host::preprocess::preprocess;
 use flashmix_host::sim::{self, SimConfig, world::World};
 
-fn gpu() -> Option<GpuLearned> {
+fn gpu(test: &str) -> Option<GpuLearned> {
     match GpuLearned::new(Learned::shipped()) {
         Ok(g) => Some(g),
-        Err(e @ GpuError::NoAdapter(_)) if std::env::var_os("CI").is_none() => {
-            eprintln!("skipped: {e}");
+        Err(e @ GpuError::NoAdapter(_)) => {
+            flashmix_tests::data::require(
+                test,
+                false,
+                &format!("a Vulkan adapter ({e})"),
+                "apt-get install mesa-vulkan-drivers libvulkan1",
+            );
             None
         }
         Err(e) => panic!("{e}"),
@@ -21,7 +26,9 @@ fn gpu() -> Option<GpuLearned> {
 
 #[test]
 fn gpu_descriptors_equal_the_cpu_ones_within_rounding() {
-    let Some(gpu) = gpu() else { return };
+    let Some(gpu) = gpu("gpu_descriptors_equal_the_cpu_ones_within_rounding") else {
+        return;
+    };
     eprintln!("adapter: {}", gpu.adapter());
     let cfg = SimConfig::outdoor();
     let world = World::new(cfg.kind, 301);

@@ -1,18 +1,76 @@
-//! The readers on real recordings written by other tools: the nuScenes and Hilti samples
-//! in `shared/data` beside the repository root.
+//! The readers on real recordings written by other tools: the shipped SensorsCalibration
+//! frames (`data/sensorscalib-5`, always here), and the nuScenes and Hilti samples we may
+//! not ship (found through `flashmix_tests::data::external`, skipped where absent).
 
 use flashmix_host::PosedScan;
 use flashmix_host::preprocess::{PreprocessConfig, preprocess};
 use flashmix_host::read::pcd;
+use flashmix_tests::data;
+use std::path::Path;
 
-mod common;
-use common::real_data as data;
-
-fn read_all(name: &str) -> Vec<PosedScan> {
-    pcd::open(&data(name))
+fn read_all(dir: &Path) -> Vec<PosedScan> {
+    pcd::open(dir)
         .unwrap()
         .collect::<Result<Vec<_>, _>>()
         .unwrap()
+}
+
+/// The published frame as its tool wrote it: `binary_compressed`, fields `x y z
+/// intensity ring timestamp` (a u16 and an f64 among the f32s), 80 787 points.
+#[test]
+fn sensorscalib_binary_compressed_frame() {
+    let scan = pcd::read_pcd(&data::shipped("sensorscalib-5/original.pcd")).unwrap();
+    assert_eq!(scan.points.len() + scan.dropped_non_finite, 80_787);
+    assert!(
+        scan.points.len() > 70_000,
+        "{} finite points",
+        scan.points.len()
+    );
+    let intensity = scan
+        .intensity
+        .as_ref()
+        .expect("the intensity field is read");
+    assert_eq!(intensity.len(), scan.points.len());
+    // A car's roof LiDAR: points all round, near ones and far ones, the ground below.
+    let ranges: Vec<f32> = scan
+        .points
+        .iter()
+        .map(|p| (p[0] * p[0] + p[1] * p[1]).sqrt())
+        .collect();
+    let far = ranges.iter().filter(|r| **r > 50.0).count();
+    let near = ranges.iter().filter(|r| **r < 10.0).count();
+    assert!(far > 20_000 && near > 5_000, "{far} far, {near} near");
+    for quadrant in 0..4 {
+        let n = scan
+            .points
+            .iter()
+            .filter(|p| (p[1].atan2(p[0]).to_degrees() + 180.0) as usize / 90 == quadrant)
+            .count();
+        assert!(n > 5_000, "quadrant {quadrant}: {n} points");
+    }
+    // The thinned copy of this frame keeps points of the original, unchanged.
+    let thin = pcd::read_pcd(&data::shipped("sensorscalib-5/clouds/0.pcd")).unwrap();
+    let orig: std::collections::HashSet<[u32; 3]> =
+        scan.points.iter().map(|p| p.map(f32::to_bits)).collect();
+    assert!(
+        thin.points
+            .iter()
+            .all(|p| orig.contains(&p.map(f32::to_bits)))
+    );
+}
+
+/// The shipped sequence: five frames with their poses (the car stands still: 0.3 mm).
+#[test]
+fn sensorscalib_sequence() {
+    let scans = read_all(&data::shipped("sensorscalib-5"));
+    // Point counts as the headers state them.
+    let counts: Vec<usize> = scans.iter().map(|s| s.scan.points.len()).collect();
+    assert_eq!(counts, [22_328, 22_272, 22_320, 22_318, 22_270]);
+    assert!(scans[4].source.ends_with("4.pcd"));
+    check_trajectory(&scans, 0.01, (1e-4, 1e-3));
+    let (kept, stats) = preprocess(&scans[0].scan.points, &PreprocessConfig::default());
+    assert_eq!(stats.input, 22_328);
+    assert!(kept.len() > 5_000, "{} voxel points", kept.len());
 }
 
 /// Rotations orthonormal, steps between consecutive poses plausible.
@@ -38,7 +96,10 @@ fn check_trajectory(scans: &[PosedScan], max_step_m: f64, total: (f64, f64)) {
 
 #[test]
 fn nuscenes_sample() {
-    let scans = read_all("nuscenes-39");
+    let Some(dir) = data::external("nuscenes_sample", "nuscenes-39") else {
+        return;
+    };
+    let scans = read_all(&dir);
     assert_eq!(scans.len(), 39);
     assert!(scans[0].source.ends_with("0.pcd") && scans[10].source.ends_with("10.pcd"));
     for s in &scans {
@@ -70,7 +131,10 @@ fn nuscenes_sample() {
 
 #[test]
 fn hilti_sample() {
-    let scans = read_all("hilti-30");
+    let Some(dir) = data::external("hilti_sample", "hilti-30") else {
+        return;
+    };
+    let scans = read_all(&dir);
     assert_eq!(scans.len(), 30);
     // Point counts as the PCD headers state them (22096 in the first, 50943 in the last).
     let count = |s: &PosedScan| s.scan.points.len() + s.scan.dropped_non_finite;

@@ -1,7 +1,10 @@
 //! Shared helpers for the cross-crate tests: random models in the flat parameter layout
 //! of [`ModelConfig::for_each_tensor`], blob building and calibration through the public
 //! core API, an independent naive f64 implementation of the regressor (it shares only
-//! the tensor names with the core) to check the core against, and stage recorders.
+//! the tensor names with the core) to check the core against, and stage recorders;
+//! [`data`], where the tests find real data and how they skip what is missing.
+
+pub mod data;
 
 use flashmix_core::blob;
 use flashmix_core::blob::InputSource;

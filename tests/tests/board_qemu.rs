@@ -8,9 +8,10 @@
 //! must equal the host's bit for bit. `boards/stm32h7` is built with one scan and must
 //! fit the STM32H743's 2 MiB of flash and 512 KiB of RAM.
 //!
-//! These tests need `qemu-system-arm` on the PATH and the `thumbv7em-none-eabihf` target
-//! (`.ci/run` installs both). Without them they say so and pass, except under `CI=true`,
-//! where a missing tool is a failure.
+//! These tests need `qemu-system-arm` on the PATH, the `thumbv7em-none-eabihf` target
+//! (`.ci/run` installs both) and the nuScenes sample (`flashmix_tests::data::external`).
+//! Without them they say so and pass, except under `CI=true`, where a missing tool or
+//! sample is a failure.
 
 use flashmix_host::backbone::Geometric;
 use flashmix_host::board;
@@ -18,6 +19,7 @@ use flashmix_host::buffer::{self, BuildConfig};
 use flashmix_host::config::Config;
 use flashmix_host::dataset::{self, Format};
 use flashmix_host::pipeline;
+use flashmix_tests::data;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -30,12 +32,18 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// The nuScenes sample; `needs` has checked that it is here.
 fn nuscenes() -> PathBuf {
-    root().join("../shared/data/nuscenes-39")
+    data::external_root().join("nuscenes-39")
 }
 
-/// Whether the tools are here; under CI a missing one fails the test.
-fn tools_present() -> bool {
+/// Whether the tools and the sample `test` needs are here; under CI a missing one fails
+/// the test.
+fn needs(test: &str) -> bool {
+    data::external(test, "nuscenes-39").is_some() && tools_present(test)
+}
+
+fn tools_present(test: &str) -> bool {
     let qemu = Command::new("qemu-system-arm")
         .arg("--version")
         .output()
@@ -54,14 +62,12 @@ fn tools_present() -> bool {
     .into_iter()
     .flatten()
     .collect();
-    if missing.is_empty() {
-        return true;
-    }
-    let msg =
-        format!("missing {missing:?}: apt-get install qemu-system-arm; rustup target add {TARGET}");
-    assert!(std::env::var("CI").is_err(), "{msg}");
-    eprintln!("skipped: {msg}");
-    false
+    data::require(
+        test,
+        missing.is_empty(),
+        &missing.join(" and "),
+        &format!("apt-get install qemu-system-arm; rustup target add {TARGET}"),
+    )
 }
 
 fn has_core(dir: &Path) -> bool {
@@ -182,7 +188,7 @@ fn qemu(elf: &Path, limit: Duration) -> (Option<i32>, String) {
 
 #[test]
 fn qemu_cortex_m7_poses_match_the_host_bit_for_bit() {
-    if !tools_present() {
+    if !needs("qemu_cortex_m7_poses_match_the_host_bit_for_bit") {
         return;
     }
     let d = tempfile::tempdir().unwrap();
@@ -243,7 +249,7 @@ fn qemu_cortex_m7_poses_match_the_host_bit_for_bit() {
 
 #[test]
 fn stm32h7_firmware_fits_the_chip() {
-    if !tools_present() {
+    if !needs("stm32h7_firmware_fits_the_chip") {
         return;
     }
     let d = tempfile::tempdir().unwrap();
