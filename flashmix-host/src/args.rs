@@ -132,8 +132,9 @@ pub enum BenchCommand {
         /// The smaller version (sparser worlds, fewer epochs), a few minutes in all.
         #[arg(long)]
         quick: bool,
-        /// Folder holding the real samples nuscenes-39/ and hilti-30/.
-        #[arg(long, default_value = "../shared/data")]
+        /// Folder holding the real samples nuscenes-39/ and hilti-30/ (not shipped: their
+        /// licences do not allow it).
+        #[arg(long, env = "FLASHMIX_DATA", default_value = "../shared/data")]
         data: PathBuf,
         /// Work folder: worlds, buffers and models.
         #[arg(long, default_value = "flashmix-accuracy")]
@@ -323,7 +324,7 @@ pub struct DemoArgs {
 }
 
 /// A model blob and the recorded scans to run it on, through the front end the model
-/// was trained with (`localize`, `board-data`).
+/// was trained with (`board-data`).
 #[derive(Args)]
 pub struct ModelOnScans {
     /// Model blob (.fmx), f32 or int8 (int8 for a microcontroller).
@@ -344,12 +345,40 @@ pub struct ModelOnScans {
 /// `flashmix localize`.
 #[derive(Args)]
 pub struct LocalizeArgs {
-    #[command(flatten)]
-    pub run: ModelOnScans,
-    /// Output pose file.
+    /// Model blob (.fmx), f32 or int8.
     #[arg(long)]
-    pub out: PathBuf,
-    /// Write KITTI 3x4 lines instead of TUM lines.
+    pub model: PathBuf,
+    /// Dataset folder or bag of recorded scans (as for `buffer`; poses in it are not
+    /// used).
+    #[arg(long, required_unless_present_any = ["live", "pcap"], conflicts_with_all = ["live", "pcap"])]
+    pub input: Option<PathBuf>,
+    /// Listen for a spinning LiDAR's UDP data packets on this address (default
+    /// 0.0.0.0:2368, the sensors' data port) and localise each revolution as it
+    /// completes, one line per revolution, until Ctrl-C. Needs --sensor.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "0.0.0.0:2368", conflicts_with = "pcap")]
+    pub live: Option<std::net::SocketAddr>,
+    /// Localise the revolutions of a packet capture (classic pcap) as the live mode
+    /// does. Needs --sensor.
+    #[arg(long)]
+    pub pcap: Option<PathBuf>,
+    /// The sensor whose packets --live or --pcap reads.
+    #[arg(long, value_enum)]
+    pub sensor: Option<flashmix_host::velodyne::Model>,
+    /// UDP port of the data packets in the --pcap capture.
+    #[arg(long, default_value_t = flashmix_host::velodyne::DATA_PORT)]
+    pub port: u16,
+    #[command(flatten)]
+    pub source: InputArgs,
+    #[command(flatten)]
+    pub backbone: BackboneArgs,
+    /// Settings ([preprocess] and [buffer] are used).
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// Output pose file. With --live or --pcap optional: without it (or with `-`) the
+    /// lines go to standard output.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write KITTI 3x4 lines instead of TUM lines (recorded scans only).
     #[arg(long)]
     pub kitti: bool,
     /// Refine each regressed pose against the refine.fmr beside the model.

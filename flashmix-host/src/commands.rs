@@ -335,33 +335,87 @@ impl ModelOnScans {
 }
 
 pub fn localize(a: LocalizeArgs) -> Result<()> {
-    let (cfg, inputs, backbone) = a.run.open()?;
+    let cfg = a.config.resolve()?;
+    let backbone = a.backbone.load()?;
     let front = cfg.build_config(false).front_end(backbone.as_ref());
+    let Some(input) = &a.input else {
+        return localize_packets(&a, &front);
+    };
+    let Some(out) = &a.out else {
+        bail!("localize needs --out, the pose file to write");
+    };
+    let inputs = a.source.open(std::slice::from_ref(input))?;
     let pf = if a.kitti {
         PoseFormat::Kitti
     } else {
         PoseFormat::Tum
     };
     let bar = progress("localize");
-    let done = flashmix_host::localize::localize(
-        &a.run.model,
-        inputs,
-        &front,
-        &a.out,
-        pf,
-        a.refine,
-        &bar,
-    )?;
+    let done =
+        flashmix_host::localize::localize(&a.model, inputs, &front, out, pf, a.refine, &bar)?;
     println!(
         "localize scans={} seconds={:.2} scans_per_s={:.1} threads={} poses={}",
         done.scans,
         done.seconds,
         done.scans_per_s(),
         rayon::current_num_threads(),
-        a.out.display()
+        out.display()
+    );
+    println!(
+        "  ms per scan (one thread): {}",
+        done.busy.per_scan_ms(done.scans)
     );
     for (outcome, n) in &done.outcomes {
         println!("  {n} scans: {outcome}");
+    }
+    Ok(())
+}
+
+/// `localize --live` and `localize --pcap`: revolutions of a sensor's packets.
+fn localize_packets(a: &LocalizeArgs, front: &FrontEnd<'_>) -> Result<()> {
+    use flashmix_host::localize::live::{self, Input};
+    use std::io::Write;
+    let Some(sensor) = a.sensor else {
+        bail!(
+            "--live and --pcap need --sensor, the model whose packets arrive (vlp16, vlp32c or hdl32e)"
+        );
+    };
+    if a.kitti {
+        bail!("--kitti is for recorded scans; the live lines are TUM poses with a fitness column");
+    }
+    let input = match (&a.live, &a.pcap) {
+        (Some(addr), _) => Input::Udp(*addr),
+        (None, Some(path)) => Input::Capture(path.clone(), a.port),
+        (None, None) => bail!("localize needs --input, --live or --pcap"),
+    };
+    let file = model::ModelFile::open(&a.model)?;
+    let loc = flashmix_host::localize::Localizer::new(&file, a.refine)?.with_front(front)?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::Relaxed))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let file_out = a.out.as_ref().filter(|p| p.as_os_str() != "-");
+    let to_stdout = file_out.is_none();
+    let mut out: Box<dyn Write> = match file_out {
+        None => Box::new(std::io::stdout().lock()),
+        Some(path) => Box::new(
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+        ),
+    };
+    let mut log = std::io::stderr();
+    let mut ready = |addr: Option<std::net::SocketAddr>| {
+        if let Some(addr) = addr {
+            eprintln!("live: listening for {sensor} packets on UDP {addr}; Ctrl-C stops");
+        }
+    };
+    let summary = live::run(&loc, sensor, &input, &stop, &mut *out, &mut log, &mut ready)?;
+    drop(out);
+    if to_stdout {
+        eprintln!("{}", summary.line());
+    } else {
+        println!("{}", summary.line());
     }
     Ok(())
 }

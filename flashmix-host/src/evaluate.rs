@@ -1,15 +1,17 @@
-//! Evaluation of exported blobs on a test buffer: poses of every scan, the reference's
-//! error measures per model and per sequence, int8 against f32, trajectory pictures,
-//! and the typed report `flashmix eval` and `flashmix demo` write as JSON.
+//! Evaluation of exported blobs on a test buffer, through [`Localizer`]: poses of every
+//! scan, the reference's error measures per model and per sequence, int8 against f32,
+//! trajectory pictures, and the typed report `flashmix eval` and `flashmix demo` write
+//! as JSON.
 
 use crate::buffer::Buffer;
+use crate::localize::Localizer;
 use crate::model::{F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, ModelFile};
+use crate::poses::{from_isometry, to_isometry};
 use crate::refine::{Outcome, Refinement};
 use anyhow::{Result, bail};
 use flashmix_core::pose::Quat;
 use flashmix_train::eval::{Metrics, PoseDiff, Poses, evaluate};
 use flashmix_train::trainer::Samples;
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -18,15 +20,15 @@ use std::path::Path;
 pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
     let file = ModelFile::open(model_path)?;
     file.require_buffer(buf)?;
-    let model = file.regressor()?;
+    let loc = Localizer::new(&file, false)?;
     if buf.is_empty() {
         bail!("{}: the buffer holds no scans", buf.path().display());
     }
-    let mut scratch = vec![0.0; file.config().forward_scratch_len()];
+    let mut scratch = loc.scratch();
     let (mut pred, mut truth) = (Vec::new(), Vec::new());
     for i in 0..buf.len() {
         let raw = buf.descriptors(i)?;
-        let e = model.forward(&raw, &mut scratch, &mut ()).map_err(|e| {
+        let e = loc.regress(&raw, &mut scratch).map_err(|e| {
             anyhow::anyhow!(
                 "{}: scan {i} of {}: {e}",
                 model_path.display(),
@@ -54,12 +56,12 @@ pub fn refine_poses(model_path: &Path, buf: &Buffer, prior: &Poses) -> Result<Re
     }
     let file = ModelFile::open(model_path)?;
     file.require_buffer(buf)?;
-    let refiner = file.refiner()?;
+    let loc = Localizer::new(&file, true)?;
     let t0 = std::time::Instant::now();
     let mut done = Vec::with_capacity(buf.len());
     for (i, p) in prior.iter().enumerate() {
         let r = buf.record(i)?;
-        done.push(refiner.refine(&r.xyz, &to_isometry(p)));
+        done.extend(loc.refine(&r.xyz, &to_isometry(p)));
     }
     let secs = t0.elapsed().as_secs_f64();
     let poses = done.iter().map(|r| from_isometry(&r.pose)).collect();
@@ -67,7 +69,7 @@ pub fn refine_poses(model_path: &Path, buf: &Buffer, prior: &Poses) -> Result<Re
         poses,
         done,
         secs,
-        stored_points: refiner.map().points.len(),
+        stored_points: loc.refiner().map_or(0, |r| r.map().points.len()),
     })
 }
 
@@ -82,27 +84,6 @@ pub struct Refined {
     pub secs: f64,
     /// Points of the refine file.
     pub stored_points: usize,
-}
-
-/// A pose as the error measures take it, as an isometry.
-pub fn to_isometry(p: &([f64; 3], Quat)) -> Isometry3<f64> {
-    let (t, q) = p;
-    Isometry3::from_parts(
-        Translation3::new(t[0], t[1], t[2]),
-        UnitQuaternion::new_normalize(Quaternion::new(
-            q.w as f64, q.x as f64, q.y as f64, q.z as f64,
-        )),
-    )
-}
-
-/// An isometry as the error measures take a pose.
-pub fn from_isometry(p: &Isometry3<f64>) -> ([f64; 3], Quat) {
-    let t = p.translation.vector;
-    let q = p.rotation;
-    (
-        [t.x, t.y, t.z],
-        Quat::new(q.w as f32, q.i as f32, q.j as f32, q.k as f32),
-    )
 }
 
 /// The pose record `i` of `buf` holds, as the error measures take it.

@@ -30,11 +30,15 @@ pub enum Format {
     Config,
     /// Refine file (`.fmr`).
     Refine,
+    /// Packet capture (`.pcap`): every payload to the Velodyne data port decoded and cut
+    /// into revolutions as each supported sensor model's, bad packets skipped as the live
+    /// mode skips them.
+    Pcap,
 }
 
 impl Format {
     /// Every format, with the folder name its corpus lives in.
-    pub const ALL: [(Format, &'static str); 10] = [
+    pub const ALL: [(Format, &'static str); 11] = [
         (Format::Blob, "blob"),
         (Format::Scans, "scans"),
         (Format::Buffer, "buffer"),
@@ -45,6 +49,7 @@ impl Format {
         (Format::Poses, "poses"),
         (Format::Config, "config"),
         (Format::Refine, "refine"),
+        (Format::Pcap, "pcap"),
     ];
 }
 
@@ -75,7 +80,25 @@ pub fn read(format: Format, bytes: &[u8], dir: &Path) -> Result<(), String> {
             "input",
         )),
         Format::Refine => done(crate::refine::file::decode(bytes, Path::new("input.fmr"))),
+        Format::Pcap => read_pcap(&file("pcap")?),
     }
+}
+
+/// A capture's data packets through the decoder and the revolution cutter of every
+/// model.
+fn read_pcap(path: &Path) -> Result<(), String> {
+    use crate::velodyne::{DATA_PORT, Decoder, Model, Revolutions, source::Capture};
+    for model in [Model::Vlp16, Model::Vlp32c, Model::Hdl32e] {
+        let mut cap = Capture::open(path, DATA_PORT).map_err(|e| e.to_string())?;
+        let mut revs = Revolutions::new(Decoder::new(model));
+        while let Some((t, p)) = cap.next_payload().map_err(|e| e.to_string())? {
+            // A packet that does not decode is skipped, as the live mode skips it.
+            let _ = revs.push(&p, t);
+            while revs.pop().is_some() {}
+        }
+        revs.finish();
+    }
+    Ok(())
 }
 
 /// A blob parsed, then run once on zero descriptors where its forward pass is small.

@@ -15,7 +15,11 @@
 //! - [`buffer`]: the descriptor buffer file, its resumable parallel build and its reader;
 //! - [`frontend`]: one scan through preprocessing, FPS and the backbone, for every caller;
 //! - [`dataset`]: what `--input` points at, opened as named sequences;
-//! - [`refine`]: the regressed pose registered to the training scans' stored points.
+//! - [`refine`]: the regressed pose registered to the training scans' stored points;
+//! - [`velodyne`]: a spinning LiDAR's UDP packets (VLP-16, VLP-32C, HDL-32E) decoded and
+//!   cut into one scan per revolution, from a capture file or a live socket;
+//! - [`localize`]: the streaming [`localize::Localizer`], one scan in, one pose out, and
+//!   the recorded-scan and live runs built on it.
 //!
 //! Every reader error is a [`ReadError`] that names the file and the problem; nothing
 //! panics on input.
@@ -42,6 +46,7 @@ pub mod read;
 pub mod refine;
 pub mod scan;
 pub mod sim;
+pub mod velodyne;
 
 pub use error::ReadError;
 pub use scan::{PosedScan, Scan};

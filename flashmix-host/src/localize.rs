@@ -1,18 +1,29 @@
-//! Localisation of recorded scans with a model blob: every scan through the one front
-//! end (the model's backbone and preprocessing, checked against what the blob records),
-//! then the regressor, and with refinement the regressed pose registered to the stored
-//! points of the refine file beside the model ([`crate::refine`]); one pose line per
-//! scan. Scans are read in batches of [`BATCH`] and each batch is localised in parallel
-//! (rayon); the lines keep the input order.
+//! Localisation with a model blob, one scan at a time.
+//!
+//! [`Localizer`] is opened from a checked model blob (and, for refinement, the refine
+//! file beside it): [`Localizer::regress`] runs the core regressor on one scan's
+//! descriptors, [`Localizer::refine`] registers a regressed pose to the stored points.
+//! [`ScanLocalizer`] puts the front end the model was trained with in front of it (the
+//! model's backbone and preprocessing, checked against what the blob records) and takes
+//! a raw scan: [`ScanLocalizer::localize`] gives the pose, what refinement did, and the
+//! time of every stage. Nothing about a scan depends on the scans after it, so the same
+//! object serves recorded scans ([`localize`], which runs batches of [`BATCH`] scans in
+//! parallel and keeps their order), `flashmix eval` (regression and refinement of a test
+//! buffer's records) and a live sensor ([`live`]).
 
-use crate::evaluate::to_isometry;
-use crate::frontend::{FrontEnd, check_source};
+pub mod live;
+
+use crate::frontend::{FrontEnd, FrontEndError, check_source};
 use crate::model::ModelFile;
+use crate::poses::to_isometry;
 use crate::read::ScanIter;
-use crate::refine::Outcome;
+use crate::refine::{Outcome, Refinement, Refiner};
 use crate::scan::PosedScan;
 use anyhow::{Context, Result};
+use flashmix_core::Regressor;
+use flashmix_core::infer::{InferError, PoseEstimate};
 use indicatif::ProgressBar;
+use nalgebra::Isometry3;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -30,6 +41,243 @@ pub enum PoseFormat {
     Kitti,
 }
 
+impl PoseFormat {
+    /// The pose line (no newline) of `pose` at `time`.
+    pub fn line(self, time: f64, pose: &Isometry3<f64>) -> String {
+        match self {
+            PoseFormat::Tum => crate::poses::write_tum_line(time, pose),
+            PoseFormat::Kitti => crate::poses::write_kitti_line(pose),
+        }
+    }
+}
+
+/// A model blob ready to localise: its regressor and, where asked for, its refiner.
+pub struct Localizer<'m> {
+    file: &'m ModelFile,
+    model: Regressor<'m>,
+    refiner: Option<Refiner>,
+}
+
+impl<'m> Localizer<'m> {
+    /// The regressor of `file` and, with `refine`, the refine file beside it (refused if
+    /// missing, damaged or written for another blob).
+    pub fn new(file: &'m ModelFile, refine: bool) -> Result<Localizer<'m>> {
+        let model = file.regressor()?;
+        let refiner = if refine { Some(file.refiner()?) } else { None };
+        Ok(Localizer {
+            file,
+            model,
+            refiner,
+        })
+    }
+
+    /// The blob.
+    pub fn file(&self) -> &'m ModelFile {
+        self.file
+    }
+
+    /// The refiner, where refinement was asked for.
+    pub fn refiner(&self) -> Option<&Refiner> {
+        self.refiner.as_ref()
+    }
+
+    /// A scratch buffer for [`Localizer::regress`] (one per thread).
+    pub fn scratch(&self) -> Vec<f32> {
+        vec![0.0; self.file.config().forward_scratch_len()]
+    }
+
+    /// The regressor's estimate from one scan's M x d descriptors.
+    pub fn regress(
+        &self,
+        descriptors: &[f32],
+        scratch: &mut [f32],
+    ) -> Result<PoseEstimate, InferError> {
+        self.model.forward(descriptors, scratch, &mut ())
+    }
+
+    /// `prior` registered to the stored points from the scan's sampled `points`, where
+    /// refinement was asked for.
+    pub fn refine(&self, points: &[[f32; 3]], prior: &Isometry3<f64>) -> Option<Refinement> {
+        self.refiner.as_ref().map(|r| r.refine(points, prior))
+    }
+
+    /// This localiser behind `front`, with the model's M; refused if the model was
+    /// trained on another backbone or preprocessing.
+    pub fn with_front<'b>(self, front: &FrontEnd<'b>) -> Result<ScanLocalizer<'m, 'b>> {
+        check_source(
+            self.file.path(),
+            self.file.source(),
+            &front.source(),
+            "this front end",
+        )?;
+        let front = FrontEnd {
+            points: self.file.config().m(),
+            ..*front
+        };
+        Ok(ScanLocalizer { loc: self, front })
+    }
+}
+
+/// Seconds each stage of one scan took.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// Range filter, ground cut, voxel grid.
+    pub preprocess: f64,
+    /// Farthest point sampling.
+    pub sample: f64,
+    /// The backbone's descriptors.
+    pub describe: f64,
+    /// The regressor.
+    pub regress: f64,
+    /// Registration to the stored points (0 without refinement).
+    pub refine: f64,
+}
+
+impl StageTimes {
+    /// All stages.
+    pub fn total(&self) -> f64 {
+        self.preprocess + self.sample + self.describe + self.regress + self.refine
+    }
+
+    /// Adds `other`'s times to these.
+    pub fn add(&mut self, other: &StageTimes) {
+        self.preprocess += other.preprocess;
+        self.sample += other.sample;
+        self.describe += other.describe;
+        self.regress += other.regress;
+        self.refine += other.refine;
+    }
+
+    /// Each stage's mean over `n` scans in milliseconds, as `stage=ms` words.
+    pub fn per_scan_ms(&self, n: usize) -> String {
+        let ms = |s: f64| 1e3 * s / n.max(1) as f64;
+        format!(
+            "preprocess={:.2} sample={:.2} describe={:.2} regress={:.2} refine={:.2}",
+            ms(self.preprocess),
+            ms(self.sample),
+            ms(self.describe),
+            ms(self.regress),
+            ms(self.refine)
+        )
+    }
+}
+
+/// One scan localised.
+#[derive(Clone, Debug)]
+pub struct Estimate {
+    /// The pose to use: the refined one where refinement kept it, else the regressed one.
+    pub pose: Isometry3<f64>,
+    /// The regressor's estimate.
+    pub regressed: PoseEstimate,
+    /// What refinement did, where it ran.
+    pub refinement: Option<Refinement>,
+    /// Voxel points the scan kept after preprocessing.
+    pub voxel_points: usize,
+    /// Each stage's time.
+    pub times: StageTimes,
+}
+
+impl Estimate {
+    /// Why the pose is what it is, with refinement: `refined`, or why the regressed pose
+    /// was kept.
+    pub fn outcome(&self) -> Option<Outcome> {
+        self.refinement.as_ref().map(|r| r.outcome)
+    }
+
+    /// The share of the scan's sampled points within reach of a stored point at the
+    /// final pose (the registration's fitness, 0-1), with refinement.
+    pub fn fitness(&self) -> Option<f64> {
+        self.refinement.as_ref().map(|r| r.fitness)
+    }
+}
+
+/// Why a scan could not be localised.
+#[derive(Debug, thiserror::Error)]
+pub enum LocalizeError {
+    /// The front end refused the scan (nothing left after preprocessing, sampling).
+    #[error(transparent)]
+    FrontEnd(#[from] FrontEndError),
+    /// The regressor refused its input.
+    #[error("{source_name}: {error}")]
+    Regressor {
+        /// The scan.
+        source_name: String,
+        /// Why.
+        error: InferError,
+    },
+}
+
+/// A [`Localizer`] behind the front end its model was trained with: raw scans in.
+pub struct ScanLocalizer<'m, 'b> {
+    loc: Localizer<'m>,
+    front: FrontEnd<'b>,
+}
+
+impl<'m, 'b> ScanLocalizer<'m, 'b> {
+    /// The localiser behind the front end.
+    pub fn localizer(&self) -> &Localizer<'m> {
+        &self.loc
+    }
+
+    /// The front end (sampling the model's M).
+    pub fn front(&self) -> &FrontEnd<'b> {
+        &self.front
+    }
+
+    /// Localises `scan`, the `index`-th of its stream (which picks the sampling start,
+    /// as in the buffer build), with `scratch` from [`Localizer::scratch`].
+    pub fn localize(
+        &self,
+        scan: &PosedScan,
+        index: u64,
+        scratch: &mut [f32],
+    ) -> Result<Estimate, LocalizeError> {
+        let mut times = StageTimes::default();
+        let mut clock = Instant::now();
+        let mut lap = |slot: &mut f64| {
+            let now = Instant::now();
+            *slot = (now - clock).as_secs_f64();
+            clock = now;
+        };
+        let (voxels, _) = self.front.voxels_counted(scan)?;
+        lap(&mut times.preprocess);
+        let start = self.front.start.start(index, voxels.len());
+        let idx = crate::frontend::sample(&voxels, start, self.front.points).map_err(|error| {
+            FrontEndError::Sampling {
+                source_name: scan.source.clone(),
+                error,
+            }
+        })?;
+        lap(&mut times.sample);
+        let descriptors = self.front.describe(&voxels, &idx);
+        lap(&mut times.describe);
+        let regressed =
+            self.loc
+                .regress(&descriptors, scratch)
+                .map_err(|error| LocalizeError::Regressor {
+                    source_name: scan.source.clone(),
+                    error,
+                })?;
+        lap(&mut times.regress);
+        let prior = to_isometry(&(
+            regressed.pose.translation.map(f64::from),
+            regressed.pose.rotation,
+        ));
+        let refinement = self.loc.refiner.as_ref().map(|r| {
+            let points: Vec<[f32; 3]> = idx.iter().map(|&i| voxels[i as usize]).collect();
+            r.refine(&points, &prior)
+        });
+        lap(&mut times.refine);
+        Ok(Estimate {
+            pose: refinement.as_ref().map_or(prior, |r| r.pose),
+            regressed,
+            refinement,
+            voxel_points: voxels.len(),
+            times,
+        })
+    }
+}
+
 /// What [`localize`] did.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Localized {
@@ -40,6 +288,8 @@ pub struct Localized {
     pub outcomes: BTreeMap<Outcome, usize>,
     /// Wall time from the first scan read to the last pose, in seconds.
     pub seconds: f64,
+    /// The scans' stage times, summed (over all threads).
+    pub busy: StageTimes,
 }
 
 impl Localized {
@@ -64,34 +314,9 @@ pub fn localize(
     progress: &ProgressBar,
 ) -> Result<Localized> {
     let file = ModelFile::open(model_path)?;
-    check_source(model_path, file.source(), &front.source(), "this front end")?;
-    let model = file.regressor()?;
-    let refiner = if refine { Some(file.refiner()?) } else { None };
+    let loc = Localizer::new(&file, refine)?.with_front(front)?;
     let mut outcomes = BTreeMap::new();
-    let front = FrontEnd {
-        points: file.config().m(),
-        ..*front
-    };
-    let scratch_len = file.config().forward_scratch_len();
-    // One scan: its pose line and, with refinement, what refinement did.
-    let one = |scratch: &mut Vec<f32>, scan: &PosedScan, n: u64| -> Result<_> {
-        let s = front.process(scan, n)?;
-        let e = model
-            .forward(&s.descriptors, scratch, &mut ())
-            .map_err(|e| anyhow::anyhow!("{}: {e}", scan.source))?;
-        let mut iso = to_isometry(&(e.pose.translation.map(f64::from), e.pose.rotation));
-        let mut outcome = None;
-        if let Some(r) = &refiner {
-            let done = r.refine(&s.points(), &iso);
-            outcome = Some(done.outcome);
-            iso = done.pose;
-        }
-        let line = match format {
-            PoseFormat::Tum => crate::poses::write_tum_line(scan.scan.timestamp, &iso),
-            PoseFormat::Kitti => crate::poses::write_kitti_line(&iso),
-        };
-        Ok((line, outcome))
-    };
+    let mut busy = StageTimes::default();
     let t = Instant::now();
     let mut text = String::new();
     let mut n = 0u64;
@@ -102,20 +327,21 @@ pub fn localize(
         for scan in scans.by_ref().take(BATCH) {
             batch.push(scan?);
         }
-        let done: Vec<Result<_>> = batch
+        let done: Vec<Result<Estimate, LocalizeError>> = batch
             .par_iter()
             .enumerate()
             .map_init(
-                || vec![0.0; scratch_len],
-                |scratch, (k, scan)| one(scratch, scan, n + k as u64),
+                || loc.localizer().scratch(),
+                |scratch, (k, scan)| loc.localize(scan, n + k as u64, scratch),
             )
             .collect();
-        for r in done {
-            let (line, outcome) = r?;
-            if let Some(o) = outcome {
+        for (r, scan) in done.into_iter().zip(&batch) {
+            let e = r?;
+            if let Some(o) = e.outcome() {
                 *outcomes.entry(o).or_insert(0) += 1;
             }
-            text.push_str(&line);
+            busy.add(&e.times);
+            text.push_str(&format.line(scan.scan.timestamp, &e.pose));
             text.push('\n');
             n += 1;
             progress.inc(1);
@@ -128,5 +354,6 @@ pub fn localize(
         scans: n as usize,
         outcomes,
         seconds: t.elapsed().as_secs_f64(),
+        busy,
     })
 }
