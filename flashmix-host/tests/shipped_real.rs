@@ -318,57 +318,42 @@ fn live_mode_localises_each_revolution_of_replayed_packets() {
 
 #[test]
 fn a_port_in_use_and_a_capture_that_is_not_one_are_named() {
+    // The command's standard error, which must come with a failure.
+    let refused = |args: &[&str]| -> String {
+        let out = Command::new(env!("CARGO_BIN_EXE_flashmix"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
     let taken = UdpSocket::bind("127.0.0.1:0").unwrap();
     let addr = taken.local_addr().unwrap().to_string();
     let m = model("model.int8.fmx");
-    let out = Command::new(env!("CARGO_BIN_EXE_flashmix"))
-        .args([
-            "localize",
-            "--config",
-            "compact",
-            "--model",
-            s(&m),
-            "--live",
-            &addr,
-            "--sensor",
-            "vlp16",
-        ])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let localize = [
+        "localize",
+        "--config",
+        "compact",
+        "--model",
+        s(&m),
+        "--sensor",
+        "vlp16",
+    ];
+    let err = refused(&[&localize[..], &["--live", &addr]].concat());
     assert!(
         err.contains(&format!("cannot listen on UDP {addr}: the port is in use")),
         "{err}"
     );
     // A PCD is not a packet capture.
     let pcd = data::shipped("velodyne/vlp32/1713492677464078412.pcd");
-    let out = Command::new(env!("CARGO_BIN_EXE_flashmix"))
-        .args([
-            "localize",
-            "--config",
-            "compact",
-            "--model",
-            s(&m),
-            "--pcap",
-            s(&pcd),
-            "--sensor",
-            "vlp16",
-        ])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refused(&[&localize[..], &["--pcap", s(&pcd)]].concat());
     assert!(
         err.contains("1713492677464078412.pcd: not a pcap capture"),
         "{err}"
     );
     // Without --sensor the packets cannot be read.
-    let out = Command::new(env!("CARGO_BIN_EXE_flashmix"))
-        .args(["localize", "--model", s(&m), "--live"])
-        .output()
-        .unwrap();
-    assert!(String::from_utf8_lossy(&out.stderr).contains("need --sensor"));
+    let err = refused(&["localize", "--model", s(&m), "--live"]);
+    assert!(err.contains("need --sensor"), "{err}");
 }
 
 /// `localize --pcap` gives the lines the live mode gives, from the capture's own clock.
