@@ -12,7 +12,7 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # The order of Format::ALL.
 FORMATS = ["blob", "scans", "buffer", "checkpoint", "pcd", "ply", "kitti-bin", "poses",
-           "config", "refine"]
+           "config", "refine", "pcap"]
 
 
 def main():
