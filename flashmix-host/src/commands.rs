@@ -351,6 +351,11 @@ pub fn localize(a: LocalizeArgs) -> Result<()> {
         PoseFormat::Tum
     };
     let bar = progress("localize");
+    match dataset::known_scans(&inputs) {
+        Some(n) => bar.set_length(n as u64),
+        // A bag is read as a stream: no total to show.
+        None => crate::progress::unknown_length(&bar, "scans"),
+    }
     let done =
         flashmix_host::localize::localize(&a.model, inputs, &front, out, pf, a.refine, &bar)?;
     println!(

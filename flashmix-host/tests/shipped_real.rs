@@ -147,6 +147,12 @@ fn the_shipped_frames_localise_through_the_cli() {
     ]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("localize scans=5"), "{text}");
+    // Progress in a log counts against the folder's five scans, not an unknown total.
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        log.contains("localize: 0/5 scans") && !log.contains("/0 scans"),
+        "{log}"
+    );
     let lines: Vec<Vec<f64>> = std::fs::read_to_string(&poses)
         .unwrap()
         .lines()
