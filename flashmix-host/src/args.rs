@@ -232,9 +232,14 @@ pub struct TrainArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub config: ConfigArg,
-    /// Passes over the buffer [train.epochs].
+    /// Passes over the buffer [train.epochs]; raised where fewer would not reach
+    /// --min-steps (the first line says so).
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// Fewest optimiser steps, raising the epochs where needed; 0 lets the epochs alone
+    /// decide [train.min_steps].
+    #[arg(long)]
+    pub min_steps: Option<usize>,
     /// Scans per batch [train.batch].
     #[arg(long)]
     pub batch: Option<usize>,

@@ -241,9 +241,23 @@ pub fn train(a: TrainArgs) -> Result<()> {
     t.seed = a.seed.unwrap_or(t.seed);
     cfg.model.mixer_layers = a.mixers.unwrap_or(cfg.model.mixer_layers);
     cfg.refine.max_points = a.refine_points.unwrap_or(cfg.refine.max_points);
+    cfg.train.min_steps = a.min_steps.unwrap_or(cfg.train.min_steps);
     cfg.validate("the command line")?;
-    let f = Buffer::open(&a.buffer)?.footer().clone();
+    let buf = Buffer::open(&a.buffer)?;
+    let f = buf.footer().clone();
     let model = cfg.model_config(f.points as u16, f.channels as u16);
+    let plan = cfg.train_config().schedule(buf.len());
+    if plan.epochs > cfg.train.epochs {
+        println!(
+            "train: {} epochs, not {}: [train] min_steps = {} raises them so that training takes at least that many optimiser steps ({} an epoch over {} records); --min-steps 0 turns the floor off",
+            plan.epochs,
+            cfg.train.epochs,
+            cfg.train.min_steps,
+            plan.steps_per_epoch,
+            buf.len()
+        );
+    }
+    drop(buf);
     let bar = progress("train");
     let t = pipeline::train(
         &a.buffer,

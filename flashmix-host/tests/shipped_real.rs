@@ -397,3 +397,37 @@ fn a_capture_localises_like_the_live_mode() {
         "{summary}"
     );
 }
+
+/// An explicit `--epochs` that the step floor raises says so on the first line, and
+/// `--min-steps 0` lets the epochs alone decide.
+#[test]
+fn the_step_floor_says_when_it_raises_the_epochs() {
+    let w = trained();
+    let train = w.join("train.fmb");
+    let args = |out: &str, floor: &'static str| {
+        let out = w.join(out);
+        let o = flashmix(&[
+            "train",
+            "--config",
+            "compact",
+            "--buffer",
+            s(&train),
+            "--out",
+            s(&out),
+            "--epochs",
+            "1",
+            "--min-steps",
+            floor,
+        ]);
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let raised = args("floor-100", "100");
+    assert!(
+        raised.lines().next().is_some_and(|l| l
+            .starts_with("train: 20 epochs, not 1: [train] min_steps = 100 raises them")
+            && l.contains("(5 an epoch over 5 records); --min-steps 0 turns the floor off")),
+        "{raised}"
+    );
+    let plain = args("floor-0", "0");
+    assert!(plain.starts_with("train seconds="), "{plain}");
+}
