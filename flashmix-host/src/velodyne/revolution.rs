@@ -4,8 +4,9 @@
 //! The cut is made point by point on the corrected azimuth: a return fired just before
 //! the wrap whose corrected azimuth is already past it (the VLP-32C's lasers lead or lag
 //! the block by up to 4.2 degrees) opens the next scan, and one fired just after that
-//! still lags behind closes this one. So a scan is held until the blocks are
-//! [`SETTLE`] past the wrap (a few hundred microseconds) before it is handed out.
+//! still lags behind closes this one. So a scan is held until a block is [`SETTLE`] past
+//! the wrap (a few hundred microseconds), or beyond a blind part of the turn, before it
+//! is handed out.
 //!
 //! A scan is `complete` when it began at a wrap and reached the next. The first scan of
 //! a stream begins wherever the stream does, and a silence longer than
@@ -19,7 +20,7 @@
 use super::{Decoder, PacketError, Point};
 use std::collections::VecDeque;
 
-/// How far past the wrap (hundredths of a degree) the blocks go before the scan that
+/// How far past the wrap (hundredths of a degree) a block must be before the scan that
 /// ended there is handed out: more than any laser's azimuth offset.
 pub const SETTLE: u16 = 500;
 
@@ -49,16 +50,22 @@ pub struct Revolution {
     /// Azimuth jumps larger than [`MAX_STEP`] within it: lost packets, or the edges of
     /// the sensor's field of view.
     pub holes: usize,
+    /// The sequence number of the last packet counted in `packets`.
+    last_packet: u64,
 }
 
 impl Revolution {
-    /// Counts a packet that arrived at `time` and gave this revolution returns.
-    fn count(&mut self, time: f64) {
+    /// Takes return `p` of packet `seq`, which arrived at `time`.
+    fn take(&mut self, p: &Point, seq: u64, time: f64) {
         if self.packets == 0 {
             self.time = time;
         }
-        self.packets += 1;
+        if self.packets == 0 || self.last_packet != seq {
+            self.packets += 1;
+            self.last_packet = seq;
+        }
         self.end_time = time;
+        self.points.push(*p);
     }
 
     /// The returns' coordinates.
@@ -89,6 +96,8 @@ pub struct Revolutions {
     wrapped: bool,
     prev_azimuth: Option<u16>,
     last_time: Option<f64>,
+    /// Packets pushed so far.
+    seq: u64,
     scratch: Vec<Point>,
     ready: VecDeque<Revolution>,
 }
@@ -105,6 +114,7 @@ impl Revolutions {
             wrapped: false,
             prev_azimuth: None,
             last_time: None,
+            seq: 0,
             scratch: Vec::new(),
             ready: VecDeque::new(),
         }
@@ -122,26 +132,16 @@ impl Revolutions {
         self.decoder.decode(packet, &mut self.scratch)?;
         self.idle(time);
         self.last_time = Some(time);
+        self.seq += 1;
         let mut points = std::mem::take(&mut self.scratch);
         let mut rest = &points[..];
-        let (mut to_current, mut to_next) = (false, false);
         for block in 0..12u8 {
             let n = rest.iter().take_while(|p| p.block == block).count();
-            let (c, x) = self.block(block_azimuth(packet, block), &rest[..n]);
-            (to_current, to_next) = (to_current || c, to_next || x);
+            self.block(block_azimuth(packet, block), &rest[..n], time);
             rest = &rest[n..];
-        }
-        if to_current {
-            self.current.count(time);
-        }
-        if to_next {
-            self.next.count(time);
         }
         points.clear();
         self.scratch = points;
-        if self.wrapped && (SETTLE..18_000).contains(&self.phased(block_azimuth(packet, 11))) {
-            self.hand_out();
-        }
         if self.current.packets >= MAX_PACKETS {
             self.end_incomplete();
         }
@@ -168,17 +168,15 @@ impl Revolutions {
         self.end_incomplete();
     }
 
-    /// One block's returns, fired from block azimuth `azimuth`; whether they went to the
-    /// current scan and to the next.
-    fn block(&mut self, azimuth: u16, returns: &[Point]) -> (bool, bool) {
+    /// One block's returns, fired from block azimuth `azimuth` in a packet that arrived at
+    /// `time`.
+    fn block(&mut self, azimuth: u16, returns: &[Point], time: f64) {
         let azimuth = self.phased(azimuth);
         let wrap = self.prev_azimuth.is_some_and(|prev| prev > azimuth);
-        if let Some(prev) = self.prev_azimuth
-            && !wrap
-            && azimuth - prev > MAX_STEP
-        {
-            self.current.holes += 1;
-        }
+        let hole = !wrap
+            && self
+                .prev_azimuth
+                .is_some_and(|prev| azimuth - prev > MAX_STEP);
         if wrap {
             if self.wrapped {
                 // Two wraps within SETTLE: the sensor turned a whole revolution in a
@@ -186,22 +184,25 @@ impl Revolutions {
                 self.hand_out();
             }
             self.wrapped = true;
+        } else if self.wrapped && azimuth >= SETTLE {
+            // Past the lagging lasers (or past a blind part of the turn): the scan that
+            // ended at the wrap has all its returns.
+            self.hand_out();
+        }
+        if hole {
+            self.current.holes += 1;
         }
         self.prev_azimuth = Some(azimuth);
-        let (mut to_current, mut to_next) = (false, false);
         for p in returns {
             let a = self.phased(p.azimuth);
             let early = !self.wrapped && azimuth > 27_000 && a < 9_000;
             let late = self.wrapped && a > 27_000;
             if early || (self.wrapped && !late) {
-                self.next.points.push(*p);
-                to_next = true;
+                self.next.take(p, self.seq, time);
             } else {
-                self.current.points.push(*p);
-                to_current = true;
+                self.current.take(p, self.seq, time);
             }
         }
-        (to_current, to_next)
     }
 
     /// An azimuth measured from the cut.
@@ -288,6 +289,46 @@ mod tests {
         revs.finish();
         let last = revs.pop().unwrap();
         assert!(!last.complete && revs.pop().is_none());
+    }
+
+    /// A sensor set to send 270 to 3 degrees: the turn that wraps at 0 is handed out at
+    /// the jump back to 270 (no block reaches SETTLE), with the next turn's returns kept
+    /// out of it.
+    #[test]
+    fn a_field_of_view_that_ends_before_settle_hands_out_at_its_blind_part() {
+        let mut revs = Revolutions::new(Decoder::new(Model::Vlp16));
+        // 9300 hundredths a turn in steps of 20 per block: 465 blocks, ~39 packets.
+        for turn in 0..3u32 {
+            let mut az = 27_000;
+            while az < 27_000 + 9_300 {
+                feed(
+                    &mut revs,
+                    az,
+                    1,
+                    f64::from(turn) * 0.1 + f64::from(az) * 1e-6,
+                );
+                az += 240;
+            }
+        }
+        let done: Vec<Revolution> = std::iter::from_fn(|| revs.pop()).collect();
+        assert_eq!(
+            done.len(),
+            2,
+            "{:?}",
+            done.iter().map(|r| r.points.len()).collect::<Vec<_>>()
+        );
+        assert!(!done[0].complete && done[1].complete);
+        // A whole field of view: 270 to 3 degrees, wrapped once, one hole.
+        let r = &done[1];
+        assert_eq!(r.holes, 1);
+        assert_eq!(r.points.len(), 39 * 384);
+        assert!(
+            r.points
+                .iter()
+                .all(|p| p.azimuth < 400 || p.azimuth >= 27_000)
+        );
+        // The turn starts at the wrap: 0-3 degrees first, then 270-360.
+        assert!(r.points[0].azimuth < 400 && r.points.last().unwrap().azimuth > 35_000);
     }
 
     #[test]
