@@ -140,6 +140,17 @@ impl Sampled {
     }
 }
 
+/// Seconds each stage of [`FrontEnd::process_timed`] took.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrontTimes {
+    /// Range filter, ground cut, voxel grid.
+    pub preprocess: f64,
+    /// Farthest point sampling.
+    pub sample: f64,
+    /// The backbone's descriptors.
+    pub describe: f64,
+}
+
 /// Preprocessing, sampling and the frozen backbone.
 #[derive(Clone, Copy)]
 pub struct FrontEnd<'b> {
@@ -202,19 +213,39 @@ impl FrontEnd<'_> {
 
     /// The whole front end on scan `index` of its input.
     pub fn process(&self, scan: &PosedScan, index: u64) -> Result<Sampled, FrontEndError> {
+        self.process_timed(scan, index).map(|(s, _)| s)
+    }
+
+    /// [`FrontEnd::process`], and the seconds each of its stages took.
+    pub fn process_timed(
+        &self,
+        scan: &PosedScan,
+        index: u64,
+    ) -> Result<(Sampled, FrontTimes), FrontEndError> {
+        let mut times = FrontTimes::default();
+        let mut clock = std::time::Instant::now();
+        let mut lap = |slot: &mut f64| {
+            let now = std::time::Instant::now();
+            *slot = (now - clock).as_secs_f64();
+            clock = now;
+        };
         let (voxels, stats) = self.voxels_counted(scan)?;
+        lap(&mut times.preprocess);
         let start = self.start.start(index, voxels.len());
         let idx = sample(&voxels, start, self.points).map_err(|error| FrontEndError::Sampling {
             source_name: scan.source.clone(),
             error,
         })?;
+        lap(&mut times.sample);
         let descriptors = self.describe(&voxels, &idx);
-        Ok(Sampled {
+        lap(&mut times.describe);
+        let sampled = Sampled {
             voxels,
             idx,
             descriptors,
             stats,
-        })
+        };
+        Ok((sampled, times))
     }
 
     /// The backbone's descriptors of `points[q]` for each `q` in `queries`.

@@ -232,47 +232,33 @@ impl<'m, 'b> ScanLocalizer<'m, 'b> {
         index: u64,
         scratch: &mut [f32],
     ) -> Result<Estimate, LocalizeError> {
-        let mut times = StageTimes::default();
-        let mut clock = Instant::now();
-        let mut lap = |slot: &mut f64| {
-            let now = Instant::now();
-            *slot = (now - clock).as_secs_f64();
-            clock = now;
+        let (s, front) = self.front.process_timed(scan, index)?;
+        let mut times = StageTimes {
+            preprocess: front.preprocess,
+            sample: front.sample,
+            describe: front.describe,
+            ..StageTimes::default()
         };
-        let (voxels, _) = self.front.voxels_counted(scan)?;
-        lap(&mut times.preprocess);
-        let start = self.front.start.start(index, voxels.len());
-        let idx = crate::frontend::sample(&voxels, start, self.front.points).map_err(|error| {
-            FrontEndError::Sampling {
+        let clock = Instant::now();
+        let regressed = self.loc.regress(&s.descriptors, scratch).map_err(|error| {
+            LocalizeError::Regressor {
                 source_name: scan.source.clone(),
                 error,
             }
         })?;
-        lap(&mut times.sample);
-        let descriptors = self.front.describe(&voxels, &idx);
-        lap(&mut times.describe);
-        let regressed =
-            self.loc
-                .regress(&descriptors, scratch)
-                .map_err(|error| LocalizeError::Regressor {
-                    source_name: scan.source.clone(),
-                    error,
-                })?;
-        lap(&mut times.regress);
+        times.regress = clock.elapsed().as_secs_f64();
+        let clock = Instant::now();
         let prior = to_isometry(&(
             regressed.pose.translation.map(f64::from),
             regressed.pose.rotation,
         ));
-        let refinement = self.loc.refiner.as_ref().map(|r| {
-            let points: Vec<[f32; 3]> = idx.iter().map(|&i| voxels[i as usize]).collect();
-            r.refine(&points, &prior)
-        });
-        lap(&mut times.refine);
+        let refinement = self.loc.refiner().map(|r| r.refine(&s.points(), &prior));
+        times.refine = clock.elapsed().as_secs_f64();
         Ok(Estimate {
             pose: refinement.as_ref().map_or(prior, |r| r.pose),
             regressed,
             refinement,
-            voxel_points: voxels.len(),
+            voxel_points: s.voxels.len(),
             times,
         })
     }

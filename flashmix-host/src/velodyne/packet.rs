@@ -99,7 +99,7 @@ impl Decoder {
             if flag != 0xEEFF {
                 return Err(PacketError::BlockFlag { block, flag });
             }
-            let azimuth = u16_at(packet, block * 100 + 2);
+            let azimuth = block_azimuth(packet, block);
             if azimuth >= 36_000 {
                 return Err(PacketError::Azimuth { block, azimuth });
             }
@@ -116,7 +116,7 @@ impl Decoder {
         let mode =
             ReturnMode::from_byte(packet[1204]).ok_or(PacketError::ReturnMode(packet[1204]))?;
         Ok(PacketInfo {
-            first_azimuth: u16_at(packet, 2),
+            first_azimuth: block_azimuth(packet, 0),
             mode,
             sensor_time_us: u32::from_le_bytes([
                 packet[1200],
@@ -136,7 +136,7 @@ impl Decoder {
         // Blocks that share a firing: pairs in dual mode.
         let step = if dual { 2 } else { 1 };
         let lasers = self.model.lasers();
-        let azimuth = |b: usize| f32::from(u16_at(packet, b * 100 + 2));
+        let azimuth = |b: usize| f32::from(block_azimuth(packet, b));
         // The rotation from block b's firing to the next firing's.
         let rotation_after = |b: usize| -> f32 {
             let next = b - b % step + step;
@@ -180,13 +180,19 @@ impl Decoder {
                     laser: laser as u8,
                     ring: self.rings[laser],
                     azimuth: a as u16,
-                    block_azimuth: u16_at(packet, block * 100 + 2),
+                    block_azimuth: block_azimuth(packet, block),
                     block: block as u8,
                 });
             }
         }
         Ok(info)
     }
+}
+
+/// Block `block`'s azimuth field (hundredths of a degree) in a packet of
+/// [`PACKET_LEN`] bytes.
+pub(crate) fn block_azimuth(packet: &[u8], block: usize) -> u16 {
+    u16_at(packet, block * 100 + 2)
 }
 
 fn u16_at(b: &[u8], at: usize) -> u16 {

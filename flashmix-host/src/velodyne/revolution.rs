@@ -17,6 +17,7 @@
 //! narrower than the full turn (the shipped VLP-32C capture sends 270 to 90 degrees, then
 //! nothing for 50 ms). Nothing about a scan waits for the scans after it.
 
+use super::packet::block_azimuth;
 use super::{Decoder, PacketError, Point};
 use std::collections::VecDeque;
 
@@ -137,7 +138,7 @@ impl Revolutions {
         let mut rest = &points[..];
         for block in 0..12u8 {
             let n = rest.iter().take_while(|p| p.block == block).count();
-            self.block(block_azimuth(packet, block), &rest[..n], time);
+            self.block(block_azimuth(packet, usize::from(block)), &rest[..n], time);
             rest = &rest[n..];
         }
         points.clear();
@@ -238,12 +239,6 @@ impl Revolutions {
             self.ready.push_back(done);
         }
     }
-}
-
-/// Block `block`'s azimuth in a packet the decoder accepted.
-fn block_azimuth(packet: &[u8], block: u8) -> u16 {
-    let at = usize::from(block) * 100 + 2;
-    u16::from_le_bytes([packet[at], packet[at + 1]])
 }
 
 #[cfg(test)]
