@@ -11,8 +11,6 @@
 //! compares a kernel with [`Portable`] over every length, batch and alignment the trait
 //! allows, before a board trusts it.
 
-use crate::linear::{dot_i8_i16, dot_i16};
-
 /// Exact integer dot products of weights (widened to 16 bits, or i8 as stored) and
 /// 16-bit input codes.
 ///
@@ -157,6 +155,58 @@ pub fn self_test(kernel: &dyn DotKernel) -> Result<(), KernelMismatch> {
         }
     }
     Ok(())
+}
+
+/// Exact dot product in i32 of i8 weights (as stored) with input codes, for short
+/// batches; the same sum as [`dot_i16`] of the widened weights. Summed four products at
+/// a time, which LLVM unrolls to sixteen a loop on the M7 (the predictor's 1 M
+/// multiply-adds: 5.0 M -> 3.8 M instructions against a plain running sum). It has
+/// [`dot_i16`]'s shape (the tail, then whole blocks); one generic function for both,
+/// taking the block's sum as a closure, gave the same results but cost aggregation one
+/// instruction more per dot product on the M7 (31.29 M against 31.22 M a scan), so
+/// each is written out.
+#[inline(always)]
+pub(crate) fn dot_i8_i16(w: &[u8], x: &[i16]) -> i32 {
+    let mul = |a: u8, b: i16| a as i8 as i32 * b as i32;
+    let (wc, xc) = (w.chunks_exact(4), x.chunks_exact(4));
+    let tail: i32 = wc
+        .remainder()
+        .iter()
+        .zip(xc.remainder())
+        .map(|(&a, &b)| mul(a, b))
+        .sum();
+    let mut acc = tail;
+    for (a, b) in wc.zip(xc) {
+        acc += (mul(a[0], b[0]) + mul(a[1], b[1])) + (mul(a[2], b[2]) + mul(a[3], b[3]));
+    }
+    acc
+}
+
+/// Exact dot product in i32 of widened i8 weights with input codes (at most 255 in
+/// magnitude, see [`crate::quant::Codes`]); no overflow below 66 k inputs. A sum of 16-bit
+/// products is the pattern the compiler turns into `SMLAD` on a Cortex-M7 (two
+/// multiply-adds an instruction) and `pmaddwd` on x86.
+#[inline(always)]
+pub(crate) fn dot_i16(w: &[i16], x: &[i16]) -> i32 {
+    const BLOCK: usize = 8;
+    let mul = |a: i16, b: i16| a as i32 * b as i32;
+    let (wc, xc) = (w.chunks_exact(BLOCK), x.chunks_exact(BLOCK));
+    // Blocks of adjacent pairs, the shape the M7's dual multiply-accumulate is matched
+    // from, unrolled so that the loop's own instructions are spread over eight. Each
+    // block's sum is a tree of its four pairs: as a running sum LLVM paired lanes 1-2,
+    // 3-4, ... instead and left two products of each block on `SMLABB`.
+    let tail: i32 = wc
+        .remainder()
+        .iter()
+        .zip(xc.remainder())
+        .map(|(&a, &b)| mul(a, b))
+        .sum();
+    let mut acc = tail;
+    for (a, b) in wc.zip(xc) {
+        let pair = |k: usize| mul(a[k], b[k]) + mul(a[k + 1], b[k + 1]);
+        acc += (pair(0) + pair(2)) + (pair(4) + pair(6));
+    }
+    acc
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@
 //! Arithmetic is deterministic on every target: the f32 dot product sums in eight fixed
 //! lanes, the int8 one in i32 (exact), so a board and a host give identical results.
 
-use crate::kernel::DotKernel;
+use crate::kernel::{DotKernel, dot_i8_i16, dot_i16};
 use crate::model::Precision;
 use crate::quant::{self, Codes};
 use half::f16;
@@ -530,58 +530,6 @@ fn kernel_dots(
 /// on 32-bit Arm, where a widened row costs about three instructions a weight; one
 /// elsewhere, where widening vectorises and the mixed-width dot product does not.
 pub const WIDEN_BATCH: usize = if cfg!(target_arch = "arm") { 4 } else { 1 };
-
-/// Exact dot product in i32 of i8 weights (as stored) with input codes, for short
-/// batches; the same sum as [`dot_i16`] of the widened weights. Summed four products at
-/// a time, which LLVM unrolls to sixteen a loop on the M7 (the predictor's 1 M
-/// multiply-adds: 5.0 M -> 3.8 M instructions against a plain running sum). It has
-/// [`dot_i16`]'s shape (the tail, then whole blocks); one generic function for both,
-/// taking the block's sum as a closure, gave the same results but cost aggregation one
-/// instruction more per dot product on the M7 (31.29 M against 31.22 M a scan), so
-/// each is written out.
-#[inline(always)]
-pub(crate) fn dot_i8_i16(w: &[u8], x: &[i16]) -> i32 {
-    let mul = |a: u8, b: i16| a as i8 as i32 * b as i32;
-    let (wc, xc) = (w.chunks_exact(4), x.chunks_exact(4));
-    let tail: i32 = wc
-        .remainder()
-        .iter()
-        .zip(xc.remainder())
-        .map(|(&a, &b)| mul(a, b))
-        .sum();
-    let mut acc = tail;
-    for (a, b) in wc.zip(xc) {
-        acc += (mul(a[0], b[0]) + mul(a[1], b[1])) + (mul(a[2], b[2]) + mul(a[3], b[3]));
-    }
-    acc
-}
-
-/// Exact dot product in i32 of widened i8 weights with input codes (at most 255 in
-/// magnitude, see [`Codes`]); no overflow below 66 k inputs. A sum of 16-bit products is
-/// the pattern the compiler turns into `SMLAD` on a Cortex-M7 (two multiply-adds an
-/// instruction) and `pmaddwd` on x86.
-#[inline(always)]
-pub(crate) fn dot_i16(w: &[i16], x: &[i16]) -> i32 {
-    const BLOCK: usize = 8;
-    let mul = |a: i16, b: i16| a as i32 * b as i32;
-    let (wc, xc) = (w.chunks_exact(BLOCK), x.chunks_exact(BLOCK));
-    // Blocks of adjacent pairs, the shape the M7's dual multiply-accumulate is matched
-    // from, unrolled so that the loop's own instructions are spread over eight. Each
-    // block's sum is a tree of its four pairs: as a running sum LLVM paired lanes 1-2,
-    // 3-4, ... instead and left two products of each block on `SMLABB`.
-    let tail: i32 = wc
-        .remainder()
-        .iter()
-        .zip(xc.remainder())
-        .map(|(&a, &b)| mul(a, b))
-        .sum();
-    let mut acc = tail;
-    for (a, b) in wc.zip(xc) {
-        let pair = |k: usize| mul(a[k], b[k]) + mul(a[k + 1], b[k + 1]);
-        acc += (pair(0) + pair(2)) + (pair(4) + pair(6));
-    }
-    acc
-}
 
 #[cfg(test)]
 mod tests {

@@ -6,10 +6,10 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use flashmix_core::fps::farthest_point_sample;
-use flashmix_host::backbone::{Backbone, Geometric};
-use flashmix_host::frontend::sample;
-use flashmix_host::preprocess::{PreprocessConfig, preprocess};
-use flashmix_host::sim::{self, SimConfig, world::World};
+use flashmix_host::io::sim::{self, SimConfig, world::World};
+use flashmix_host::stages::backbone::{Backbone, Geometric};
+use flashmix_host::stages::frontend::sample;
+use flashmix_host::stages::preprocess::{PreprocessConfig, preprocess};
 use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
@@ -51,7 +51,7 @@ fn bench(c: &mut Criterion) {
     // the point network on the 16 nearest of each neighbourhood.
     #[cfg(feature = "learned")]
     {
-        let learned = flashmix_host::backbone::Learned::shipped();
+        let learned = flashmix_host::stages::backbone::Learned::shipped();
         let mut out_learned = vec![0f32; 1024 * learned.channels()];
         g.bench_function("learned_backbone_1024", |b| {
             b.iter(|| pool.install(|| learned.describe(black_box(&pts), &idx, &mut out_learned)))
@@ -61,9 +61,9 @@ fn bench(c: &mut Criterion) {
     // on the first query with equal distances or beyond the grid's rings, so after the
     // first iteration the queries below reuse it), then the 32-NN of each sample.
     g.bench_function("backbone_knn_index", |b| {
-        b.iter(|| flashmix_host::backbone::knn::Knn::new(black_box(&pts)))
+        b.iter(|| flashmix_host::stages::backbone::knn::Knn::new(black_box(&pts)))
     });
-    let knn = flashmix_host::backbone::knn::Knn::new(&pts);
+    let knn = flashmix_host::stages::backbone::knn::Knn::new(&pts);
     let mut found = Vec::new();
     g.bench_function("backbone_knn_1024_queries", |b| {
         b.iter(|| {

@@ -368,9 +368,9 @@ pub struct LocalizeArgs {
     pub pcap: Option<PathBuf>,
     /// The sensor whose packets --live or --pcap reads.
     #[arg(long, value_enum)]
-    pub sensor: Option<flashmix_host::velodyne::Model>,
+    pub sensor: Option<flashmix_host::io::velodyne::Model>,
     /// UDP port of the data packets in the --pcap capture.
-    #[arg(long, default_value_t = flashmix_host::velodyne::DATA_PORT)]
+    #[arg(long, default_value_t = flashmix_host::io::velodyne::DATA_PORT)]
     pub port: u16,
     #[command(flatten)]
     pub source: InputArgs,

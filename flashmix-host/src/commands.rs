@@ -3,15 +3,17 @@
 
 use crate::args::*;
 use anyhow::{Context, Result, bail};
-use flashmix_host::backbone::{Backbone, Choice, Device};
-use flashmix_host::buffer::{self, Buffer};
 use flashmix_host::config::{self, Config};
-use flashmix_host::dataset::{self, Format};
-use flashmix_host::evaluate::{Report, evaluate_dir, int8_vs_f32};
-use flashmix_host::frontend::FrontEnd;
-use flashmix_host::localize::PoseFormat;
-use flashmix_host::pipeline::Inputs;
-use flashmix_host::{model, pipeline, sim};
+use flashmix_host::io::dataset::{self, Format};
+use flashmix_host::io::sim;
+use flashmix_host::runs::evaluate::{Report, evaluate_dir, int8_vs_f32};
+use flashmix_host::runs::localize::PoseFormat;
+use flashmix_host::runs::pipeline;
+use flashmix_host::runs::pipeline::Inputs;
+use flashmix_host::stages::backbone::{Backbone, Choice, Device};
+use flashmix_host::stages::buffer::{self, Buffer};
+use flashmix_host::stages::frontend::FrontEnd;
+use flashmix_host::stages::model;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
@@ -42,7 +44,7 @@ impl InputArgs {
             FormatArg::Nclt => Format::Nclt,
             FormatArg::Vreloc => Format::Vreloc,
             FormatArg::Mcap => {
-                use flashmix_host::read::mcap::PoseSource;
+                use flashmix_host::io::read::mcap::PoseSource;
                 let poses = match (&self.pose_topic, &self.poses) {
                     (Some(t), _) => PoseSource::Topic(t.clone()),
                     (None, Some(f)) => PoseSource::File(f.clone()),
@@ -96,8 +98,8 @@ impl BackboneArgs {
 
 #[cfg(feature = "learned")]
 pub fn backbone(what: BackboneCommand) -> Result<()> {
-    use flashmix_host::backbone::learned::net::Shape;
-    use flashmix_host::backbone::learned::train::{TrainSettings, train};
+    use flashmix_host::runs::backbone_training::{TrainSettings, train};
+    use flashmix_host::stages::backbone::learned::net::Shape;
     let BackboneCommand::Train {
         out,
         seed,
@@ -146,7 +148,7 @@ pub fn backbone(what: BackboneCommand) -> Result<()> {
 
 #[cfg(not(feature = "learned"))]
 pub fn backbone(_: BackboneCommand) -> Result<()> {
-    Err(flashmix_host::backbone::ChoiceError::NotBuilt.into())
+    Err(flashmix_host::stages::backbone::ChoiceError::NotBuilt.into())
 }
 
 pub fn simulate(a: SimulateArgs) -> Result<()> {
@@ -189,7 +191,7 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
     let backbone = a.backbone.load()?;
     let t = std::time::Instant::now();
     let build = buffer::BuildConfig {
-        inputs: flashmix_host::dataset::fingerprint(&a.input)?,
+        inputs: flashmix_host::io::dataset::fingerprint(&a.input)?,
         ..cfg.build_config(!a.test)
     };
     let bar = progress("buffer");
@@ -310,7 +312,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let report = evaluate_dir(&a.model, &a.buffer, th, a.refine)?;
     print_table(&report);
     let path = a.out.unwrap_or_else(|| a.model.join("report.json"));
-    flashmix_host::atomic::write(&path, report.to_json().as_bytes())
+    flashmix_host::io::atomic::write(&path, report.to_json().as_bytes())
         .with_context(|| format!("writing {}", path.display()))?;
     println!("report {}", path.display());
     Ok(())
@@ -371,7 +373,7 @@ pub fn localize(a: LocalizeArgs) -> Result<()> {
         None => crate::progress::unknown_length(&bar, "scans"),
     }
     let done =
-        flashmix_host::localize::localize(&a.model, inputs, &front, out, pf, a.refine, &bar)?;
+        flashmix_host::runs::localize::localize(&a.model, inputs, &front, out, pf, a.refine, &bar)?;
     println!(
         "localize scans={} seconds={:.2} scans_per_s={:.1} threads={} poses={}",
         done.scans,
@@ -392,7 +394,7 @@ pub fn localize(a: LocalizeArgs) -> Result<()> {
 
 /// `localize --live` and `localize --pcap`: revolutions of a sensor's packets.
 fn localize_packets(a: &LocalizeArgs, front: &FrontEnd<'_>) -> Result<()> {
-    use flashmix_host::localize::live::{self, Input};
+    use flashmix_host::runs::localize::live::{self, Input};
     use std::io::Write;
     let Some(sensor) = a.sensor else {
         bail!(
@@ -408,7 +410,7 @@ fn localize_packets(a: &LocalizeArgs, front: &FrontEnd<'_>) -> Result<()> {
         (None, None) => bail!("localize needs --input, --live or --pcap"),
     };
     let file = model::ModelFile::open(&a.model)?;
-    let loc = flashmix_host::localize::Localizer::new(&file, a.refine)?.with_front(front)?;
+    let loc = flashmix_host::runs::localize::Localizer::new(&file, a.refine)?.with_front(front)?;
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -442,8 +444,8 @@ fn localize_packets(a: &LocalizeArgs, front: &FrontEnd<'_>) -> Result<()> {
 pub fn board_data(a: BoardDataArgs) -> Result<()> {
     let (cfg, inputs, backbone) = a.run.open()?;
     let front: FrontEnd<'_> = cfg.build_config(false).front_end(backbone.as_ref());
-    let prepared = flashmix_host::board::prepare(inputs, &front, a.scans, a.max_points)?;
-    let b = flashmix_host::board::write(&a.out, &a.run.model, &front, &prepared)?;
+    let prepared = flashmix_host::runs::board::prepare(inputs, &front, a.scans, a.max_points)?;
+    let b = flashmix_host::runs::board::write(&a.out, &a.run.model, &front, &prepared)?;
     println!(
         "board-data scans={} model_bytes={} scan_bytes={} dir={}",
         b.expected.len(),
@@ -477,7 +479,7 @@ pub fn bench(what: BenchCommand) -> Result<()> {
             config,
             backbone,
         } => {
-            let protocol = flashmix_host::accuracy::Protocol {
+            let protocol = flashmix_host::runs::accuracy::Protocol {
                 base: config.resolve()?,
                 quick,
                 data,
@@ -490,7 +492,9 @@ pub fn bench(what: BenchCommand) -> Result<()> {
                 },
             };
             let sets = if sets.is_empty() {
-                flashmix_host::accuracy::SETS.map(String::from).to_vec()
+                flashmix_host::runs::accuracy::SETS
+                    .map(String::from)
+                    .to_vec()
             } else {
                 sets
             };
@@ -560,7 +564,7 @@ fn print_table(report: &Report) {
 pub fn inspect(file: &Path) -> Result<()> {
     // The leading bytes tell a blob or a scan set (read whole) from a buffer (mapped).
     let reading = || format!("reading {}", file.display());
-    let len = flashmix_host::files::check(file, u64::MAX).with_context(reading)?;
+    let len = flashmix_host::io::files::check(file, u64::MAX).with_context(reading)?;
     let mut head = [0u8; 4];
     if len >= 4 {
         use std::io::Read;
@@ -568,13 +572,14 @@ pub fn inspect(file: &Path) -> Result<()> {
             .and_then(|mut f| f.read_exact(&mut head))
             .with_context(reading)?;
     }
-    if head == flashmix_host::refine::file::MAGIC {
+    if head == flashmix_host::stages::refine::file::MAGIC {
         return inspect_refine(file, len);
     }
     for magic in [flashmix_core::blob::MAGIC, flashmix_core::scans::MAGIC] {
         if head.starts_with(&magic) {
-            let bytes = flashmix_host::files::read(file, flashmix_host::files::MAX_BLOB_BYTES)
-                .with_context(reading)?;
+            let bytes =
+                flashmix_host::io::files::read(file, flashmix_host::io::files::MAX_BLOB_BYTES)
+                    .with_context(reading)?;
             return if magic == flashmix_core::blob::MAGIC {
                 inspect_blob(file, &bytes)
             } else {
@@ -618,12 +623,12 @@ pub fn inspect(file: &Path) -> Result<()> {
 }
 
 fn inspect_refine(file: &Path, len: u64) -> Result<()> {
-    let m = flashmix_host::refine::file::read(file)?;
+    let m = flashmix_host::stages::refine::file::read(file)?;
     let surfaced = m.normals.iter().filter(|n| **n != [0.0; 3]).count();
     println!("refine file {}", file.display());
     println!(
         "  format version {}, {len} bytes (checksum ok)",
-        flashmix_host::refine::file::VERSION
+        flashmix_host::stages::refine::file::VERSION
     );
     println!(
         "  {} stored points at a {:.3} m voxel ({} with a surface normal), {} training positions",

@@ -6,8 +6,8 @@
 //! Without the nuScenes sample (`flashmix_tests::data::external`) the town is checked
 //! alone.
 
-use flashmix_host::accuracy::{AccuracyLine, Protocol};
 use flashmix_host::config::Config;
+use flashmix_host::runs::accuracy::{AccuracyLine, Protocol};
 use indicatif::ProgressBar;
 
 #[test]
@@ -20,7 +20,7 @@ fn quick_protocol_beats_its_baselines() {
         quick: true,
         data,
         work: work.path().to_path_buf(),
-        backbone: flashmix_host::backbone::Choice::Geometric,
+        backbone: flashmix_host::stages::backbone::Choice::Geometric,
     };
     let mut sets = vec!["town".to_string()];
     if real.is_some() {

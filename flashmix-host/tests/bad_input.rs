@@ -2,8 +2,8 @@
 //! drops; never a panic, never a wrong pairing.
 
 use flashmix_host::ReadError;
-use flashmix_host::read::{kitti, pcd};
-use flashmix_host::scan::Scan;
+use flashmix_host::io::read::{kitti, pcd};
+use flashmix_host::io::scan::Scan;
 use std::fs;
 use std::path::Path;
 
@@ -24,7 +24,7 @@ fn kitti_dir(n: usize) -> tempfile::TempDir {
     d
 }
 
-fn err_of(r: Result<flashmix_host::read::ScanIter, ReadError>) -> String {
+fn err_of(r: Result<flashmix_host::io::read::ScanIter, ReadError>) -> String {
     match r {
         Ok(it) => it
             .filter_map(Result::err)

@@ -1,9 +1,9 @@
 //! The public benchmark layouts, written here in each publisher's documented format and
 //! read back.
 
-use flashmix_host::read::benchmarks;
-use flashmix_host::read::binary::{BinLayout, encode};
-use flashmix_host::scan::Scan;
+use flashmix_host::io::read::benchmarks;
+use flashmix_host::io::read::binary::{BinLayout, encode};
+use flashmix_host::io::scan::Scan;
 use std::fs;
 use std::path::Path;
 
@@ -22,11 +22,11 @@ fn write_scans(dir: &Path, stems: &[u64], layout: BinLayout) {
     }
 }
 
-fn all(it: flashmix_host::read::ScanIter) -> Vec<flashmix_host::PosedScan> {
+fn all(it: flashmix_host::io::read::ScanIter) -> Vec<flashmix_host::PosedScan> {
     it.collect::<Result<Vec<_>, _>>().unwrap()
 }
 
-fn first_error(r: Result<flashmix_host::read::ScanIter, flashmix_host::ReadError>) -> String {
+fn first_error(r: Result<flashmix_host::io::read::ScanIter, flashmix_host::ReadError>) -> String {
     match r {
         Ok(it) => it
             .filter_map(Result::err)

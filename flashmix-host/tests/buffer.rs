@@ -1,10 +1,10 @@
 //! The descriptor buffer: builds of a simulated world and of the real nuScenes sample,
 //! resuming after an interruption, bit-identical reloads, and damage detection.
 
-use flashmix_host::backbone::{Backbone, Geometric, GeometricConfig};
-use flashmix_host::buffer::{self, Buffer, BufferError, BuildConfig};
-use flashmix_host::dataset::{self, Format};
-use flashmix_host::sim::{self, SimConfig};
+use flashmix_host::io::dataset::{self, Format};
+use flashmix_host::io::sim::{self, SimConfig};
+use flashmix_host::stages::backbone::{Backbone, Geometric, GeometricConfig};
+use flashmix_host::stages::buffer::{self, Buffer, BufferError, BuildConfig};
 use flashmix_tests::data;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -72,7 +72,7 @@ fn simulated_world_builds_resumes_and_reloads_bit_identically() {
         b.footer().sequences,
         vec!["outdoor-0".to_string(), "outdoor-1".into()]
     );
-    let scans: Vec<_> = flashmix_host::read::kitti::open(&world.join("outdoor-1"))
+    let scans: Vec<_> = flashmix_host::io::read::kitti::open(&world.join("outdoor-1"))
         .unwrap()
         .collect::<Result<_, _>>()
         .unwrap();
@@ -423,11 +423,11 @@ fn an_empty_scan_is_named() {
     let d = tempfile::tempdir().unwrap();
     let k = d.path().join("seq");
     std::fs::create_dir_all(k.join("velodyne")).unwrap();
-    let scan = flashmix_host::scan::Scan {
+    let scan = flashmix_host::io::scan::Scan {
         points: vec![[0.0; 3], [200.0, 0.0, 0.0]],
         ..Default::default()
     };
-    flashmix_host::read::kitti::write_bin(&k.join("velodyne/000000.bin"), &scan).unwrap();
+    flashmix_host::io::read::kitti::write_bin(&k.join("velodyne/000000.bin"), &scan).unwrap();
     std::fs::write(k.join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
     let e = build(&k, &d.path().join("e.fmb"), &cfg(16, 2))
         .unwrap_err()
@@ -483,7 +483,7 @@ fn cli_buffer_and_inspect() {
 
 #[test]
 fn extra_passes_turn_the_scan_and_its_pose_together_and_resume() {
-    use flashmix_host::frontend::PointAugment;
+    use flashmix_host::stages::frontend::PointAugment;
     let d = tempfile::tempdir().unwrap();
     let world = sim_world(d.path(), 4);
     let one = d.path().join("one.fmb");
@@ -543,7 +543,7 @@ fn a_build_counts_what_each_scan_held_and_lost() {
     std::fs::create_dir_all(k.join("velodyne")).unwrap();
     // Per scan: 3 points in range on distinct voxels, one beyond 100 m, one non-finite.
     for i in 0..2 {
-        let scan = flashmix_host::scan::Scan {
+        let scan = flashmix_host::io::scan::Scan {
             points: vec![
                 [5.0, 0.0, 1.0],
                 [0.0, 7.0, 1.0],
@@ -554,7 +554,7 @@ fn a_build_counts_what_each_scan_held_and_lost() {
             ..Default::default()
         };
         let path = k.join(format!("velodyne/{i:06}.bin"));
-        flashmix_host::read::kitti::write_bin(&path, &scan).unwrap();
+        flashmix_host::io::read::kitti::write_bin(&path, &scan).unwrap();
     }
     std::fs::write(
         k.join("poses.txt"),

@@ -1,10 +1,10 @@
 //! The corpus replay: every file under `tests/corpus/<format>/` through its reader
-//! ([`flashmix_host::formats::read`]), on stable Rust in `cargo test`. A file named `ok-*`
+//! ([`flashmix_host::runs::formats::read`]), on stable Rust in `cargo test`. A file named `ok-*`
 //! must read, any other must be refused with a sentence; none may panic, hang or abort.
 //! The corpus holds the inputs that once crashed, hung or were silently accepted, and is
 //! where a crash the fuzz targets (`fuzz/`) find goes.
 
-use flashmix_host::formats::{Format, read};
+use flashmix_host::runs::formats::{Format, read};
 use std::path::Path;
 
 #[test]

@@ -8,12 +8,12 @@
 //! 1 m or 1 degree) of f32.
 
 use flashmix_core::pose::Quat;
-use flashmix_host::backbone::{Geometric, GeometricConfig};
-use flashmix_host::buffer::{Buffer, BuildConfig};
 use flashmix_host::config::Config;
-use flashmix_host::pipeline;
+use flashmix_host::runs::pipeline;
+use flashmix_host::stages::backbone::{Geometric, GeometricConfig};
+use flashmix_host::stages::buffer::{Buffer, BuildConfig};
 use flashmix_train::eval::evaluate;
-use flashmix_train::trainer::Samples;
+use flashmix_train::samples::Samples;
 use indicatif::ProgressBar;
 
 #[test]
@@ -23,7 +23,7 @@ fn quick_demo_localises_the_held_out_traversal() {
     let report = pipeline::demo(
         d.path(),
         &cfg,
-        &flashmix_host::backbone::Geometric::default(),
+        &flashmix_host::stages::backbone::Geometric::default(),
         |_| ProgressBar::hidden(),
     )
     .unwrap();
@@ -40,7 +40,7 @@ fn quick_demo_localises_the_held_out_traversal() {
         (0..3).for_each(|k| mean[k] += t[k] / train.len() as f64);
     }
     let truth: Vec<_> = (0..test.len())
-        .map(|i| flashmix_host::evaluate::recorded_pose(&test, i))
+        .map(|i| flashmix_host::runs::evaluate::recorded_pose(&test, i))
         .collect();
     let baseline = evaluate(&vec![(mean, Quat::IDENTITY); truth.len()], &truth, 5.0, 5.0);
     eprintln!("f32 {f32m:?}\nint8 {int8m:?}\nmean pose {baseline:?}");
@@ -143,7 +143,7 @@ fn quick_demo_localises_the_held_out_traversal() {
     // Beside the report, TUM pose files for evo: the recorded poses and each model's.
     let seq_name = seqs.keys().next().unwrap();
     let tum = |tag: &str| {
-        flashmix_host::poses::read_sequence(
+        flashmix_host::io::poses::read_sequence(
             &d.path()
                 .join("model")
                 .join(format!("poses-{seq_name}-{tag}.tum")),
@@ -171,7 +171,7 @@ fn quick_demo_localises_the_held_out_traversal() {
     // `flashmix export` from the checkpoint gives the very blobs `train` wrote, and
     // reports int8 against f32 on the test buffer.
     let model_dir = d.path().join("model");
-    let refine_file = model_dir.join(flashmix_host::refine::REFINE_FILE);
+    let refine_file = model_dir.join(flashmix_host::stages::refine::REFINE_FILE);
     let before_refine = std::fs::read(&refine_file).unwrap();
     let before: Vec<Vec<u8>> = [pipeline::F32_BLOB, pipeline::INT8_CALIBRATED_BLOB]
         .iter()
@@ -219,9 +219,9 @@ fn quick_demo_localises_the_held_out_traversal() {
     // `flashmix localize` on the raw test scans (its own FPS start, the int8 blob): TUM
     // lines, one per scan, as accurate as the buffer-based evaluation.
     let poses = d.path().join("poses.tum");
-    let inputs = flashmix_host::dataset::open(
+    let inputs = flashmix_host::io::dataset::open(
         &d.path().join("world/outdoor-2"),
-        &flashmix_host::dataset::Format::Auto,
+        &flashmix_host::io::dataset::Format::Auto,
     )
     .unwrap();
     let model = d.path().join("model").join(pipeline::INT8_BLOB);
@@ -244,7 +244,7 @@ fn quick_demo_localises_the_held_out_traversal() {
     .unwrap()
     .scans;
     assert_eq!(n, test.len());
-    let read = flashmix_host::poses::read_sequence(&poses).unwrap();
+    let read = flashmix_host::io::poses::read_sequence(&poses).unwrap();
     assert_eq!(read.len(), n);
     let mut err: Vec<f64> = read
         .iter()
@@ -266,9 +266,9 @@ fn quick_demo_localises_the_held_out_traversal() {
 
     // `localize` with refinement: the same scans, centimetres instead of metres.
     let localize_refined = |poses: &std::path::Path| {
-        let inputs = flashmix_host::dataset::open(
+        let inputs = flashmix_host::io::dataset::open(
             &d.path().join("world/outdoor-2"),
-            &flashmix_host::dataset::Format::Auto,
+            &flashmix_host::io::dataset::Format::Auto,
         )
         .unwrap();
         pipeline::localize(
@@ -285,7 +285,7 @@ fn quick_demo_localises_the_held_out_traversal() {
     let done = localize_refined(&refined).unwrap();
     assert_eq!(done.scans, test.len());
     assert_eq!(done.outcomes.values().sum::<usize>(), test.len());
-    let read = flashmix_host::poses::read_sequence(&refined).unwrap();
+    let read = flashmix_host::io::poses::read_sequence(&refined).unwrap();
     let mut err: Vec<f64> = read
         .iter()
         .zip(&truth)
@@ -302,9 +302,9 @@ fn quick_demo_localises_the_held_out_traversal() {
     );
     // A refine file written for another model, or none, is refused by name before any
     // scan is read.
-    let mut other = flashmix_host::refine::file::read(&refine_file).unwrap();
+    let mut other = flashmix_host::stages::refine::file::read(&refine_file).unwrap();
     other.models = vec![0xdead_beef];
-    flashmix_host::refine::file::write(&refine_file, &other).unwrap();
+    flashmix_host::stages::refine::file::write(&refine_file, &other).unwrap();
     let e = localize_refined(&refined).unwrap_err().to_string();
     assert!(
         e.contains("refine.fmr")
@@ -331,9 +331,9 @@ fn quick_demo_localises_the_held_out_traversal() {
         (build.front_end(&other), "backbone"),
         (coarse.front_end(&geometric), "preprocessed"),
     ] {
-        let inputs = flashmix_host::dataset::open(
+        let inputs = flashmix_host::io::dataset::open(
             &d.path().join("world/outdoor-2"),
-            &flashmix_host::dataset::Format::Auto,
+            &flashmix_host::io::dataset::Format::Auto,
         )
         .unwrap();
         let e = pipeline::localize(
@@ -351,10 +351,10 @@ fn quick_demo_localises_the_held_out_traversal() {
     }
     // `eval` on a buffer of other preprocessing is refused the same way.
     let other_buf = d.path().join("coarse.fmb");
-    flashmix_host::buffer::build(
-        flashmix_host::dataset::open(
+    flashmix_host::stages::buffer::build(
+        flashmix_host::io::dataset::open(
             &d.path().join("world/outdoor-2"),
-            &flashmix_host::dataset::Format::Auto,
+            &flashmix_host::io::dataset::Format::Auto,
         )
         .unwrap(),
         &geometric,
@@ -363,7 +363,7 @@ fn quick_demo_localises_the_held_out_traversal() {
         &ProgressBar::hidden(),
     )
     .unwrap();
-    let e = flashmix_host::evaluate::evaluate_dir(
+    let e = flashmix_host::runs::evaluate::evaluate_dir(
         &d.path().join("model"),
         &other_buf,
         (5.0, 5.0),
@@ -375,7 +375,7 @@ fn quick_demo_localises_the_held_out_traversal() {
         e.contains("coarse.fmb") && e.contains("preprocessed"),
         "{e}"
     );
-    let e = flashmix_host::board::write(
+    let e = flashmix_host::runs::board::write(
         &d.path().join("board"),
         &model,
         &build.front_end(&other),

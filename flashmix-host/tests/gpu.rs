@@ -3,10 +3,10 @@
 //! installs Mesa's lavapipe and so must find one.
 #![cfg(feature = "wgpu")]
 
-use flashmix_host::backbone::learned::gpu::{GpuError, GpuLearned};
-use flashmix_host::backbone::{Backbone, Choice, Device, Learned};
-use flashmix_host::preprocess::preprocess;
-use flashmix_host::sim::{self, SimConfig, world::World};
+use flashmix_host::io::sim::{self, SimConfig, world::World};
+use flashmix_host::stages::backbone::learned::gpu::{GpuError, GpuLearned};
+use flashmix_host::stages::backbone::{Backbone, Choice, Device, Learned};
+use flashmix_host::stages::preprocess::preprocess;
 
 fn gpu(test: &str) -> Option<GpuLearned> {
     match GpuLearned::new(Learned::shipped()) {

@@ -3,15 +3,15 @@
 //! traversals of a world it never saw).
 #![cfg(feature = "learned")]
 
-use flashmix_host::backbone::learned::net::{Net, Shape};
-use flashmix_host::backbone::learned::train::{
+use flashmix_host::config::Config;
+use flashmix_host::io::sim::world::WorldKind;
+use flashmix_host::runs::backbone_training::{
     self, TrainError, TrainSettings, WorldSpec, checkpoint_path, matching_rates,
 };
-use flashmix_host::backbone::learned::{self as learned, SHIPPED};
-use flashmix_host::backbone::{Backbone, Choice, Geometric, Learned, LearnedError};
-use flashmix_host::config::Config;
-use flashmix_host::preprocess::PreprocessConfig;
-use flashmix_host::sim::world::WorldKind;
+use flashmix_host::stages::backbone::learned::net::{Net, Shape};
+use flashmix_host::stages::backbone::learned::{self as learned, SHIPPED};
+use flashmix_host::stages::backbone::{Backbone, Choice, Geometric, Learned, LearnedError};
+use flashmix_host::stages::preprocess::PreprocessConfig;
 use indicatif::ProgressBar;
 use sha2::{Digest, Sha256};
 use std::ops::ControlFlow;
@@ -113,8 +113,8 @@ fn run(
     s: &TrainSettings,
     out: &Path,
     stop_at: Option<usize>,
-) -> Result<train::TrainReport, TrainError> {
-    train::train(s, out, "test", &ProgressBar::hidden(), |epoch, _, _| {
+) -> Result<backbone_training::TrainReport, TrainError> {
+    backbone_training::train(s, out, "test", &ProgressBar::hidden(), |epoch, _, _| {
         if Some(epoch) == stop_at {
             ControlFlow::Break(())
         } else {

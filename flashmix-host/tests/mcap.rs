@@ -1,7 +1,7 @@
 //! ROS 2 bags: PointCloud2 in either endianness and any layout, posed by Odometry,
 //! PoseStamped or a TUM file, written here with the mcap and cdr crates.
 
-use flashmix_host::read::mcap::{
+use flashmix_host::io::read::mcap::{
     Header, OdometryHead, PointCloud2, PointField, Pose, PoseSource, PoseStamped, Time, open,
 };
 use serde::Serialize;
@@ -257,7 +257,7 @@ fn clouds_without_a_pose_and_missing_topics_are_errors() {
         );
     }
     // Without --format, a bag is named as one, with its topics.
-    let e = flashmix_host::dataset::open(&bag, &flashmix_host::dataset::Format::Auto)
+    let e = flashmix_host::io::dataset::open(&bag, &flashmix_host::io::dataset::Format::Auto)
         .err()
         .unwrap()
         .to_string();

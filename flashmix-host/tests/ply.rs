@@ -1,6 +1,6 @@
 //! PLY folders: ascii and both binary encodings, written here byte by byte.
 
-use flashmix_host::read::ply;
+use flashmix_host::io::read::ply;
 use std::fs;
 use std::path::Path;
 

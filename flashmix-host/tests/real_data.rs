@@ -3,8 +3,8 @@
 //! not ship (found through `flashmix_tests::data::external`, skipped where absent).
 
 use flashmix_host::PosedScan;
-use flashmix_host::preprocess::{PreprocessConfig, preprocess};
-use flashmix_host::read::pcd;
+use flashmix_host::io::read::pcd;
+use flashmix_host::stages::preprocess::{PreprocessConfig, preprocess};
 use flashmix_tests::data;
 use std::path::Path;
 

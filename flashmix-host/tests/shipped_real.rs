@@ -15,8 +15,8 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use flashmix_host::velodyne::DATA_PORT;
-use flashmix_host::velodyne::source::Capture;
+use flashmix_host::io::velodyne::DATA_PORT;
+use flashmix_host::io::velodyne::source::Capture;
 use flashmix_tests::data;
 
 fn flashmix(args: &[&str]) -> Output {

@@ -1,8 +1,8 @@
 //! The simulator writes KITTI-layout sequences that the KITTI reader reads back.
 
-use flashmix_host::preprocess::{PreprocessConfig, preprocess};
-use flashmix_host::read::kitti;
-use flashmix_host::sim::{self, SimConfig, world::WorldKind};
+use flashmix_host::io::read::kitti;
+use flashmix_host::io::sim::{self, SimConfig, world::WorldKind};
+use flashmix_host::stages::preprocess::{PreprocessConfig, preprocess};
 use indicatif::ProgressBar;
 
 fn small(kind: WorldKind) -> SimConfig {

@@ -2,8 +2,8 @@
 //! (`data/velodyne`, from the nebula driver's test resources) decoded and compared
 //! point for point with the points nebula decoded from the same packets.
 
-use flashmix_host::velodyne::source::Capture;
-use flashmix_host::velodyne::{DATA_PORT, Decoder, Model, Point, Revolution, Revolutions};
+use flashmix_host::io::velodyne::source::Capture;
+use flashmix_host::io::velodyne::{DATA_PORT, Decoder, Model, Point, Revolution, Revolutions};
 use flashmix_tests::data;
 use std::path::Path;
 

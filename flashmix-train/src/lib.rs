@@ -15,12 +15,15 @@
 //! - [`regularise`]: the regularisers on the projector's output (triplet, Barlow Twins,
 //!   NT-Xent, SigLIP) and [`cluster`]: the KMeans that mines their positives;
 //! - [`optim`]: Adam, the one-cycle schedule, gradient clipping;
-//! - [`trainer`]: the training loop over any [`trainer::Samples`];
+//! - [`samples`]: what the trainer reads, a scene's descriptors and poses;
+//! - [`trainer`]: the training loop over any [`samples::Samples`];
 //! - [`eval`]: the reference's error measures;
-//! - [`checkpoint`]: per-epoch checkpoints for resuming to the same result.
+//! - [`checkpoint`]: per-epoch checkpoints for resuming to the same result, and
+//!   [`checksum`]: the CRC-64 that names a configuration.
 
 pub mod bench;
 pub mod checkpoint;
+pub mod checksum;
 pub mod cluster;
 pub mod eval;
 pub mod gemm;
@@ -31,4 +34,5 @@ pub mod normal;
 pub mod optim;
 pub mod region;
 pub mod regularise;
+pub mod samples;
 pub mod trainer;

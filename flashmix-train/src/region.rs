@@ -4,7 +4,7 @@
 //! support; and the soft targets of the region logits.
 
 use crate::cluster::{d2, kmeans};
-use crate::trainer::Samples;
+use crate::samples::Samples;
 
 /// The anchor of no region: the mean position, no rotation (x, y, z, w, x, y, z).
 pub(crate) const NO_ANCHOR: [f64; 7] = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];

@@ -14,6 +14,7 @@ use crate::network::Network;
 use crate::optim::{Adam, OneCycle, clip_grad_norm};
 use crate::region::{NO_ANCHOR, SoftLabels, regions};
 use crate::regularise::Regulariser;
+use crate::samples::Samples;
 use flashmix_core::model::HEAD_OUT;
 use flashmix_core::pose::Quat;
 use flashmix_core::region;
@@ -22,26 +23,6 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use std::path::Path;
-
-/// Training samples: standardised `M x d` descriptors and a pose per scan.
-pub trait Samples: Sync {
-    /// Number of scans.
-    fn len(&self) -> usize;
-    /// Whether there are none.
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    /// Standardised descriptors of scan `i` into `out` (`M x d`).
-    fn tokens(&self, i: usize, out: &mut [f32]);
-    /// Translation (metres) and rotation (w, x, y, z) of scan `i`.
-    fn pose(&self, i: usize) -> ([f64; 3], [f64; 4]);
-    /// What tells these samples from others of the same count (a buffer: its footer's
-    /// checksum, which covers the statistics of every record); a checkpoint records it,
-    /// so a run resumes only on the data it started on. 0: not told apart.
-    fn identity(&self) -> u64 {
-        0
-    }
-}
 
 /// Settings of a training run (the reference's values in brackets).
 #[derive(Clone, Debug, PartialEq)]
@@ -281,7 +262,7 @@ fn run_hash(cfg: &TrainConfig, n: usize, data: u64) -> u64 {
         cfg.region_smoothing,
         cfg.translation_factor
     );
-    crc::Crc::<u64>::new(&crc::CRC_64_ECMA_182).checksum(key.as_bytes())
+    crate::checksum::hash64(key.as_bytes())
 }
 
 /// [`train`] with a checkpoint written (atomically) to `checkpoint` after the last epoch

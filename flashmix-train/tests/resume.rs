@@ -4,7 +4,8 @@
 use flashmix_core::model::ModelConfig;
 use flashmix_train::checkpoint::{Checkpoint, CheckpointError};
 use flashmix_train::network::Network;
-use flashmix_train::trainer::{Samples, TrainConfig, TrainReport, train, train_resumable};
+use flashmix_train::samples::Samples;
+use flashmix_train::trainer::{TrainConfig, TrainReport, train, train_resumable};
 use std::path::Path;
 
 const CFG: ModelConfig = ModelConfig {

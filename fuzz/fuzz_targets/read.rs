@@ -3,7 +3,7 @@
 //! in `flashmix-host/tests/corpus/<format>/` and fix the reader.
 #![no_main]
 
-use flashmix_host::formats::{Format, read};
+use flashmix_host::runs::formats::{Format, read};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

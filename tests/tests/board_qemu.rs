@@ -13,12 +13,12 @@
 //! Without them they say so and pass, except under `CI=true`, where a missing tool or
 //! sample is a failure.
 
-use flashmix_host::backbone::Geometric;
-use flashmix_host::board;
-use flashmix_host::buffer::{self, BuildConfig};
 use flashmix_host::config::Config;
-use flashmix_host::dataset::{self, Format};
-use flashmix_host::pipeline;
+use flashmix_host::io::dataset::{self, Format};
+use flashmix_host::runs::board;
+use flashmix_host::runs::pipeline;
+use flashmix_host::stages::backbone::Geometric;
+use flashmix_host::stages::buffer::{self, BuildConfig};
 use flashmix_tests::data;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};

@@ -7,11 +7,11 @@
 //! simulator's spacing and sensor: the world's own); an unknown key is an error, so a
 //! typo never goes unnoticed. `flashmix config <preset>` prints a preset to start from.
 
-use crate::buffer::BuildConfig;
-use crate::frontend::PointAugment;
-use crate::preprocess::PreprocessConfig;
-use crate::refine::MapSettings;
-use crate::sim::{SimConfig, lidar::LidarModel, world::WorldKind};
+use crate::io::sim::{SimConfig, lidar::LidarModel, world::WorldKind};
+use crate::stages::buffer::BuildConfig;
+use crate::stages::frontend::PointAugment;
+use crate::stages::preprocess::PreprocessConfig;
+use crate::stages::refine::MapSettings;
 use flashmix_core::model::ModelConfig;
 use flashmix_train::regularise::Regulariser;
 use flashmix_train::trainer::TrainConfig;
@@ -382,7 +382,7 @@ impl Config {
             path: path.to_path_buf(),
             source,
         };
-        let bytes = crate::files::read(path, crate::files::MAX_CONFIG_BYTES).map_err(io)?;
+        let bytes = crate::io::files::read(path, crate::io::files::MAX_CONFIG_BYTES).map_err(io)?;
         let text = String::from_utf8(bytes).map_err(|_| {
             io(std::io::Error::new(
                 std::io::ErrorKind::InvalidData,

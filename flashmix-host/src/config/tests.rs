@@ -19,7 +19,7 @@ fn presets_carry_the_reference_settings() {
     let dcc = Config::preset("dcc").unwrap().unwrap();
     assert_eq!(
         dcc.preprocess.ground,
-        crate::preprocess::GroundCut::Height(-0.9)
+        crate::stages::preprocess::GroundCut::Height(-0.9)
     );
     assert_eq!(dcc.preprocess, PreprocessConfig::DCC);
     assert_eq!(dcc.train.rot_weight, 50.0);
@@ -185,7 +185,7 @@ fn typos_and_bad_values_are_errors_naming_the_key() {
 
 #[test]
 fn ground_cuts_parse_in_all_forms() {
-    use crate::preprocess::GroundCut;
+    use crate::stages::preprocess::GroundCut;
     let g = |s: &str| {
         Config::parse(&format!("[preprocess]\nground = {s}\n"), "x")
             .unwrap()

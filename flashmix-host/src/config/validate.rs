@@ -2,7 +2,7 @@
 //! under its own name.
 
 use super::Config;
-use crate::preprocess::GroundCut;
+use crate::stages::preprocess::GroundCut;
 
 /// One range check of [`Config::validate`].
 pub(super) struct Check {

@@ -1,0 +1,360 @@
+//! The accuracy protocol (`flashmix bench accuracy`): fixed, seeded train / test splits
+//! of simulated and real places, the regressor trained with the given settings and
+//! evaluated in f32, int8, and int8 refined against the training scans' stored points
+//! ([`crate::refine`]), beside three baselines on the same split:
+//!
+//! - **mean pose**: every test scan placed at the mean training position;
+//! - **oracle**: the training pose nearest the true pose (what a perfect lookup of the
+//!   training set could do);
+//! - **retrieval**: the training pose of the scan whose global descriptor (per-channel
+//!   mean and standard deviation of the buffer's descriptors, standardised over the
+//!   training set) is nearest the query's: the place-recognition baseline a regressor
+//!   must beat.
+//!
+//! Sets: `town` (the demo's world: train on all traversals but the last, test on the
+//! last), `town-b` (another seed and sensor), `room` (the indoor world), and the two real
+//! samples `nuscenes-39` and `hilti-30` (train on even scans, test on odd ones).
+
+use crate::config::{Config, Lidar, World};
+use crate::io::dataset::{self, Format};
+use crate::io::read::ScanIter;
+use crate::runs::evaluate::{predict, recorded_pose, refine_poses};
+use crate::runs::pipeline::{self, Inputs};
+use crate::stages::backbone::Choice;
+use crate::stages::buffer::Buffer;
+use crate::stages::model::{F32_BLOB, INT8_BLOB};
+use anyhow::{Context, Result, bail};
+use flashmix_train::eval::{Poses, evaluate, translation_error};
+use indicatif::ProgressBar;
+use std::path::{Path, PathBuf};
+
+/// The sets, in the order they run.
+pub const SETS: [&str; 5] = ["town", "town-b", "room", "nuscenes-39", "hilti-30"];
+
+/// One line of the protocol: a set and a model, with the baselines of its split.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AccuracyLine {
+    /// The set.
+    pub set: String,
+    /// `f32`, `int8` or `int8+refine`.
+    pub model: &'static str,
+    /// Median translation error (m).
+    pub t_median_m: f64,
+    /// Median rotation error (deg).
+    pub r_median_deg: f64,
+    /// Mean translation error (m).
+    pub t_mean_m: f64,
+    /// Share within 5 m and 5 degrees.
+    pub reloc_5m5deg: f64,
+    /// Share within 0.25 m and 5 degrees.
+    pub reloc_025m5deg: f64,
+    /// Median distance to the nearest training pose.
+    pub oracle_t_median_m: f64,
+    /// Median error of descriptor retrieval.
+    pub retrieval_t_median_m: f64,
+    /// Median error of the mean training position.
+    pub mean_pose_t_median_m: f64,
+    /// Training time (s).
+    pub train_seconds: f64,
+}
+
+impl std::fmt::Display for AccuracyLine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "accuracy set={} model={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1}",
+            self.set,
+            self.model,
+            self.t_median_m,
+            self.r_median_deg,
+            self.t_mean_m,
+            self.reloc_5m5deg,
+            self.reloc_025m5deg,
+            self.oracle_t_median_m,
+            self.retrieval_t_median_m,
+            self.mean_pose_t_median_m,
+            self.train_seconds
+        )
+    }
+}
+
+/// Where the protocol reads and writes.
+#[derive(Clone, Debug)]
+pub struct Protocol {
+    /// The settings every set starts from (the built-in default unless given).
+    pub base: Config,
+    /// The smaller version, for tests: sparser worlds, fewer epochs.
+    pub quick: bool,
+    /// The folder holding `nuscenes-39/` and `hilti-30/`.
+    pub data: PathBuf,
+    /// Work folder: worlds, buffers and models, one sub-folder per set (rebuilt on every
+    /// run).
+    pub work: PathBuf,
+    /// The backbone every set's buffers are built with.
+    pub backbone: Choice,
+}
+
+/// A set's settings and where its scans come from.
+struct SetPlan {
+    cfg: Config,
+    source: Source,
+}
+
+enum Source {
+    /// Simulate the configured world: train on all traversals but the last.
+    Sim,
+    /// A real sequence folder: train on even scans, test on odd ones.
+    Real(PathBuf),
+}
+
+impl Protocol {
+    fn plan(&self, set: &str) -> Result<SetPlan> {
+        let mut cfg = self.base.clone();
+        let quick = self.quick;
+        let source = match set {
+            "town" => Source::Sim,
+            "town-b" => {
+                cfg.simulate.seed = 7;
+                cfg.simulate.lidar = Some(Lidar::Vlp16);
+                Source::Sim
+            }
+            "room" => {
+                cfg.simulate.world = World::Indoor;
+                cfg.simulate.spacing = None;
+                cfg.simulate.lidar = None;
+                Source::Sim
+            }
+            "nuscenes-39" | "hilti-30" => Source::Real(self.data.join(set)),
+            _ => bail!("unknown accuracy set '{set}' ({})", SETS.join(", ")),
+        };
+        if quick {
+            let s = &mut cfg.simulate;
+            match s.world {
+                World::Outdoor => s.spacing = Some(s.spacing.unwrap_or(0.9).max(1.5)),
+                World::Indoor => s.max_scans = Some(150),
+            }
+            cfg.train.epochs = (cfg.train.epochs * 2 / 3).max(1);
+        }
+        Ok(SetPlan { cfg, source })
+    }
+
+    /// Runs the protocol on `sets`, printing each line as it is measured.
+    pub fn run(
+        &self,
+        sets: &[String],
+        bar: impl Fn(&str) -> ProgressBar,
+        mut on_line: impl FnMut(&AccuracyLine),
+    ) -> Result<Vec<AccuracyLine>> {
+        let mut lines = Vec::new();
+        for set in sets {
+            for line in self.run_set(set, &bar)? {
+                on_line(&line);
+                lines.push(line);
+            }
+        }
+        Ok(lines)
+    }
+
+    fn run_set(&self, set: &str, bar: &impl Fn(&str) -> ProgressBar) -> Result<Vec<AccuracyLine>> {
+        let plan = self.plan(set)?;
+        let cfg = &plan.cfg;
+        cfg.validate(&format!("accuracy set {set}"))?;
+        let dir = self.work.join(if self.quick {
+            format!("{set}-quick")
+        } else {
+            set.to_string()
+        });
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let split = match &plan.source {
+            Source::Sim => pipeline::sim_split(cfg, &dir, bar)?,
+            Source::Real(folder) => real_split(folder)?,
+        };
+        let backbone = self.backbone.load()?;
+        let bufs = pipeline::build_split(cfg, split, &dir, backbone.as_ref(), bar)?;
+        let model_cfg = cfg.model_config(cfg.buffer.points as u16, bufs.channels as u16);
+        let model_dir = dir.join("model");
+        let trained = pipeline::train(
+            &bufs.train,
+            model_cfg,
+            &cfg.train_config(),
+            &model_dir,
+            false,
+            &cfg.map_settings(),
+            &bar("train"),
+        )?;
+        let (train, test) = (Buffer::open(&bufs.train)?, Buffer::open(&bufs.test)?);
+        let base = Baselines::of(&train, &test, cfg.buffer.passes)?;
+        let (pf, truth) = predict(&model_dir.join(F32_BLOB), &test)?;
+        let (pq, _) = predict(&model_dir.join(INT8_BLOB), &test)?;
+        let pr = refine_poses(&model_dir.join(INT8_BLOB), &test, &pq)?.poses;
+        let mut out = Vec::new();
+        for (name, pred) in [("f32", &pf), ("int8", &pq), ("int8+refine", &pr)] {
+            let m = evaluate(pred, &truth, 5.0, 5.0);
+            out.push(AccuracyLine {
+                set: set.to_string(),
+                model: name,
+                t_median_m: m.t_median_m,
+                r_median_deg: m.r_median_deg,
+                t_mean_m: m.t_mean_m,
+                reloc_5m5deg: m.reloc_rate,
+                reloc_025m5deg: evaluate(pred, &truth, 0.25, 5.0).reloc_rate,
+                oracle_t_median_m: base.oracle,
+                retrieval_t_median_m: base.retrieval,
+                mean_pose_t_median_m: base.mean_pose,
+                train_seconds: trained.train_seconds,
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// A real sequence folder split into even scans (train) and odd scans (test).
+fn real_split(folder: &Path) -> Result<pipeline::Split> {
+    let half = |parity: usize| -> Result<Inputs> {
+        let seqs = dataset::open(folder, &Format::Auto)
+            .with_context(|| format!("opening {}", folder.display()))?;
+        Ok(seqs
+            .into_iter()
+            .map(|(name, it)| {
+                let kept: ScanIter = Box::new(
+                    it.enumerate()
+                        .filter(move |(i, _)| i % 2 == parity)
+                        .map(|(_, s)| s),
+                );
+                (name, kept)
+            })
+            .collect())
+    };
+    Ok(pipeline::Split {
+        train: half(0)?,
+        test: half(1)?,
+        files: dataset::fingerprint(&[folder.to_path_buf()])?,
+    })
+}
+
+/// The baselines' median translation errors on one split.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Baselines {
+    /// Nearest training pose to the true pose.
+    pub oracle: f64,
+    /// Nearest training scan by global descriptor.
+    pub retrieval: f64,
+    /// The mean training position.
+    pub mean_pose: f64,
+}
+
+impl Baselines {
+    /// The baselines of `test` against the recorded scans of `train`, whose scans each
+    /// have `passes` records (the first as recorded).
+    pub fn of(train: &Buffer, test: &Buffer, passes: usize) -> Result<Baselines> {
+        let recorded = |b: &Buffer, k: usize| (0..b.len()).step_by(k.max(1)).collect::<Vec<_>>();
+        let (rtr, rte) = (recorded(train, passes), recorded(test, 1));
+        let poses = |b: &Buffer, rows: &[usize]| -> Poses {
+            rows.iter().map(|&i| recorded_pose(b, i)).collect()
+        };
+        let (tr, te) = (poses(train, &rtr), poses(test, &rte));
+        if tr.is_empty() || te.is_empty() {
+            bail!("{}: an empty split", train.path().display());
+        }
+        let mut mean = [0.0; 3];
+        for p in &tr {
+            (0..3).for_each(|k| mean[k] += p.0[k] / tr.len() as f64);
+        }
+        let centre = (mean, flashmix_core::pose::Quat::IDENTITY);
+        let mean_pose = median(te.iter().map(|p| translation_error(&centre, p)).collect());
+        let oracle = median(
+            te.iter()
+                .map(|p| {
+                    tr.iter()
+                        .map(|q| translation_error(q, p))
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .collect(),
+        );
+        let (gtr, gte) = (
+            global_descriptors(train, &rtr)?,
+            global_descriptors(test, &rte)?,
+        );
+        let (mu, sd) = column_stats(&gtr);
+        let z = |g: &[f64]| -> Vec<f64> {
+            g.iter()
+                .zip(&mu)
+                .zip(&sd)
+                .map(|((v, m), s)| (v - m) / s)
+                .collect()
+        };
+        let ztr: Vec<Vec<f64>> = gtr.iter().map(|g| z(g)).collect();
+        let retrieval = median(
+            gte.iter()
+                .zip(&te)
+                .map(|(g, p)| {
+                    let q = z(g);
+                    let best = ztr
+                        .iter()
+                        .enumerate()
+                        .map(|(i, r)| {
+                            (
+                                i,
+                                r.iter().zip(&q).map(|(a, b)| (a - b).powi(2)).sum::<f64>(),
+                            )
+                        })
+                        .min_by(|a, b| a.1.total_cmp(&b.1))
+                        .map_or(0, |(i, _)| i);
+                    translation_error(&tr[best], p)
+                })
+                .collect(),
+        );
+        Ok(Baselines {
+            oracle,
+            retrieval,
+            mean_pose,
+        })
+    }
+}
+
+/// Per record of `rows`: the per-channel mean and standard deviation of its raw
+/// descriptors.
+fn global_descriptors(b: &Buffer, rows: &[usize]) -> Result<Vec<Vec<f64>>> {
+    let d = b.footer().channels as usize;
+    rows.iter()
+        .map(|&i| {
+            let raw = b.descriptors(i)?;
+            let m = (raw.len() / d).max(1) as f64;
+            let mut g = vec![0.0; 2 * d];
+            for row in raw.chunks_exact(d) {
+                for (c, &v) in row.iter().enumerate() {
+                    g[c] += v as f64 / m;
+                    g[d + c] += (v as f64).powi(2) / m;
+                }
+            }
+            for c in 0..d {
+                g[d + c] = (g[d + c] - g[c] * g[c]).max(0.0).sqrt();
+            }
+            Ok(g)
+        })
+        .collect()
+}
+
+/// Mean and standard deviation (floored) of each column.
+fn column_stats(rows: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
+    let n = rows.len().max(1) as f64;
+    let w = rows.first().map_or(0, Vec::len);
+    let mut mu = vec![0.0; w];
+    let mut sq = vec![0.0; w];
+    for r in rows {
+        for (k, v) in r.iter().enumerate() {
+            mu[k] += v / n;
+            sq[k] += v * v / n;
+        }
+    }
+    let sd = mu
+        .iter()
+        .zip(&sq)
+        .map(|(m, s)| (s - m * m).max(0.0).sqrt().max(1e-9))
+        .collect();
+    (mu, sd)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    flashmix_train::eval::median(&mut v)
+}

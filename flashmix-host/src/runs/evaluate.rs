@@ -1,0 +1,403 @@
+//! Evaluation of exported blobs on a test buffer, through [`Localizer`]: poses of every
+//! scan, the reference's error measures per model and per sequence, int8 against f32,
+//! trajectory pictures, and the typed report `flashmix eval` and `flashmix demo` write
+//! as JSON.
+
+use crate::io::poses::{from_isometry, to_isometry};
+use crate::runs::localize::Localizer;
+use crate::stages::buffer::Buffer;
+use crate::stages::model::{F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, ModelFile};
+use crate::stages::refine::{Outcome, Refinement};
+use anyhow::{Result, bail};
+use flashmix_core::pose::Quat;
+use flashmix_train::eval::{Metrics, PoseDiff, Poses, evaluate};
+use flashmix_train::samples::Samples;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Predicted and true poses of every scan of `buf` by the blob at `model_path`.
+pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
+    let file = ModelFile::open(model_path)?;
+    file.require_buffer(buf)?;
+    let loc = Localizer::new(&file, false)?;
+    if buf.is_empty() {
+        bail!("{}: the buffer holds no scans", buf.path().display());
+    }
+    let mut scratch = loc.scratch();
+    let (mut pred, mut truth) = (Vec::new(), Vec::new());
+    for i in 0..buf.len() {
+        let raw = buf.descriptors(i)?;
+        let e = loc.regress(&raw, &mut scratch).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: scan {i} of {}: {e}",
+                model_path.display(),
+                buf.path().display()
+            )
+        })?;
+        pred.push((e.pose.translation.map(|v| v as f64), e.pose.rotation));
+        truth.push(recorded_pose(buf, i));
+    }
+    Ok((pred, truth))
+}
+
+/// `prior` (one pose per scan of `buf`, as [`predict`] gives them) refined against the
+/// refine file beside the blob at `model_path`, with each scan's sampled points; the
+/// refined poses, each scan's refinement, the seconds refinement took (one thread) and
+/// the stored points it registered against.
+pub fn refine_poses(model_path: &Path, buf: &Buffer, prior: &Poses) -> Result<Refined> {
+    if prior.len() != buf.len() {
+        bail!(
+            "{}: {} poses to refine for {} scans",
+            buf.path().display(),
+            prior.len(),
+            buf.len()
+        );
+    }
+    let file = ModelFile::open(model_path)?;
+    file.require_buffer(buf)?;
+    let loc = Localizer::new(&file, true)?;
+    let t0 = std::time::Instant::now();
+    let mut done = Vec::with_capacity(buf.len());
+    for (i, p) in prior.iter().enumerate() {
+        let r = buf.record(i)?;
+        done.extend(loc.refine(&r.xyz, &to_isometry(p)));
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let poses = done.iter().map(|r| from_isometry(&r.pose)).collect();
+    Ok(Refined {
+        poses,
+        done,
+        secs,
+        stored_points: loc.refiner().map_or(0, |r| r.map().points.len()),
+    })
+}
+
+/// What [`refine_poses`] gives.
+#[derive(Clone, Debug)]
+pub struct Refined {
+    /// The refined poses.
+    pub poses: Poses,
+    /// Each scan's refinement.
+    pub done: Vec<Refinement>,
+    /// Seconds refinement took in all (one thread).
+    pub secs: f64,
+    /// Points of the refine file.
+    pub stored_points: usize,
+}
+
+/// The pose record `i` of `buf` holds, as the error measures take it.
+pub fn recorded_pose(buf: &Buffer, i: usize) -> ([f64; 3], Quat) {
+    let (t, q) = buf.pose(i);
+    (
+        t,
+        Quat::new(q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32),
+    )
+}
+
+/// The poses of the dynamic int8 blob in `model_dir` against its f32 blob's, on every
+/// scan of the buffer at `test`.
+pub fn int8_vs_f32(model_dir: &Path, test: &Path) -> Result<PoseDiff> {
+    let buf = Buffer::open(test)?;
+    let (pf, _) = predict(&model_dir.join(F32_BLOB), &buf)?;
+    let (pq, _) = predict(&model_dir.join(INT8_BLOB), &buf)?;
+    Ok(PoseDiff::between(&pf, &pq))
+}
+
+/// One model's errors, with the relocalisation rate at the reference's two thresholds
+/// besides the configured one.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ModelMetrics {
+    /// Mean translation error (m).
+    pub t_mean_m: f64,
+    /// Median translation error (m).
+    pub t_median_m: f64,
+    /// Mean rotation error (deg).
+    pub r_mean_deg: f64,
+    /// Median rotation error (deg).
+    pub r_median_deg: f64,
+    /// Share within the configured thresholds.
+    pub reloc_rate: f64,
+    /// Scans evaluated.
+    pub scans: usize,
+    /// Share within 5 m and 5 degrees.
+    pub reloc_rate_5m_5deg: f64,
+    /// Share within 0.25 m and 5 degrees.
+    #[serde(rename = "reloc_rate_0.25m_5deg")]
+    pub reloc_rate_025m_5deg: f64,
+}
+
+impl ModelMetrics {
+    fn of(pred: &Poses, truth: &Poses, th: (f64, f64)) -> (ModelMetrics, Metrics) {
+        let m = evaluate(pred, truth, th.0, th.1);
+        let at = |t, r| evaluate(pred, truth, t, r).reloc_rate;
+        let mm = ModelMetrics {
+            t_mean_m: m.t_mean_m,
+            t_median_m: m.t_median_m,
+            r_mean_deg: m.r_mean_deg,
+            r_median_deg: m.r_median_deg,
+            reloc_rate: m.reloc_rate,
+            scans: m.count,
+            reloc_rate_5m_5deg: at(5.0, 5.0),
+            reloc_rate_025m_5deg: at(0.25, 5.0),
+        };
+        (mm, m)
+    }
+}
+
+/// f32 and int8 errors side by side.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PairMetrics {
+    /// The f32 blob.
+    pub float: ModelMetrics,
+    /// The int8 blob (input scales per row).
+    pub int8: ModelMetrics,
+    /// The int8 poses refined, when refinement ran.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub int8_refine: Option<ModelMetrics>,
+}
+
+/// What refinement of the int8 poses did.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RefineReport {
+    /// Errors of the refined poses.
+    pub metrics: ModelMetrics,
+    /// Scans per [`Outcome`] (`refined`, or why the regressed pose was kept).
+    pub outcomes: BTreeMap<&'static str, usize>,
+    /// Median share of a scan's points on stored points, at the regressed and at the
+    /// registered pose.
+    pub fitness_median: [f64; 2],
+    /// Refinement time per scan (ms, one thread).
+    pub refine_ms_per_scan: f64,
+    /// Regression (int8, one thread) time per scan (ms), for comparison.
+    pub regress_ms_per_scan: f64,
+    /// Points in the refine file.
+    pub stored_points: usize,
+}
+
+impl RefineReport {
+    fn of(
+        done: &[Refinement],
+        metrics: ModelMetrics,
+        refine_secs: f64,
+        regress_secs: f64,
+        stored_points: usize,
+    ) -> RefineReport {
+        let n = done.len().max(1) as f64;
+        let mut outcomes: BTreeMap<&'static str, usize> =
+            Outcome::ALL.iter().map(|o| (o.name(), 0)).collect();
+        for r in done {
+            *outcomes.entry(r.outcome.name()).or_default() += 1;
+        }
+        let med = |f: fn(&Refinement) -> f64| {
+            let mut v: Vec<f64> = done.iter().map(f).collect();
+            flashmix_train::eval::median(&mut v)
+        };
+        RefineReport {
+            metrics,
+            outcomes,
+            fitness_median: [med(|r| r.fitness_prior), med(|r| r.fitness)],
+            refine_ms_per_scan: 1e3 * refine_secs / n,
+            regress_ms_per_scan: 1e3 * regress_secs / n,
+            stored_points,
+        }
+    }
+}
+
+/// Relocalisation thresholds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Thresholds {
+    /// Metres.
+    pub t_m: f64,
+    /// Degrees.
+    pub r_deg: f64,
+}
+
+/// Blob sizes in bytes.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct BlobBytes {
+    /// `model.f32.fmx`.
+    pub f32: u64,
+    /// `model.int8.fmx`.
+    pub int8: u64,
+}
+
+/// What a training run adds to the report (the demo's).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrainInfo {
+    /// Wall-clock training time.
+    pub train_seconds: f64,
+    /// Scans in the training buffer.
+    pub train_scans: usize,
+    /// Mean loss of the last epoch.
+    pub final_loss: Option<f64>,
+}
+
+/// The evaluation report.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Report {
+    /// The f32 blob on all test scans.
+    pub float: ModelMetrics,
+    /// The int8 blob on all test scans.
+    pub int8: ModelMetrics,
+    /// Both per test sequence.
+    pub per_sequence: BTreeMap<String, PairMetrics>,
+    /// The calibrated int8 blob, when the folder has one.
+    pub int8_calibrated: Option<ModelMetrics>,
+    /// The int8 poses refined against the model folder's refine file, when asked for.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub int8_refine: Option<RefineReport>,
+    /// int8 poses against f32 poses.
+    pub int8_vs_float: PoseDiff,
+    /// The configured relocalisation thresholds.
+    pub reloc_thresholds: Thresholds,
+    /// Parameters of the exported model.
+    pub parameters: usize,
+    /// Blob sizes.
+    pub blob_bytes: BlobBytes,
+    /// The test buffer.
+    pub test_buffer: String,
+    /// Trajectory pictures written.
+    pub trajectory_png: Vec<String>,
+    /// Training figures, when the report comes from a run that trained.
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub train: Option<TrainInfo>,
+}
+
+impl Report {
+    /// The report as pretty JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
+/// Evaluates the f32 and int8 blobs in `model_dir` on the buffer at `test` with the
+/// relocalisation thresholds `th` (metres, degrees), with `refine` also the int8 poses
+/// refined against the folder's refine file, writing one trajectory picture and one TUM
+/// pose file per test sequence and model beside the model, and the recorded poses as
+/// `poses-<sequence>-truth.tum`.
+pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool) -> Result<Report> {
+    let buf = Buffer::open(test)?;
+    let (pf, truth) = predict(&model_dir.join(F32_BLOB), &buf)?;
+    let t0 = std::time::Instant::now();
+    let (pq, _) = predict(&model_dir.join(INT8_BLOB), &buf)?;
+    let regress_secs = t0.elapsed().as_secs_f64();
+    let refined = if refine {
+        Some(refine_poses(&model_dir.join(INT8_BLOB), &buf, &pq)?)
+    } else {
+        None
+    };
+    let f = buf.footer();
+    let mut pngs = Vec::new();
+    let mut per_sequence = BTreeMap::new();
+    for (s, name) in f.sequences.iter().enumerate() {
+        let rows: Vec<usize> = (0..buf.len())
+            .filter(|&i| buf.record(i).is_ok_and(|r| r.sequence as usize == s))
+            .collect();
+        let pick = |v: &Poses| rows.iter().map(|&i| v[i]).collect::<Poses>();
+        let xy = |v: &Poses| {
+            rows.iter()
+                .map(|&i| [v[i].0[0], v[i].0[1]])
+                .collect::<Vec<_>>()
+        };
+        let t = pick(&truth);
+        let mut models = vec![("f32", &pf), ("int8", &pq)];
+        if let Some(r) = &refined {
+            models.push(("int8+refine", &r.poses));
+        }
+        let metrics: Vec<ModelMetrics> = models
+            .iter()
+            .map(|(_, pred)| ModelMetrics::of(&pick(pred), &t, th).0)
+            .collect();
+        per_sequence.insert(
+            name.clone(),
+            PairMetrics {
+                float: metrics[0].clone(),
+                int8: metrics[1].clone(),
+                int8_refine: metrics.get(2).cloned(),
+            },
+        );
+        let times: Vec<f64> = rows
+            .iter()
+            .map(|&i| buf.record(i).map_or(0.0, |r| r.timestamp))
+            .collect();
+        // The poses as TUM lines, the recorded ones too, for evo and Foxglove.
+        let write_tum = |tag: &str, pred: &Poses| -> Result<()> {
+            let tum = model_dir.join(format!("poses-{name}-{tag}.tum"));
+            let text: String = rows
+                .iter()
+                .zip(&times)
+                .map(|(&i, &t)| crate::io::poses::write_tum_line(t, &to_isometry(&pred[i])) + "\n")
+                .collect();
+            crate::io::atomic::write(&tum, text.as_bytes())
+                .map_err(|e| anyhow::anyhow!("writing {}: {e}", tum.display()))
+        };
+        for ((tag, pred), m) in models.iter().zip(&metrics) {
+            let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
+            let t_err: Vec<f64> = rows
+                .iter()
+                .map(|&i| flashmix_train::eval::translation_error(&pred[i], &truth[i]))
+                .collect();
+            let r_err: Vec<f64> = rows
+                .iter()
+                .map(|&i| pred[i].1.angle_deg(&truth[i].1) as f64)
+                .collect();
+            let title = format!(
+                "{name}, {tag}: median {:.3} m / {:.2} deg",
+                m.t_median_m, m.r_median_deg
+            );
+            let plot = crate::io::plot::TrajectoryPlot {
+                title: &title,
+                model: tag,
+                truth: &xy(&truth),
+                predicted: &xy(pred),
+                t_err: &t_err,
+                r_err: &r_err,
+            };
+            crate::io::plot::trajectory_png(&path, &plot, 800)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            pngs.push(path.display().to_string());
+            write_tum(tag, pred)?;
+        }
+        write_tum("truth", &truth)?;
+    }
+    let blob_len = |n: &str| {
+        std::fs::metadata(model_dir.join(n))
+            .map(|m| m.len())
+            .unwrap_or(0)
+    };
+    let parameters = ModelFile::open(&model_dir.join(F32_BLOB))?
+        .config()
+        .param_count();
+    let calibrated = predict(&model_dir.join(INT8_CALIBRATED_BLOB), &buf)
+        .ok()
+        .map(|(pc, _)| ModelMetrics::of(&pc, &truth, th).0);
+    Ok(Report {
+        float: ModelMetrics::of(&pf, &truth, th).0,
+        int8: ModelMetrics::of(&pq, &truth, th).0,
+        per_sequence,
+        int8_calibrated: calibrated,
+        int8_refine: refined.map(|r| {
+            RefineReport::of(
+                &r.done,
+                ModelMetrics::of(&r.poses, &truth, th).0,
+                r.secs,
+                regress_secs,
+                r.stored_points,
+            )
+        }),
+        int8_vs_float: PoseDiff::between(&pf, &pq),
+        reloc_thresholds: Thresholds {
+            t_m: th.0,
+            r_deg: th.1,
+        },
+        parameters,
+        blob_bytes: BlobBytes {
+            f32: blob_len(F32_BLOB),
+            int8: blob_len(INT8_BLOB),
+        },
+        test_buffer: test.display().to_string(),
+        trajectory_png: pngs,
+        train: None,
+    })
+}
