@@ -8,8 +8,8 @@ use flashmix_host::io::dataset::{self, Format};
 use flashmix_host::io::sim;
 use flashmix_host::runs::evaluate::{Report, evaluate_dir, int8_vs_f32};
 use flashmix_host::runs::localize::PoseFormat;
-use flashmix_host::runs::pipeline;
-use flashmix_host::runs::pipeline::Inputs;
+use flashmix_host::runs::split::Inputs;
+use flashmix_host::runs::{demo, train};
 use flashmix_host::stages::backbone::{Backbone, Choice, Device};
 use flashmix_host::stages::buffer::{self, Buffer};
 use flashmix_host::stages::frontend::FrontEnd;
@@ -261,7 +261,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     }
     drop(buf);
     let bar = progress("train");
-    let t = pipeline::train(
+    let t = train::train(
         &a.buffer,
         model,
         &cfg.train_config(),
@@ -326,7 +326,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
     };
     let t = std::time::Instant::now();
     let backbone = a.backbone.load()?;
-    let report = pipeline::demo(&a.out, &cfg, backbone.as_ref(), progress)?;
+    let report = demo::demo(&a.out, &cfg, backbone.as_ref(), progress)?;
     print_table(&report);
     let train = report.train.clone();
     println!(
@@ -529,11 +529,7 @@ fn print_table(report: &Report) {
         "| model | t mean (m) | t median (m) | r mean (deg) | r median (deg) | reloc | reloc 0.25 m 5 deg |"
     );
     println!("|---|---|---|---|---|---|---|");
-    let mut rows = vec![("f32", &report.float), ("int8", &report.int8)];
-    if let Some(r) = &report.int8_refine {
-        rows.push(("int8+refine", &r.metrics));
-    }
-    for (name, m) in rows {
+    for (name, m) in report.variants() {
         println!(
             "| {name} | {:.3} | {:.3} | {:.2} | {:.2} | {:.1} % | {:.1} % |",
             m.t_mean_m,
@@ -562,155 +558,6 @@ fn print_table(report: &Report) {
 }
 
 pub fn inspect(file: &Path) -> Result<()> {
-    // The leading bytes tell a blob or a scan set (read whole) from a buffer (mapped).
-    let reading = || format!("reading {}", file.display());
-    let len = flashmix_host::io::files::check(file, u64::MAX).with_context(reading)?;
-    let mut head = [0u8; 4];
-    if len >= 4 {
-        use std::io::Read;
-        std::fs::File::open(file)
-            .and_then(|mut f| f.read_exact(&mut head))
-            .with_context(reading)?;
-    }
-    if head == flashmix_host::stages::refine::file::MAGIC {
-        return inspect_refine(file, len);
-    }
-    for magic in [flashmix_core::blob::MAGIC, flashmix_core::scans::MAGIC] {
-        if head.starts_with(&magic) {
-            let bytes =
-                flashmix_host::io::files::read(file, flashmix_host::io::files::MAX_BLOB_BYTES)
-                    .with_context(reading)?;
-            return if magic == flashmix_core::blob::MAGIC {
-                inspect_blob(file, &bytes)
-            } else {
-                inspect_scans(file, &bytes)
-            };
-        }
-    }
-    let b = Buffer::open(file)?;
-    let f = b.footer();
-    println!("buffer {}", file.display());
-    println!(
-        "  format version {}, {} scans, M={} d={}, all record checksums ok",
-        f.version, f.count, f.points, f.channels
-    );
-    println!(
-        "  backbone {} (config {:016x}), preprocessing {:016x}",
-        f.backbone_id, f.backbone_hash, f.preprocess_hash
-    );
-    let size = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
-    println!(
-        "  {} bytes, {} per scan",
-        size,
-        buffer::format::record_size(f.points as usize, f.channels as usize)
-    );
-    let mut per_seq = vec![0usize; f.sequences.len()];
-    for i in 0..b.len() {
-        per_seq[b.record(i)?.sequence as usize] += 1;
-    }
-    for (name, n) in f.sequences.iter().zip(per_seq) {
-        println!("  sequence {name}: {n} scans");
-    }
-    let fmt = |v: &[f32]| {
-        v.iter()
-            .map(|x| format!("{x:.3}"))
-            .collect::<Vec<_>>()
-            .join(" ")
-    };
-    println!("  mean {}", fmt(&f.mean));
-    println!("  std  {}", fmt(&f.std));
-    Ok(())
-}
-
-fn inspect_refine(file: &Path, len: u64) -> Result<()> {
-    let m = flashmix_host::stages::refine::file::read(file)?;
-    let surfaced = m.normals.iter().filter(|n| **n != [0.0; 3]).count();
-    println!("refine file {}", file.display());
-    println!(
-        "  format version {}, {len} bytes (checksum ok)",
-        flashmix_host::stages::refine::file::VERSION
-    );
-    println!(
-        "  {} stored points at a {:.3} m voxel ({} with a surface normal), {} training positions",
-        m.points.len(),
-        m.voxel,
-        surfaced,
-        m.positions.len()
-    );
-    let s = m.source;
-    println!(
-        "  for the models with crc32 {} (inputs: backbone {}, config {:016x}, preprocessing {:016x})",
-        m.models
-            .iter()
-            .map(|c| format!("{c:08x}"))
-            .collect::<Vec<_>>()
-            .join(" "),
-        s.backbone_id(),
-        s.backbone_hash,
-        s.preprocess_hash
-    );
-    Ok(())
-}
-
-fn inspect_blob(file: &Path, bytes: &[u8]) -> Result<()> {
-    let b = flashmix_core::Blob::new_checked(bytes)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
-    let c = b.config;
-    println!("model blob {}", file.display());
-    println!(
-        "  format version {}, precision {:?}, {} bytes, crc32 {:08x} (ok)",
-        flashmix_core::blob::VERSION,
-        b.precision,
-        bytes.len(),
-        b.checksum
-    );
-    println!(
-        "  M={} d={} mixer_layers={} token_hidden={} channel_hidden={} l={} predictor={}x{} regions={}",
-        c.points,
-        c.channels,
-        c.mixer_layers,
-        c.token_hidden,
-        c.channel_hidden,
-        c.descriptor,
-        c.predictor_depth,
-        c.predictor_width,
-        c.regions
-    );
-    let s = b.source;
-    println!(
-        "  inputs: backbone {} (config {:016x}), preprocessing {:016x}",
-        match s.backbone_id() {
-            "" => "unknown",
-            id => id,
-        },
-        s.backbone_hash,
-        s.preprocess_hash
-    );
-    println!(
-        "  parameters={} multiply_adds={} scratch_f32={}",
-        c.param_count(),
-        c.multiply_adds(),
-        c.forward_scratch_len()
-    );
-    Ok(())
-}
-
-fn inspect_scans(file: &Path, bytes: &[u8]) -> Result<()> {
-    // The scan set is read in place as f32s: copy it into aligned memory first.
-    let mut aligned = vec![0u32; bytes.len().div_ceil(4)];
-    bytemuck::cast_slice_mut::<u32, u8>(&mut aligned)[..bytes.len()].copy_from_slice(bytes);
-    let view = &bytemuck::cast_slice::<u32, u8>(&aligned)[..bytes.len()];
-    let set = flashmix_core::scans::ScanSet::new_checked(view)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
-    println!("scan set {}", file.display());
-    println!(
-        "  {} scans, d={}, {} bytes (checksum ok)",
-        set.count,
-        set.channels,
-        bytes.len()
-    );
-    for (i, s) in set.iter().enumerate() {
-        println!("  scan {i}: {} points", s.points.len());
-    }
+    print!("{}", flashmix_host::runs::inspect::inspect(file)?);
     Ok(())
 }

@@ -33,7 +33,7 @@ fn quick_protocol_beats_its_baselines() {
     let get = |set: &str, model: &str| -> &AccuracyLine {
         lines
             .iter()
-            .find(|l| l.set == set && l.model == model)
+            .find(|l| l.set == set && l.model.name() == model)
             .unwrap()
     };
     for model in ["f32", "int8"] {

@@ -9,9 +9,10 @@
 
 use flashmix_core::pose::Quat;
 use flashmix_host::config::Config;
-use flashmix_host::runs::pipeline;
+use flashmix_host::runs::{demo, evaluate, localize};
 use flashmix_host::stages::backbone::{Geometric, GeometricConfig};
 use flashmix_host::stages::buffer::{Buffer, BuildConfig};
+use flashmix_host::stages::model;
 use flashmix_train::eval::evaluate;
 use flashmix_train::samples::Samples;
 use indicatif::ProgressBar;
@@ -20,7 +21,7 @@ use indicatif::ProgressBar;
 fn quick_demo_localises_the_held_out_traversal() {
     let d = tempfile::tempdir().unwrap();
     let cfg = Config::preset("demo-quick").unwrap().unwrap();
-    let report = pipeline::demo(
+    let report = demo::demo(
         d.path(),
         &cfg,
         &flashmix_host::stages::backbone::Geometric::default(),
@@ -124,7 +125,7 @@ fn quick_demo_localises_the_held_out_traversal() {
     assert!(fine <= coarse && coarse == report["float"]["reloc_rate"].as_f64().unwrap());
     // The trainer sized the regions to the recording (at most one per 6 training
     // positions), the rest of the shape is the configured one.
-    let f32_bytes = std::fs::read(d.path().join("model").join(pipeline::F32_BLOB)).unwrap();
+    let f32_bytes = std::fs::read(d.path().join("model").join(model::F32_BLOB)).unwrap();
     let trained = flashmix_core::Blob::new_checked(&f32_bytes).unwrap().config;
     let configured = cfg.model_config(cfg.buffer.points as u16, 32);
     assert_eq!(
@@ -160,9 +161,9 @@ fn quick_demo_localises_the_held_out_traversal() {
         assert_eq!(tum(tag).len(), truth.len(), "{tag}");
     }
     for blob in [
-        pipeline::F32_BLOB,
-        pipeline::INT8_BLOB,
-        pipeline::INT8_CALIBRATED_BLOB,
+        model::F32_BLOB,
+        model::INT8_BLOB,
+        model::INT8_CALIBRATED_BLOB,
     ] {
         let bytes = std::fs::read(d.path().join("model").join(blob)).unwrap();
         flashmix_core::Blob::new_checked(&bytes).unwrap();
@@ -173,7 +174,7 @@ fn quick_demo_localises_the_held_out_traversal() {
     let model_dir = d.path().join("model");
     let refine_file = model_dir.join(flashmix_host::stages::refine::REFINE_FILE);
     let before_refine = std::fs::read(&refine_file).unwrap();
-    let before: Vec<Vec<u8>> = [pipeline::F32_BLOB, pipeline::INT8_CALIBRATED_BLOB]
+    let before: Vec<Vec<u8>> = [model::F32_BLOB, model::INT8_CALIBRATED_BLOB]
         .iter()
         .map(|b| std::fs::read(model_dir.join(b)).unwrap())
         .collect();
@@ -198,14 +199,14 @@ fn quick_demo_localises_the_held_out_traversal() {
         text.contains(&format!("export epochs={epochs}")) && text.contains("int8 vs f32 on"),
         "{text}"
     );
-    for (b, old) in [pipeline::F32_BLOB, pipeline::INT8_CALIBRATED_BLOB]
+    for (b, old) in [model::F32_BLOB, model::INT8_CALIBRATED_BLOB]
         .iter()
         .zip(&before)
     {
         assert_eq!(&std::fs::read(model_dir.join(b)).unwrap(), old, "{b}");
     }
     assert_eq!(std::fs::read(&refine_file).unwrap(), before_refine);
-    let diff = pipeline::int8_vs_f32(&model_dir, &d.path().join("test.fmb")).unwrap();
+    let diff = evaluate::int8_vs_f32(&model_dir, &d.path().join("test.fmb")).unwrap();
     assert_eq!(diff.scans, test.len());
     // int8 moves the quick demo's poses by 0.25 m on average (a 2.1 m f32 median: the
     // rotation anchor of a scan whose two largest region logits are close can differ);
@@ -224,7 +225,7 @@ fn quick_demo_localises_the_held_out_traversal() {
         &flashmix_host::io::dataset::Format::Auto,
     )
     .unwrap();
-    let model = d.path().join("model").join(pipeline::INT8_BLOB);
+    let model = d.path().join("model").join(model::INT8_BLOB);
     let geometric = Geometric::default();
     let build = BuildConfig {
         preprocess: cfg.preprocess,
@@ -232,12 +233,12 @@ fn quick_demo_localises_the_held_out_traversal() {
         seed: cfg.buffer.seed,
         ..BuildConfig::default()
     };
-    let n = pipeline::localize(
+    let n = localize::localize(
         &model,
         inputs,
         &build.front_end(&geometric),
         &poses,
-        pipeline::PoseFormat::Tum,
+        localize::PoseFormat::Tum,
         false,
         &ProgressBar::hidden(),
     )
@@ -271,12 +272,12 @@ fn quick_demo_localises_the_held_out_traversal() {
             &flashmix_host::io::dataset::Format::Auto,
         )
         .unwrap();
-        pipeline::localize(
+        localize::localize(
             &model,
             inputs,
             &build.front_end(&geometric),
             poses,
-            pipeline::PoseFormat::Tum,
+            localize::PoseFormat::Tum,
             true,
             &ProgressBar::hidden(),
         )
@@ -336,12 +337,12 @@ fn quick_demo_localises_the_held_out_traversal() {
             &flashmix_host::io::dataset::Format::Auto,
         )
         .unwrap();
-        let e = pipeline::localize(
+        let e = localize::localize(
             &model,
             inputs,
             &front,
             &poses,
-            pipeline::PoseFormat::Tum,
+            localize::PoseFormat::Tum,
             false,
             &ProgressBar::hidden(),
         )

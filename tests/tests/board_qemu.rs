@@ -16,9 +16,10 @@
 use flashmix_host::config::Config;
 use flashmix_host::io::dataset::{self, Format};
 use flashmix_host::runs::board;
-use flashmix_host::runs::pipeline;
+use flashmix_host::runs::train;
 use flashmix_host::stages::backbone::Geometric;
 use flashmix_host::stages::buffer::{self, BuildConfig};
+use flashmix_host::stages::model;
 use flashmix_tests::data;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -104,7 +105,7 @@ fn model() -> &'static Path {
         let model = cfg.model_config(cfg.buffer.points as u16, 32);
         assert_eq!(model, flashmix_core::ModelConfig::COMPACT);
         let out = dir.path().join("model");
-        pipeline::train(
+        train::train(
             &train,
             model,
             &tc,
@@ -114,7 +115,7 @@ fn model() -> &'static Path {
             &ProgressBar::hidden(),
         )
         .unwrap();
-        let blob = out.join(pipeline::INT8_BLOB);
+        let blob = out.join(model::INT8_BLOB);
         (dir, blob)
     });
     blob

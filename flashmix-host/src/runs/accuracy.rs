@@ -19,10 +19,11 @@ use crate::config::{Config, Lidar, World};
 use crate::io::dataset::{self, Format};
 use crate::io::read::ScanIter;
 use crate::runs::evaluate::{predict, recorded_pose, refine_poses};
-use crate::runs::pipeline::{self, Inputs};
+use crate::runs::split::{self, Inputs};
+use crate::runs::train;
 use crate::stages::backbone::Choice;
 use crate::stages::buffer::Buffer;
-use crate::stages::model::{F32_BLOB, INT8_BLOB};
+use crate::stages::model::Variant;
 use anyhow::{Context, Result, bail};
 use flashmix_train::eval::{Poses, evaluate, translation_error};
 use indicatif::ProgressBar;
@@ -36,8 +37,8 @@ pub const SETS: [&str; 5] = ["town", "town-b", "room", "nuscenes-39", "hilti-30"
 pub struct AccuracyLine {
     /// The set.
     pub set: String,
-    /// `f32`, `int8` or `int8+refine`.
-    pub model: &'static str,
+    /// The variant measured.
+    pub model: Variant,
     /// Median translation error (m).
     pub t_median_m: f64,
     /// Median rotation error (deg).
@@ -166,14 +167,14 @@ impl Protocol {
         });
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let split = match &plan.source {
-            Source::Sim => pipeline::sim_split(cfg, &dir, bar)?,
+            Source::Sim => split::sim_split(cfg, &dir, bar)?,
             Source::Real(folder) => real_split(folder)?,
         };
         let backbone = self.backbone.load()?;
-        let bufs = pipeline::build_split(cfg, split, &dir, backbone.as_ref(), bar)?;
+        let bufs = split::build_split(cfg, split, &dir, backbone.as_ref(), bar)?;
         let model_cfg = cfg.model_config(cfg.buffer.points as u16, bufs.channels as u16);
         let model_dir = dir.join("model");
-        let trained = pipeline::train(
+        let trained = train::train(
             &bufs.train,
             model_cfg,
             &cfg.train_config(),
@@ -184,15 +185,15 @@ impl Protocol {
         )?;
         let (train, test) = (Buffer::open(&bufs.train)?, Buffer::open(&bufs.test)?);
         let base = Baselines::of(&train, &test, cfg.buffer.passes)?;
-        let (pf, truth) = predict(&model_dir.join(F32_BLOB), &test)?;
-        let (pq, _) = predict(&model_dir.join(INT8_BLOB), &test)?;
-        let pr = refine_poses(&model_dir.join(INT8_BLOB), &test, &pq)?.poses;
+        let (pf, truth) = predict(&model_dir.join(Variant::F32.blob()), &test)?;
+        let (pq, _) = predict(&model_dir.join(Variant::Int8.blob()), &test)?;
+        let pr = refine_poses(&model_dir.join(Variant::Int8Refine.blob()), &test, &pq)?.poses;
         let mut out = Vec::new();
-        for (name, pred) in [("f32", &pf), ("int8", &pq), ("int8+refine", &pr)] {
+        for (variant, pred) in Variant::ALL.into_iter().zip([&pf, &pq, &pr]) {
             let m = evaluate(pred, &truth, 5.0, 5.0);
             out.push(AccuracyLine {
                 set: set.to_string(),
-                model: name,
+                model: variant,
                 t_median_m: m.t_median_m,
                 r_median_deg: m.r_median_deg,
                 t_mean_m: m.t_mean_m,
@@ -209,7 +210,7 @@ impl Protocol {
 }
 
 /// A real sequence folder split into even scans (train) and odd scans (test).
-fn real_split(folder: &Path) -> Result<pipeline::Split> {
+fn real_split(folder: &Path) -> Result<split::Split> {
     let half = |parity: usize| -> Result<Inputs> {
         let seqs = dataset::open(folder, &Format::Auto)
             .with_context(|| format!("opening {}", folder.display()))?;
@@ -225,7 +226,7 @@ fn real_split(folder: &Path) -> Result<pipeline::Split> {
             })
             .collect())
     };
-    Ok(pipeline::Split {
+    Ok(split::Split {
         train: half(0)?,
         test: half(1)?,
         files: dataset::fingerprint(&[folder.to_path_buf()])?,

@@ -6,7 +6,7 @@
 use crate::io::poses::{from_isometry, to_isometry};
 use crate::runs::localize::Localizer;
 use crate::stages::buffer::Buffer;
-use crate::stages::model::{F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, ModelFile};
+use crate::stages::model::{F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, ModelFile, Variant};
 use crate::stages::refine::{Outcome, Refinement};
 use anyhow::{Result, bail};
 use flashmix_core::pose::Quat;
@@ -265,6 +265,15 @@ pub struct Report {
 }
 
 impl Report {
+    /// The metrics of each variant that ran, in [`Variant::ALL`]'s order.
+    pub fn variants(&self) -> Vec<(Variant, &ModelMetrics)> {
+        let mut rows = vec![(Variant::F32, &self.float), (Variant::Int8, &self.int8)];
+        if let Some(r) = &self.int8_refine {
+            rows.push((Variant::Int8Refine, &r.metrics));
+        }
+        rows
+    }
+
     /// The report as pretty JSON.
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).unwrap_or_default()
@@ -301,9 +310,9 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
                 .collect::<Vec<_>>()
         };
         let t = pick(&truth);
-        let mut models = vec![("f32", &pf), ("int8", &pq)];
+        let mut models = vec![(Variant::F32, &pf), (Variant::Int8, &pq)];
         if let Some(r) = &refined {
-            models.push(("int8+refine", &r.poses));
+            models.push((Variant::Int8Refine, &r.poses));
         }
         let metrics: Vec<ModelMetrics> = models
             .iter()
@@ -348,7 +357,7 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
             );
             let plot = crate::io::plot::TrajectoryPlot {
                 title: &title,
-                model: tag,
+                model: tag.name(),
                 truth: &xy(&truth),
                 predicted: &xy(pred),
                 t_err: &t_err,
@@ -357,7 +366,7 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
             crate::io::plot::trajectory_png(&path, &plot, 800)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             pngs.push(path.display().to_string());
-            write_tum(tag, pred)?;
+            write_tum(tag.name(), pred)?;
         }
         write_tum("truth", &truth)?;
     }

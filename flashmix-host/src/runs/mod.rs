@@ -1,13 +1,16 @@
-//! The top layer: what a command does, composed of stages. Training ([`pipeline`]),
+//! The top layer: what a command does, composed of stages. Training ([`train`]) on the train / test [`split`],
 //! evaluation ([`evaluate`]), localisation of recorded or live scans ([`localize`]),
-//! the accuracy protocol ([`accuracy`]), the board's data ([`board`]), the learned
+//! the accuracy protocol ([`accuracy`]), the board's data ([`board`]), the demo ([`demo`]), the learned
 //! backbone's own training ([`backbone_training`]) and every format from bytes for the
-//! fuzz target and `inspect` ([`formats`]).
+//! fuzz target ([`formats`]) and what a file is ([`inspect`]).
 
 pub mod accuracy;
 pub mod backbone_training;
 pub mod board;
+pub mod demo;
 pub mod evaluate;
 pub mod formats;
+pub mod inspect;
 pub mod localize;
-pub mod pipeline;
+pub mod split;
+pub mod train;

@@ -21,6 +21,47 @@ pub const INT8_BLOB: &str = "model.int8.fmx";
 /// The int8 blob with input scales calibrated on the training buffer (fully static
 /// arithmetic, for targets that want no per-row maximum).
 pub const INT8_CALIBRATED_BLOB: &str = "model.int8-calibrated.fmx";
+
+/// The ways a trained regressor is run and reported: the f32 blob, the int8 blob, and the
+/// int8 blob's poses refined against the training scans' points. Reports, pose files and
+/// the accuracy protocol name them by [`Variant::name`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Variant {
+    /// The f32 blob.
+    F32,
+    /// The int8 blob (input scales per row).
+    Int8,
+    /// The int8 blob's poses refined ([`crate::stages::refine`]).
+    Int8Refine,
+}
+
+impl Variant {
+    /// Every variant, in the order reports list them.
+    pub const ALL: [Variant; 3] = [Variant::F32, Variant::Int8, Variant::Int8Refine];
+
+    /// The name in reports and file names: `f32`, `int8`, `int8+refine`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Variant::F32 => "f32",
+            Variant::Int8 => "int8",
+            Variant::Int8Refine => "int8+refine",
+        }
+    }
+
+    /// The blob the variant runs, in a model folder.
+    pub const fn blob(self) -> &'static str {
+        match self {
+            Variant::F32 => F32_BLOB,
+            Variant::Int8 | Variant::Int8Refine => INT8_BLOB,
+        }
+    }
+}
+
+impl std::fmt::Display for Variant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
 /// Checkpoint file inside a model folder.
 pub const CHECKPOINT: &str = "checkpoint.fmc";
 /// Training scans used for calibration (evenly spaced through the buffer).
