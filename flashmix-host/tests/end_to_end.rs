@@ -2,102 +2,215 @@
 //! f32 and int8 blobs, and localise the held-out third through the core, far better than
 //! predicting the mean pose.
 //!
-//! Measured (deterministic): held-out median 5.7 m / 4.2 deg in f32, 5.8 m / 4.3 deg in
-//! int8, against about 120 m / 90 deg for the mean pose. The test asserts a fifth of the
+//! Measured (deterministic): held-out median 2.1 m / 0.97 deg in f32, 2.1 m / 0.96 deg in
+//! int8, against about 120 m / 90 deg for the mean pose. The tests assert a fifth of the
 //! baseline, which an untrained or broken model cannot reach, and int8 within 20 % (plus
 //! 1 m or 1 degree) of f32.
+//!
+//! The demo runs once, into the test target's scratch folder ([`quick_demo`]); each test
+//! below checks one thing of it. A test that changes the model folder works on its own
+//! copy.
 
 use flashmix_core::pose::Quat;
 use flashmix_host::config::Config;
+use flashmix_host::io::dataset::{self, Format};
+use flashmix_host::runs::evaluate::ModelMetrics;
 use flashmix_host::runs::{demo, evaluate, localize};
 use flashmix_host::stages::backbone::{Geometric, GeometricConfig};
 use flashmix_host::stages::buffer::{Buffer, BuildConfig};
-use flashmix_host::stages::model;
-use flashmix_train::eval::evaluate;
+use flashmix_host::stages::model::{self, Variant};
+use flashmix_host::stages::refine::{self, REFINE_FILE};
+use flashmix_train::eval::{Metrics, Poses, evaluate};
 use flashmix_train::samples::Samples;
 use indicatif::ProgressBar;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// The quick demo, run once for every test of this file.
+struct Demo {
+    /// Its output folder.
+    dir: PathBuf,
+    cfg: Config,
+    /// The f32 and int8 metrics of the held-out traversal.
+    f32m: ModelMetrics,
+    int8m: ModelMetrics,
+    /// The report as `report.json` holds it.
+    report: serde_json::Value,
+    /// The recorded poses of the test scans.
+    truth: Poses,
+    /// The mean training position for every test scan.
+    baseline: Metrics,
+    train_scans: usize,
+}
+
+fn quick_demo() -> &'static Demo {
+    static DEMO: OnceLock<Demo> = OnceLock::new();
+    DEMO.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("end_to_end-quick-demo");
+        let _ = std::fs::remove_dir_all(&dir);
+        let cfg = Config::preset("demo-quick").unwrap().unwrap();
+        let report =
+            demo::demo(&dir, &cfg, &Geometric::default(), |_| ProgressBar::hidden()).unwrap();
+        let train = Buffer::open(&dir.join("train.fmb")).unwrap();
+        let test = Buffer::open(&dir.join("test.fmb")).unwrap();
+        let mut mean = [0.0; 3];
+        for i in 0..train.len() {
+            let (t, _) = train.pose(i);
+            (0..3).for_each(|k| mean[k] += t[k] / train.len() as f64);
+        }
+        let truth: Poses = (0..test.len())
+            .map(|i| evaluate::recorded_pose(&test, i))
+            .collect();
+        let baseline = evaluate(&vec![(mean, Quat::IDENTITY); truth.len()], &truth, 5.0, 5.0);
+        eprintln!(
+            "f32 {:?}\nint8 {:?}\nmean pose {baseline:?}",
+            report.float, report.int8
+        );
+        Demo {
+            f32m: report.float.clone(),
+            int8m: report.int8.clone(),
+            report: serde_json::to_value(&report).unwrap(),
+            dir,
+            cfg,
+            truth,
+            baseline,
+            train_scans: train.len(),
+        }
+    })
+}
+
+impl Demo {
+    fn model_dir(&self) -> PathBuf {
+        self.dir.join("model")
+    }
+
+    /// The model folder copied into `into`, for a test that changes it.
+    fn model_copy(&self, into: &Path) -> PathBuf {
+        let to = into.join("model");
+        std::fs::create_dir_all(&to).unwrap();
+        for e in std::fs::read_dir(self.model_dir()).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+        to
+    }
+
+    /// The raw test traversal, as `localize` reads it.
+    fn test_scans(&self) -> Vec<(String, flashmix_host::io::read::ScanIter)> {
+        dataset::open(&self.dir.join("world/outdoor-2"), &Format::Auto).unwrap()
+    }
+
+    /// The build settings of the demo's buffers, whose front end `localize` needs.
+    fn build(&self) -> BuildConfig {
+        BuildConfig {
+            preprocess: self.cfg.preprocess,
+            points: self.cfg.buffer.points,
+            seed: self.cfg.buffer.seed,
+            ..BuildConfig::default()
+        }
+    }
+
+    /// `localize` of the raw test scans with the int8 blob of `model_dir` into `poses`.
+    fn localize(
+        &self,
+        model_dir: &Path,
+        build: &BuildConfig,
+        backbone: &Geometric,
+        poses: &Path,
+        refine: bool,
+    ) -> anyhow::Result<localize::Localized> {
+        localize::localize(
+            &model_dir.join(model::INT8_BLOB),
+            self.test_scans(),
+            &build.front_end(backbone),
+            poses,
+            localize::PoseFormat::Tum,
+            refine,
+            &ProgressBar::hidden(),
+        )
+    }
+
+    /// The median translation error of a pose file against the test scans' truth.
+    fn median_error(&self, poses: &Path) -> f64 {
+        let read = flashmix_host::io::poses::read_sequence(poses).unwrap();
+        assert_eq!(read.len(), self.truth.len());
+        let mut err: Vec<f64> = read
+            .iter()
+            .zip(&self.truth)
+            .map(|(p, t)| {
+                (0..3)
+                    .map(|k| (p.pose.translation.vector[k] - t.0[k]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .collect();
+        err.sort_by(f64::total_cmp);
+        err[err.len() / 2]
+    }
+}
 
 #[test]
-fn quick_demo_localises_the_held_out_traversal() {
-    let d = tempfile::tempdir().unwrap();
-    let cfg = Config::preset("demo-quick").unwrap().unwrap();
-    let report = demo::demo(
-        d.path(),
-        &cfg,
-        &flashmix_host::stages::backbone::Geometric::default(),
-        |_| ProgressBar::hidden(),
-    )
-    .unwrap();
-    let (f32m, int8m) = (report.float.clone(), report.int8.clone());
-    // The report as `report.json` holds it.
-    let report = serde_json::to_value(&report).unwrap();
-
-    // The mean training pose for every test scan.
-    let train = Buffer::open(&d.path().join("train.fmb")).unwrap();
-    let test = Buffer::open(&d.path().join("test.fmb")).unwrap();
-    let mut mean = [0.0; 3];
-    for i in 0..train.len() {
-        let (t, _) = train.pose(i);
-        (0..3).for_each(|k| mean[k] += t[k] / train.len() as f64);
-    }
-    let truth: Vec<_> = (0..test.len())
-        .map(|i| flashmix_host::runs::evaluate::recorded_pose(&test, i))
-        .collect();
-    let baseline = evaluate(&vec![(mean, Quat::IDENTITY); truth.len()], &truth, 5.0, 5.0);
-    eprintln!("f32 {f32m:?}\nint8 {int8m:?}\nmean pose {baseline:?}");
-
+fn the_f32_regressor_is_five_times_closer_than_the_mean_pose() {
+    let d = quick_demo();
+    let (m, b) = (&d.f32m, &d.baseline);
     assert!(
-        f32m.t_median_m < 0.2 * baseline.t_median_m,
+        m.t_median_m < 0.2 * b.t_median_m,
         "median {} m vs mean-pose {} m",
-        f32m.t_median_m,
-        baseline.t_median_m
+        m.t_median_m,
+        b.t_median_m
     );
     assert!(
-        f32m.r_median_deg < 0.2 * baseline.r_median_deg,
+        m.r_median_deg < 0.2 * b.r_median_deg,
         "median {} deg vs mean-pose {} deg",
-        f32m.r_median_deg,
-        baseline.r_median_deg
+        m.r_median_deg,
+        b.r_median_deg
     );
-    assert!(
-        int8m.t_median_m < f32m.t_median_m * 1.2 + 1.0,
-        "int8 {} m vs f32 {} m",
-        int8m.t_median_m,
-        f32m.t_median_m
-    );
-    assert!(
-        int8m.r_median_deg < f32m.r_median_deg * 1.2 + 1.0,
-        "int8 {} deg vs f32 {} deg",
-        int8m.r_median_deg,
-        f32m.r_median_deg
-    );
+}
 
-    // Int8 with input scales calibrated on the training buffer holds the same bound.
-    let cal = &report["int8_calibrated"];
-    let (ct, cr) = (
-        cal["t_median_m"].as_f64().unwrap(),
-        cal["r_median_deg"].as_f64().unwrap(),
-    );
-    assert!(
-        ct < f32m.t_median_m * 1.2 + 1.0 && cr < f32m.r_median_deg * 1.2 + 1.0,
-        "calibrated int8 {ct} m {cr} deg"
-    );
+#[test]
+fn int8_blobs_stay_within_a_fifth_of_f32() {
+    let d = quick_demo();
+    let cal = &d.report["int8_calibrated"];
+    for (what, t, r) in [
+        ("int8", d.int8m.t_median_m, d.int8m.r_median_deg),
+        (
+            "calibrated int8",
+            cal["t_median_m"].as_f64().unwrap(),
+            cal["r_median_deg"].as_f64().unwrap(),
+        ),
+    ] {
+        assert!(
+            t < d.f32m.t_median_m * 1.2 + 1.0 && r < d.f32m.r_median_deg * 1.2 + 1.0,
+            "{what} {t} m {r} deg vs f32 {} m {} deg",
+            d.f32m.t_median_m,
+            d.f32m.r_median_deg
+        );
+    }
+}
 
-    // Refinement against the training scans' stored points: the int8 poses it keeps are
+#[test]
+fn refinement_brings_the_int8_poses_to_centimetres() {
+    // Against the training scans' stored points, the int8 poses refinement keeps are
     // centimetres from the truth, and it keeps most. A refinement that registered to
     // nothing would keep the regressed poses (metres off) and fail both.
-    let refine = &report["int8_refine"];
+    let d = quick_demo();
+    let refine = &d.report["int8_refine"];
     let (rt, r025) = (
         refine["metrics"]["t_median_m"].as_f64().unwrap(),
         refine["metrics"]["reloc_rate_0.25m_5deg"].as_f64().unwrap(),
     );
     assert!(
-        rt < 0.05 && rt < 0.05 * int8m.t_median_m && r025 > 0.8,
+        rt < 0.05 && rt < 0.05 * d.int8m.t_median_m && r025 > 0.8,
         "int8+refine median {rt} m, {r025} within 0.25 m: {refine}"
     );
     assert!(refine["outcomes"]["refined"].as_u64().unwrap() > 0);
     assert!(refine["refine_ms_per_scan"].as_f64().unwrap() > 0.0);
+}
 
-    // The report holds what the README promises, and the blobs load in the core.
+#[test]
+fn the_report_holds_what_the_readme_promises() {
+    let d = quick_demo();
+    let report = &d.report;
     for key in [
         "t_mean_m",
         "t_median_m",
@@ -114,20 +227,27 @@ fn quick_demo_localises_the_held_out_traversal() {
     let seqs = report["per_sequence"].as_object().unwrap();
     assert_eq!(seqs.len(), 1, "one test sequence");
     let seq = seqs.values().next().unwrap();
-    assert_eq!(
-        seq["float"]["t_median_m"], report["float"]["t_median_m"],
-        "one test sequence"
-    );
+    assert_eq!(seq["float"]["t_median_m"], report["float"]["t_median_m"]);
     let (coarse, fine) = (
         report["float"]["reloc_rate_5m_5deg"].as_f64().unwrap(),
         report["float"]["reloc_rate_0.25m_5deg"].as_f64().unwrap(),
     );
     assert!(fine <= coarse && coarse == report["float"]["reloc_rate"].as_f64().unwrap());
+    let written: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.dir.join("report.json")).unwrap()).unwrap();
+    assert_eq!(&written, report);
+}
+
+#[test]
+fn the_blobs_have_the_configured_shape_with_regions_sized_to_the_recording() {
     // The trainer sized the regions to the recording (at most one per 6 training
-    // positions), the rest of the shape is the configured one.
-    let f32_bytes = std::fs::read(d.path().join("model").join(model::F32_BLOB)).unwrap();
+    // positions); the rest of the shape is the configured one, and every blob loads in
+    // the core.
+    let d = quick_demo();
+    let bytes = |blob: &str| std::fs::read(d.model_dir().join(blob)).unwrap();
+    let f32_bytes = bytes(model::F32_BLOB);
     let trained = flashmix_core::Blob::new_checked(&f32_bytes).unwrap().config;
-    let configured = cfg.model_config(cfg.buffer.points as u16, 32);
+    let configured = d.cfg.model_config(d.cfg.buffer.points as u16, 32);
     assert_eq!(
         trained,
         flashmix_core::ModelConfig {
@@ -135,46 +255,49 @@ fn quick_demo_localises_the_held_out_traversal() {
             ..configured
         }
     );
-    let scans = report["train_scans"].as_u64().unwrap() as u16 / cfg.buffer.passes as u16;
+    let scans = d.report["train_scans"].as_u64().unwrap() as u16 / d.cfg.buffer.passes as u16;
     assert!(trained.regions > 1 && trained.regions <= configured.regions.min(scans / 6));
-    assert_eq!(report["parameters"], trained.param_count());
-    let written: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(d.path().join("report.json")).unwrap()).unwrap();
-    assert_eq!(written, report);
-    // Beside the report, TUM pose files for evo: the recorded poses and each model's.
-    let seq_name = seqs.keys().next().unwrap();
-    let tum = |tag: &str| {
-        flashmix_host::io::poses::read_sequence(
-            &d.path()
-                .join("model")
-                .join(format!("poses-{seq_name}-{tag}.tum")),
-        )
+    assert_eq!(d.report["parameters"], trained.param_count());
+    for blob in [model::INT8_BLOB, model::INT8_CALIBRATED_BLOB] {
+        flashmix_core::Blob::new_checked(&bytes(blob)).unwrap();
+    }
+}
+
+#[test]
+fn tum_files_beside_the_report_hold_every_test_scan() {
+    // For evo: the recorded poses and each variant's.
+    let d = quick_demo();
+    let seq_name = d.report["per_sequence"]
+        .as_object()
         .unwrap()
+        .keys()
+        .next()
+        .unwrap()
+        .clone();
+    let tum = |tag: &str| {
+        let file = d.model_dir().join(format!("poses-{seq_name}-{tag}.tum"));
+        flashmix_host::io::poses::read_sequence(&file).unwrap()
     };
     let recorded = tum("truth");
-    assert_eq!(recorded.len(), truth.len());
-    for (p, t) in recorded.iter().zip(&truth) {
+    assert_eq!(recorded.len(), d.truth.len());
+    for (p, t) in recorded.iter().zip(&d.truth) {
         let v = p.pose.translation.vector;
         assert!((v.x - t.0[0]).abs() < 1e-6 && (v.z - t.0[2]).abs() < 1e-6);
     }
-    for tag in ["f32", "int8", "int8+refine"] {
-        assert_eq!(tum(tag).len(), truth.len(), "{tag}");
+    for v in Variant::ALL {
+        assert_eq!(tum(v.name()).len(), d.truth.len(), "{v}");
     }
-    for blob in [
-        model::F32_BLOB,
-        model::INT8_BLOB,
-        model::INT8_CALIBRATED_BLOB,
-    ] {
-        let bytes = std::fs::read(d.path().join("model").join(blob)).unwrap();
-        flashmix_core::Blob::new_checked(&bytes).unwrap();
-    }
+}
 
-    // `flashmix export` from the checkpoint gives the very blobs `train` wrote, and
+#[test]
+fn export_from_the_checkpoint_gives_the_very_files_train_wrote() {
+    // `flashmix export` rewrites the blobs and the refine file from the checkpoint, and
     // reports int8 against f32 on the test buffer.
-    let model_dir = d.path().join("model");
-    let refine_file = model_dir.join(flashmix_host::stages::refine::REFINE_FILE);
-    let before_refine = std::fs::read(&refine_file).unwrap();
-    let before: Vec<Vec<u8>> = [model::F32_BLOB, model::INT8_CALIBRATED_BLOB]
+    let d = quick_demo();
+    let scratch = tempfile::tempdir().unwrap();
+    let model_dir = d.model_copy(scratch.path());
+    let files = [model::F32_BLOB, model::INT8_CALIBRATED_BLOB, REFINE_FILE];
+    let before: Vec<Vec<u8>> = files
         .iter()
         .map(|b| std::fs::read(model_dir.join(b)).unwrap())
         .collect();
@@ -182,9 +305,9 @@ fn quick_demo_localises_the_held_out_traversal() {
         .args(["export", "--model"])
         .arg(&model_dir)
         .arg("--buffer")
-        .arg(d.path().join("train.fmb"))
+        .arg(d.dir.join("train.fmb"))
         .arg("--test")
-        .arg(d.path().join("test.fmb"))
+        .arg(d.dir.join("test.fmb"))
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
@@ -194,119 +317,97 @@ fn quick_demo_localises_the_held_out_traversal() {
         String::from_utf8_lossy(&out.stderr)
     );
     // The epochs the schedule ran: the configured ones, or more to reach the step floor.
-    let epochs = cfg.train_config().schedule(train.len()).epochs;
+    let epochs = d.cfg.train_config().schedule(d.train_scans).epochs;
     assert!(
         text.contains(&format!("export epochs={epochs}")) && text.contains("int8 vs f32 on"),
         "{text}"
     );
-    for (b, old) in [model::F32_BLOB, model::INT8_CALIBRATED_BLOB]
-        .iter()
-        .zip(&before)
-    {
+    for (b, old) in files.iter().zip(&before) {
         assert_eq!(&std::fs::read(model_dir.join(b)).unwrap(), old, "{b}");
     }
-    assert_eq!(std::fs::read(&refine_file).unwrap(), before_refine);
-    let diff = evaluate::int8_vs_f32(&model_dir, &d.path().join("test.fmb")).unwrap();
-    assert_eq!(diff.scans, test.len());
+}
+
+#[test]
+fn int8_moves_the_f32_poses_by_a_fraction_of_the_error() {
     // int8 moves the quick demo's poses by 0.25 m on average (a 2.1 m f32 median: the
     // rotation anchor of a scan whose two largest region logits are close can differ);
     // a broken int8 path moves poses by tens of metres.
+    let d = quick_demo();
+    let diff = evaluate::int8_vs_f32(&d.model_dir(), &d.dir.join("test.fmb")).unwrap();
+    assert_eq!(diff.scans, d.truth.len());
     assert!(
-        diff.t_mean_m < 0.2 * f32m.t_median_m + 0.2,
+        diff.t_mean_m < 0.2 * d.f32m.t_median_m + 0.2,
         "int8 moves poses by {diff:?}"
     );
-    assert_eq!(report["int8_vs_float"]["t_mean_m"], diff.t_mean_m);
+    assert_eq!(d.report["int8_vs_float"]["t_mean_m"], diff.t_mean_m);
+}
 
-    // `flashmix localize` on the raw test scans (its own FPS start, the int8 blob): TUM
-    // lines, one per scan, as accurate as the buffer-based evaluation.
-    let poses = d.path().join("poses.tum");
-    let inputs = flashmix_host::io::dataset::open(
-        &d.path().join("world/outdoor-2"),
-        &flashmix_host::io::dataset::Format::Auto,
-    )
-    .unwrap();
-    let model = d.path().join("model").join(model::INT8_BLOB);
-    let geometric = Geometric::default();
-    let build = BuildConfig {
-        preprocess: cfg.preprocess,
-        points: cfg.buffer.points,
-        seed: cfg.buffer.seed,
-        ..BuildConfig::default()
-    };
-    let n = localize::localize(
-        &model,
-        inputs,
-        &build.front_end(&geometric),
-        &poses,
-        localize::PoseFormat::Tum,
-        false,
-        &ProgressBar::hidden(),
-    )
-    .unwrap()
-    .scans;
-    assert_eq!(n, test.len());
-    let read = flashmix_host::io::poses::read_sequence(&poses).unwrap();
-    assert_eq!(read.len(), n);
-    let mut err: Vec<f64> = read
-        .iter()
-        .zip(&truth)
-        .map(|(p, t)| {
-            (0..3)
-                .map(|k| (p.pose.translation.vector[k] - t.0[k]).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
-        .collect();
-    err.sort_by(f64::total_cmp);
-    let median = err[err.len() / 2];
+#[test]
+fn localize_on_the_raw_scans_is_as_accurate_as_the_buffer_evaluation() {
+    // Its own FPS start and the int8 blob: TUM lines, one per scan, in time order.
+    let d = quick_demo();
+    let scratch = tempfile::tempdir().unwrap();
+    let poses = scratch.path().join("poses.tum");
+    let n = d
+        .localize(
+            &d.model_dir(),
+            &d.build(),
+            &Geometric::default(),
+            &poses,
+            false,
+        )
+        .unwrap()
+        .scans;
+    assert_eq!(n, d.truth.len());
+    let median = d.median_error(&poses);
     assert!(
-        median < 0.2 * baseline.t_median_m,
+        median < 0.2 * d.baseline.t_median_m,
         "localize median {median} m"
     );
+    let read = flashmix_host::io::poses::read_sequence(&poses).unwrap();
     assert!(read.windows(2).all(|w| w[1].timestamp > w[0].timestamp));
+}
 
-    // `localize` with refinement: the same scans, centimetres instead of metres.
-    let localize_refined = |poses: &std::path::Path| {
-        let inputs = flashmix_host::io::dataset::open(
-            &d.path().join("world/outdoor-2"),
-            &flashmix_host::io::dataset::Format::Auto,
+#[test]
+fn localize_with_refinement_reaches_centimetres() {
+    let d = quick_demo();
+    let scratch = tempfile::tempdir().unwrap();
+    let poses = scratch.path().join("refined.tum");
+    let done = d
+        .localize(
+            &d.model_dir(),
+            &d.build(),
+            &Geometric::default(),
+            &poses,
+            true,
         )
         .unwrap();
-        localize::localize(
-            &model,
-            inputs,
-            &build.front_end(&geometric),
-            poses,
-            localize::PoseFormat::Tum,
-            true,
-            &ProgressBar::hidden(),
-        )
-    };
-    let refined = d.path().join("refined.tum");
-    let done = localize_refined(&refined).unwrap();
-    assert_eq!(done.scans, test.len());
-    assert_eq!(done.outcomes.values().sum::<usize>(), test.len());
-    let read = flashmix_host::io::poses::read_sequence(&refined).unwrap();
-    let mut err: Vec<f64> = read
-        .iter()
-        .zip(&truth)
-        .map(|(p, t)| {
-            let v = p.pose.translation.vector;
-            ((v.x - t.0[0]).powi(2) + (v.y - t.0[1]).powi(2) + (v.z - t.0[2]).powi(2)).sqrt()
-        })
-        .collect();
-    err.sort_by(f64::total_cmp);
-    let refined_median = err[err.len() / 2];
+    assert_eq!(done.scans, d.truth.len());
+    assert_eq!(done.outcomes.values().sum::<usize>(), d.truth.len());
+    let median = d.median_error(&poses);
     assert!(
-        refined_median < 0.05 && refined_median < 0.05 * median,
-        "localize --refine median {refined_median} m (without: {median} m)"
+        median < 0.05 && median < 0.05 * d.int8m.t_median_m,
+        "localize --refine median {median} m (regressed int8: {} m)",
+        d.int8m.t_median_m
     );
-    // A refine file written for another model, or none, is refused by name before any
-    // scan is read.
-    let mut other = flashmix_host::stages::refine::file::read(&refine_file).unwrap();
+}
+
+#[test]
+fn a_refine_file_of_another_model_or_none_is_refused_before_any_scan() {
+    let d = quick_demo();
+    let scratch = tempfile::tempdir().unwrap();
+    let model_dir = d.model_copy(scratch.path());
+    let refine_file = model_dir.join(REFINE_FILE);
+    let poses = scratch.path().join("refined.tum");
+    let run = || {
+        d.localize(&model_dir, &d.build(), &Geometric::default(), &poses, true)
+            .unwrap_err()
+            .to_string()
+    };
+    let mut other = refine::file::read(&refine_file).unwrap();
     other.models = vec![0xdead_beef];
-    flashmix_host::stages::refine::file::write(&refine_file, &other).unwrap();
-    let e = localize_refined(&refined).unwrap_err().to_string();
+    refine::file::write(&refine_file, &other).unwrap();
+    let e = run();
     assert!(
         e.contains("refine.fmr")
             && e.contains("another model than")
@@ -314,71 +415,55 @@ fn quick_demo_localises_the_held_out_traversal() {
         "{e}"
     );
     std::fs::remove_file(&refine_file).unwrap();
-    let e = localize_refined(&refined).unwrap_err().to_string();
+    let e = run();
     assert!(
         e.contains("refine.fmr") && e.contains("no refine file"),
         "{e}"
     );
-    std::fs::write(&refine_file, &before_refine).unwrap();
+}
 
-    // A front end with another backbone setting, or other preprocessing, is refused
-    // before any scan is read, naming the model and both sides.
+#[test]
+fn a_front_end_or_buffer_of_other_settings_is_refused_naming_both_sides() {
+    // Another backbone setting, or other preprocessing: `localize`, `eval` and
+    // `board-data` refuse before any scan is read, naming the model and what differs.
+    let d = quick_demo();
+    let scratch = tempfile::tempdir().unwrap();
+    let poses = scratch.path().join("poses.tum");
+    let (geometric, build) = (Geometric::default(), d.build());
     let other = Geometric::new(GeometricConfig {
         scales: vec![8, 16],
     });
     let mut coarse = build.clone();
     coarse.preprocess.voxel = 0.7;
-    for (front, want) in [
-        (build.front_end(&other), "backbone"),
-        (coarse.front_end(&geometric), "preprocessed"),
+    for (backbone, settings, want) in [
+        (&other, &build, "backbone"),
+        (&geometric, &coarse, "preprocessed"),
     ] {
-        let inputs = flashmix_host::io::dataset::open(
-            &d.path().join("world/outdoor-2"),
-            &flashmix_host::io::dataset::Format::Auto,
-        )
-        .unwrap();
-        let e = localize::localize(
-            &model,
-            inputs,
-            &front,
-            &poses,
-            localize::PoseFormat::Tum,
-            false,
-            &ProgressBar::hidden(),
-        )
-        .unwrap_err()
-        .to_string();
+        let e = d
+            .localize(&d.model_dir(), settings, backbone, &poses, false)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("model.int8.fmx") && e.contains(want), "{e}");
     }
-    // `eval` on a buffer of other preprocessing is refused the same way.
-    let other_buf = d.path().join("coarse.fmb");
+    let other_buf = scratch.path().join("coarse.fmb");
     flashmix_host::stages::buffer::build(
-        flashmix_host::io::dataset::open(
-            &d.path().join("world/outdoor-2"),
-            &flashmix_host::io::dataset::Format::Auto,
-        )
-        .unwrap(),
+        d.test_scans(),
         &geometric,
         &coarse,
         &other_buf,
         &ProgressBar::hidden(),
     )
     .unwrap();
-    let e = flashmix_host::runs::evaluate::evaluate_dir(
-        &d.path().join("model"),
-        &other_buf,
-        (5.0, 5.0),
-        false,
-    )
-    .unwrap_err()
-    .to_string();
+    let e = evaluate::evaluate_dir(&d.model_dir(), &other_buf, (5.0, 5.0), false)
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("coarse.fmb") && e.contains("preprocessed"),
         "{e}"
     );
     let e = flashmix_host::runs::board::write(
-        &d.path().join("board"),
-        &model,
+        &scratch.path().join("board"),
+        &d.model_dir().join(model::INT8_BLOB),
         &build.front_end(&other),
         &[],
     )
