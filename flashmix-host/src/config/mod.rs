@@ -63,7 +63,7 @@ pub enum ConfigError {
         /// The value found.
         value: String,
         /// What it must be.
-        why: &'static str,
+        why: String,
     },
     /// The name is neither a file nor a preset.
     #[error("'{0}' is neither a file nor a preset ({names})", names = preset_names())]

@@ -3,22 +3,37 @@
 
 use super::Config;
 use crate::stages::preprocess::GroundCut;
+use std::ops::RangeInclusive;
 
 /// One range check of [`Config::validate`].
 pub(super) struct Check {
     pub key: &'static str,
     pub value: String,
     pub ok: bool,
-    pub why: &'static str,
+    pub why: String,
 }
 
 impl Check {
-    fn new(key: &'static str, value: impl ToString, ok: bool, why: &'static str) -> Check {
+    fn new(key: &'static str, value: impl ToString, ok: bool, why: &str) -> Check {
         Check {
             key,
             value: value.to_string(),
             ok,
-            why,
+            why: why.to_string(),
+        }
+    }
+
+    /// A whole number in `range`, the message written from the same bounds the check
+    /// uses (`must be 1..=8192`).
+    fn within<T>(key: &'static str, value: T, range: RangeInclusive<T>) -> Check
+    where
+        T: PartialOrd + std::fmt::Display,
+    {
+        Check {
+            key,
+            ok: range.contains(&value),
+            why: format!("must be {}..={}", range.start(), range.end()),
+            value: value.to_string(),
         }
     }
 }
@@ -32,7 +47,6 @@ impl Config {
         let pos = |v: f32| v.is_finite() && v > 0.0;
         let nonneg = |v: f32| v.is_finite() && v >= 0.0;
         let unit = |v: f32| (0.0..1.0).contains(&v);
-        let dim = |v: usize| (1..=MAX_DIM as usize).contains(&v);
         let ground_ok = match p.ground {
             GroundCut::None => true,
             GroundCut::Height(z) => z.is_finite(),
@@ -67,18 +81,8 @@ impl Config {
                 ground_ok,
                 "a height must be finite; a RANSAC threshold > 0 with iterations > 0",
             ),
-            Check::new(
-                "buffer.points",
-                self.buffer.points,
-                dim(self.buffer.points),
-                "must be 1..=8192",
-            ),
-            Check::new(
-                "buffer.passes",
-                self.buffer.passes,
-                (1..=64).contains(&self.buffer.passes),
-                "must be 1..=64",
-            ),
+            Check::within("buffer.points", self.buffer.points, 1..=MAX_DIM as usize),
+            Check::within("buffer.passes", self.buffer.passes, 1..=64),
             Check::new(
                 "buffer.augment_yaw_deg",
                 self.buffer.augment_yaw_deg,
@@ -103,60 +107,31 @@ impl Config {
                 sim.spacing.is_none_or(pos),
                 "must be a finite number > 0",
             ),
-            Check::new(
-                "simulate.traversals",
-                sim.traversals,
-                (1..=1000).contains(&sim.traversals),
-                "must be 1..=1000",
-            ),
-            Check::new(
+            Check::within("simulate.traversals", sim.traversals, 1..=1000),
+            Check::within(
                 "model.mixer_layers",
-                m.mixer_layers,
-                m.mixer_layers as usize <= MAX_MIXER_LAYERS,
-                "must be 0..=4",
+                m.mixer_layers as usize,
+                0..=MAX_MIXER_LAYERS,
             ),
-            Check::new(
+            Check::within(
                 "model.descriptor",
-                m.descriptor,
-                dim(m.descriptor as usize),
-                "must be 1..=8192",
+                m.descriptor as usize,
+                1..=MAX_DIM as usize,
             ),
-            Check::new(
+            Check::within(
                 "model.predictor_depth",
-                m.predictor_depth,
-                (1..=MAX_PREDICTOR_DEPTH).contains(&(m.predictor_depth as usize)),
-                "must be 1..=8",
+                m.predictor_depth as usize,
+                1..=MAX_PREDICTOR_DEPTH,
             ),
-            Check::new(
+            Check::within(
                 "model.predictor_width",
-                m.predictor_width,
-                dim(m.predictor_width as usize),
-                "must be 1..=8192",
+                m.predictor_width as usize,
+                1..=MAX_DIM as usize,
             ),
-            Check::new(
-                "model.regions",
-                m.regions,
-                m.regions <= MAX_REGIONS,
-                "must be 0..=1024",
-            ),
-            Check::new(
-                "train.epochs",
-                t.epochs,
-                (1..=100_000).contains(&t.epochs),
-                "must be 1..=100000",
-            ),
-            Check::new(
-                "train.min_steps",
-                t.min_steps,
-                t.min_steps <= 10_000_000,
-                "must be 0..=10000000",
-            ),
-            Check::new(
-                "train.batch",
-                t.batch,
-                (1..=65_536).contains(&t.batch),
-                "must be 1..=65536",
-            ),
+            Check::within("model.regions", m.regions, 0..=MAX_REGIONS),
+            Check::within("train.epochs", t.epochs, 1..=100_000),
+            Check::within("train.min_steps", t.min_steps, 0..=10_000_000),
+            Check::within("train.batch", t.batch, 1..=65_536),
             Check::new(
                 "train.max_lr",
                 t.max_lr,
@@ -235,30 +210,14 @@ impl Config {
                 nonneg(t.region_smoothing),
                 "must be a finite number >= 0",
             ),
-            Check::new(
-                "train.clusters",
-                t.clusters,
-                (1..=100_000).contains(&t.clusters),
-                "must be 1..=100000",
-            ),
-            Check::new(
+            Check::within("train.clusters", t.clusters, 1..=100_000),
+            Check::within(
                 "train.projector_hidden",
                 t.projector_hidden,
-                dim(t.projector_hidden),
-                "must be 1..=8192",
+                1..=MAX_DIM as usize,
             ),
-            Check::new(
-                "train.projector_out",
-                t.projector_out,
-                dim(t.projector_out),
-                "must be 1..=8192",
-            ),
-            Check::new(
-                "train.passes",
-                t.passes,
-                (1..=64).contains(&t.passes),
-                "must be 1..=64",
-            ),
+            Check::within("train.projector_out", t.projector_out, 1..=MAX_DIM as usize),
+            Check::within("train.passes", t.passes, 1..=64),
             Check::new(
                 "train.augment_scale",
                 t.augment_scale,
@@ -301,12 +260,7 @@ impl Config {
                 r.voxel.is_finite() && (0.01..=10.0).contains(&r.voxel),
                 "must be 0.01..=10 (metres)",
             ),
-            Check::new(
-                "refine.max_points",
-                r.max_points,
-                (1_000..=100_000_000).contains(&r.max_points),
-                "must be 1000..=100000000",
-            ),
+            Check::within("refine.max_points", r.max_points, 1_000..=100_000_000),
         ]
     }
 }
