@@ -478,7 +478,7 @@ fn cli_buffer_and_inspect() {
         world.join("outdoor-0/poses.txt").to_str().unwrap(),
     ]);
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("not a FlashMix buffer"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not a file FlashMix writes"));
 }
 
 #[test]

@@ -291,8 +291,6 @@ pub fn build(
     progress: &ProgressBar,
 ) -> Result<BuildSummary, BufferError> {
     let (m, d) = (cfg.points, backbone.channels());
-    let rs = record_size(m, d);
-    let front = cfg.front_end(backbone);
     let meta = BuildMeta {
         version: VERSION,
         points: m as u32,
@@ -309,40 +307,7 @@ pub fn build(
     // target.
     let out = &crate::io::atomic::write_target(out).map_err(|e| BufferError::io(out, e))?;
     crate::io::atomic::make_parent(out).map_err(|e| BufferError::io(out, e))?;
-    let (partial, meta_path) = partial_paths(out);
-    // The partial file is locked before anything is decided about it, so that a second
-    // build of the same `out` neither truncates nor appends to a running one's.
-    let mut file = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&partial)
-        .map_err(|e| BufferError::io(&partial, e))?;
-    lock(&file).map_err(|_| BufferError::Busy {
-        path: partial.clone(),
-    })?;
-    let old = std::fs::read(&meta_path)
-        .ok()
-        .and_then(|b| postcard::from_bytes::<BuildMeta>(&b).ok());
-    let write_meta = |meta: &BuildMeta| {
-        let bytes = postcard::to_stdvec(meta).map_err(|e| BufferError::Damaged {
-            path: meta_path.clone(),
-            what: e.to_string(),
-        })?;
-        crate::io::atomic::write(&meta_path, &bytes).map_err(|e| BufferError::io(&meta_path, e))
-    };
-    let resumed_from = match old {
-        Some(old) if old.resumes(&meta) => {
-            if old != meta {
-                write_meta(&meta)?;
-            }
-            resume_point(&partial, rs, cfg.passes.max(1))?
-        }
-        _ => {
-            file.set_len(0).map_err(|e| BufferError::io(&partial, e))?;
-            write_meta(&meta)?;
-            0
-        }
-    };
+    let mut part = Partial::open(out, &meta, record_size(m, d), cfg.passes.max(1))?;
     let inputs: Vec<(String, ScanIter)> = inputs
         .into_iter()
         .map(|(n, it)| (n, crate::io::dataset::thin(it, cfg.min_spacing_m)))
@@ -350,80 +315,11 @@ pub fn build(
     if let Some(t) = crate::io::dataset::known_scans(&inputs) {
         progress.set_length(t as u64);
     }
-    progress.set_position(resumed_from as u64);
-
-    // Reading (on this thread) overlaps with processing the previous batch (rayon).
-    let mut counts = ScanCounts::default();
-    let (written, unread) =
-        std::thread::scope(|scope| -> Result<(usize, Option<ReadError>), BufferError> {
-            let mut written = resumed_from;
-            let counts = &mut counts;
-            let mut pending: Option<std::thread::ScopedJoinHandle<'_, BatchResult>> = None;
-            let mut write = |handle: std::thread::ScopedJoinHandle<'_, BatchResult>,
-                             written: &mut usize| {
-                let recs = handle.join().map_err(|_| BufferError::Damaged {
-                    path: partial.clone(),
-                    what: "a worker thread panicked".into(),
-                })?;
-                for r in recs {
-                    let (bytes, c) = r?;
-                    counts.add(&c);
-                    file.write_all(&bytes)
-                        .map_err(|e| BufferError::io(&partial, e))?;
-                    *written += 1;
-                    progress.inc(1);
-                }
-                Ok::<(), BufferError>(())
-            };
-            let mut scans = inputs
-                .into_iter()
-                .enumerate()
-                .flat_map(|(q, (_, it))| it.map(move |s| (q as u32, s)))
-                .enumerate();
-            let target = cfg.stop_after.unwrap_or(usize::MAX);
-            let mut queued = resumed_from;
-            // A scan that cannot be read ends the build, but only after every scan before it
-            // is on disk: the rerun resumes there.
-            let mut unread = None;
-            while unread.is_none() {
-                let mut batch: Vec<(PosedScan, u32, u64)> = Vec::with_capacity(cfg.batch.max(1));
-                while batch.len() < cfg.batch.max(1) && queued < target {
-                    let Some((g, (q, scan))) = scans.next() else {
-                        break;
-                    };
-                    if g < resumed_from {
-                        continue;
-                    }
-                    match scan {
-                        Ok(s) => batch.push((s, q, g as u64)),
-                        Err(e) => {
-                            unread = Some(e);
-                            break;
-                        }
-                    }
-                    queued += 1;
-                }
-                if let Some(h) = pending.take() {
-                    write(h, &mut written)?;
-                }
-                if batch.is_empty() {
-                    break;
-                }
-                pending = Some(scope.spawn(move || {
-                    batch
-                        .par_iter()
-                        .map(|(s, q, g)| process(s, *q, *g, &front, cfg))
-                        .collect()
-                }));
-            }
-            if let Some(h) = pending.take() {
-                write(h, &mut written)?;
-            }
-            Ok((written, unread))
-        })?;
-    file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
+    progress.set_position(part.resumed_from as u64);
+    let front = cfg.front_end(backbone);
+    let (written, counts, unread) = part.stream(inputs, &front, cfg, progress)?;
     if let Some(e) = unread {
-        write_meta(&BuildMeta {
+        part.write_meta(&BuildMeta {
             failed: Some(InputFiles::name_hash(e.path())),
             ..meta
         })?;
@@ -431,34 +327,13 @@ pub fn build(
     }
     if cfg.stop_after.is_some_and(|s| written >= s) {
         return Err(BufferError::Interrupted {
-            path: partial,
+            path: part.path,
             done: written,
         });
     }
-
     let records = written * cfg.passes.max(1);
-    let (mean, std) = statistics(&partial, records, m, d)?;
-    let footer = Footer {
-        version: VERSION,
-        points: m as u32,
-        channels: d as u32,
-        count: records as u64,
-        backbone_id: meta.backbone_id,
-        backbone_hash: meta.backbone_hash,
-        preprocess_hash: meta.preprocess_hash,
-        sequences: meta.sequences,
-        mean,
-        std,
-    };
-    let tail = format::encode_footer(&footer).map_err(|e| BufferError::Damaged {
-        path: partial.clone(),
-        what: e.to_string(),
-    })?;
-    file.write_all(&tail)
-        .map_err(|e| BufferError::io(&partial, e))?;
-    file.sync_all().map_err(|e| BufferError::io(&partial, e))?;
-    std::fs::rename(&partial, out).map_err(|e| BufferError::io(out, e))?;
-    let _ = std::fs::remove_file(&meta_path);
+    let resumed_from = part.resumed_from;
+    part.finish(meta, records, out)?;
     progress.finish_and_clear();
     Ok(BuildSummary {
         scans: records,
@@ -466,6 +341,189 @@ pub fn build(
         path: out.to_path_buf(),
         counts,
     })
+}
+
+/// The `.partial` file a build appends its records to, locked, with the build's
+/// settings beside it (`.partial.meta`) so that a rerun resumes only the same build.
+struct Partial {
+    file: std::fs::File,
+    path: PathBuf,
+    meta_path: PathBuf,
+    /// Scans already in the file when this build started.
+    resumed_from: usize,
+}
+
+impl Partial {
+    /// Opens and locks the partial file of `out`, then resumes it where its settings
+    /// are `meta`'s, or empties it.
+    fn open(
+        out: &Path,
+        meta: &BuildMeta,
+        record_size: usize,
+        passes: usize,
+    ) -> Result<Partial, BufferError> {
+        let (path, meta_path) = partial_paths(out);
+        // The partial file is locked before anything is decided about it, so that a second
+        // build of the same `out` neither truncates nor appends to a running one's.
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| BufferError::io(&path, e))?;
+        lock(&file).map_err(|_| BufferError::Busy { path: path.clone() })?;
+        let old = std::fs::read(&meta_path)
+            .ok()
+            .and_then(|b| postcard::from_bytes::<BuildMeta>(&b).ok());
+        let mut part = Partial {
+            file,
+            path,
+            meta_path,
+            resumed_from: 0,
+        };
+        match old {
+            Some(old) if old.resumes(meta) => {
+                if old != *meta {
+                    part.write_meta(meta)?;
+                }
+                part.resumed_from = resume_point(&part.path, record_size, passes)?;
+            }
+            _ => {
+                part.file
+                    .set_len(0)
+                    .map_err(|e| BufferError::io(&part.path, e))?;
+                part.write_meta(meta)?;
+            }
+        }
+        Ok(part)
+    }
+
+    /// Records the build's settings beside the partial file.
+    fn write_meta(&self, meta: &BuildMeta) -> Result<(), BufferError> {
+        let bytes = postcard::to_stdvec(meta).map_err(|e| BufferError::Damaged {
+            path: self.meta_path.clone(),
+            what: e.to_string(),
+        })?;
+        crate::io::atomic::write(&self.meta_path, &bytes)
+            .map_err(|e| BufferError::io(&self.meta_path, e))
+    }
+
+    /// Streams the scans past the resume point through the front end into the file, a
+    /// batch at a time (reading, on this thread, overlaps with processing the previous
+    /// batch on rayon's), until the inputs end, `cfg.stop_after` scans are written, or a
+    /// scan cannot be read: that ends the build, but only after every scan before it is
+    /// on disk, so that the rerun resumes there. The scans written in all, what the
+    /// preprocessing dropped, and the read error if one ended it.
+    fn stream(
+        &mut self,
+        inputs: Vec<(String, ScanIter)>,
+        front: &FrontEnd<'_>,
+        cfg: &BuildConfig,
+        progress: &ProgressBar,
+    ) -> Result<(usize, ScanCounts, Option<ReadError>), BufferError> {
+        let resumed_from = self.resumed_from;
+        let (file, partial) = (&mut self.file, &self.path);
+        let mut counts = ScanCounts::default();
+        let (written, unread) =
+            std::thread::scope(|scope| -> Result<(usize, Option<ReadError>), BufferError> {
+                let mut written = resumed_from;
+                let counts = &mut counts;
+                let mut pending: Option<std::thread::ScopedJoinHandle<'_, BatchResult>> = None;
+                let mut write = |handle: std::thread::ScopedJoinHandle<'_, BatchResult>,
+                                 written: &mut usize| {
+                    let recs = handle.join().map_err(|_| BufferError::Damaged {
+                        path: partial.clone(),
+                        what: "a worker thread panicked".into(),
+                    })?;
+                    for r in recs {
+                        let (bytes, c) = r?;
+                        counts.add(&c);
+                        file.write_all(&bytes)
+                            .map_err(|e| BufferError::io(partial, e))?;
+                        *written += 1;
+                        progress.inc(1);
+                    }
+                    Ok::<(), BufferError>(())
+                };
+                let mut scans = inputs
+                    .into_iter()
+                    .enumerate()
+                    .flat_map(|(q, (_, it))| it.map(move |s| (q as u32, s)))
+                    .enumerate();
+                let target = cfg.stop_after.unwrap_or(usize::MAX);
+                let mut queued = resumed_from;
+                let mut unread = None;
+                while unread.is_none() {
+                    let mut batch: Vec<(PosedScan, u32, u64)> =
+                        Vec::with_capacity(cfg.batch.max(1));
+                    while batch.len() < cfg.batch.max(1) && queued < target {
+                        let Some((g, (q, scan))) = scans.next() else {
+                            break;
+                        };
+                        if g < resumed_from {
+                            continue;
+                        }
+                        match scan {
+                            Ok(s) => batch.push((s, q, g as u64)),
+                            Err(e) => {
+                                unread = Some(e);
+                                break;
+                            }
+                        }
+                        queued += 1;
+                    }
+                    if let Some(h) = pending.take() {
+                        write(h, &mut written)?;
+                    }
+                    if batch.is_empty() {
+                        break;
+                    }
+                    pending = Some(scope.spawn(move || {
+                        batch
+                            .par_iter()
+                            .map(|(s, q, g)| process(s, *q, *g, front, cfg))
+                            .collect()
+                    }));
+                }
+                if let Some(h) = pending.take() {
+                    write(h, &mut written)?;
+                }
+                Ok((written, unread))
+            })?;
+        file.sync_all().map_err(|e| BufferError::io(partial, e))?;
+        Ok((written, counts, unread))
+    }
+
+    /// Appends the footer (the records' statistics, the inputs' identity) and renames
+    /// the file to `out`.
+    fn finish(mut self, meta: BuildMeta, records: usize, out: &Path) -> Result<(), BufferError> {
+        let (m, d) = (meta.points as usize, meta.channels as usize);
+        let (mean, std) = statistics(&self.path, records, m, d)?;
+        let footer = Footer {
+            version: VERSION,
+            points: meta.points,
+            channels: meta.channels,
+            count: records as u64,
+            backbone_id: meta.backbone_id,
+            backbone_hash: meta.backbone_hash,
+            preprocess_hash: meta.preprocess_hash,
+            sequences: meta.sequences,
+            mean,
+            std,
+        };
+        let tail = format::encode_footer(&footer).map_err(|e| BufferError::Damaged {
+            path: self.path.clone(),
+            what: e.to_string(),
+        })?;
+        self.file
+            .write_all(&tail)
+            .map_err(|e| BufferError::io(&self.path, e))?;
+        self.file
+            .sync_all()
+            .map_err(|e| BufferError::io(&self.path, e))?;
+        std::fs::rename(&self.path, out).map_err(|e| BufferError::io(out, e))?;
+        let _ = std::fs::remove_file(&self.meta_path);
+        Ok(())
+    }
 }
 
 /// Per-channel mean and (population) standard deviation over all records, streamed.
