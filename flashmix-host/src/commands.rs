@@ -246,8 +246,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     cfg.train.min_steps = a.min_steps.unwrap_or(cfg.train.min_steps);
     cfg.validate("the command line")?;
     let buf = Buffer::open(&a.buffer)?;
-    let f = buf.footer().clone();
-    let model = cfg.model_config(f.points as u16, f.channels as u16);
+    let model = cfg.model_for(&buf);
     let plan = cfg.train_config().schedule(buf.len());
     if plan.epochs > cfg.train.epochs {
         println!(
@@ -259,10 +258,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
             buf.len()
         );
     }
-    drop(buf);
     let bar = progress("train");
     let t = train::train(
-        &a.buffer,
+        &buf,
         model,
         &cfg.train_config(),
         &a.out,
@@ -353,7 +351,7 @@ impl ModelOnScans {
 pub fn localize(a: LocalizeArgs) -> Result<()> {
     let cfg = a.config.resolve()?;
     let backbone = a.backbone.load()?;
-    let front = cfg.build_config(false).front_end(backbone.as_ref());
+    let front = cfg.front_end(backbone.as_ref());
     let Some(input) = &a.input else {
         return localize_packets(&a, &front);
     };
@@ -443,7 +441,7 @@ fn localize_packets(a: &LocalizeArgs, front: &FrontEnd<'_>) -> Result<()> {
 
 pub fn board_data(a: BoardDataArgs) -> Result<()> {
     let (cfg, inputs, backbone) = a.run.open()?;
-    let front: FrontEnd<'_> = cfg.build_config(false).front_end(backbone.as_ref());
+    let front: FrontEnd<'_> = cfg.front_end(backbone.as_ref());
     let prepared = flashmix_host::runs::board::prepare(inputs, &front, a.scans, a.max_points)?;
     let b = flashmix_host::runs::board::write(&a.out, &a.run.model, &front, &prepared)?;
     println!(

@@ -9,7 +9,6 @@
 
 use flashmix_core::model::{MAX_DIM, ModelConfig};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Format version of checkpoints.
@@ -103,64 +102,6 @@ impl Checkpoint {
     }
 }
 
-/// The file a write to `path` replaces: `path` itself, or for a symbolic link the file it
-/// names (followed through further links), so that the rename of an atomic write
-/// replaces the target and keeps the link. A path that is neither a regular file nor
-/// absent (a directory, a device, a socket), or a loop of links, is an error.
-pub fn write_target(path: &Path) -> std::io::Result<PathBuf> {
-    use std::io::{Error, ErrorKind};
-    let mut at = path.to_path_buf();
-    for _ in 0..40 {
-        match std::fs::symlink_metadata(&at) {
-            Err(e) if e.kind() == ErrorKind::NotFound => return Ok(at),
-            Err(e) => return Err(e),
-            Ok(m) if m.file_type().is_symlink() => {
-                let to = std::fs::read_link(&at)?;
-                at = match at.parent() {
-                    Some(dir) if to.is_relative() => dir.join(to),
-                    _ => to,
-                };
-            }
-            Ok(m) if m.is_file() => return Ok(at),
-            Ok(_) => {
-                return Err(Error::new(
-                    ErrorKind::InvalidInput,
-                    format!(
-                        "{} is not a regular file (a directory or a device): give a file path",
-                        at.display()
-                    ),
-                ));
-            }
-        }
-    }
-    Err(Error::new(
-        ErrorKind::InvalidInput,
-        "symbolic links loop (more than 40 in a row)",
-    ))
-}
-
-/// Makes the folders above `path` that do not exist yet.
-pub fn make_parent(path: &Path) -> std::io::Result<()> {
-    match path.parent() {
-        Some(dir) if !dir.as_os_str().is_empty() => std::fs::create_dir_all(dir),
-        _ => Ok(()),
-    }
-}
-
-/// Writes `bytes` to `path` through `<path>.tmp`, synced, and a rename; a symbolic link
-/// is written through ([`write_target`]), and missing folders above the file are made.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let path = &write_target(path)?;
-    make_parent(path)?;
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(bytes)?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, path)
-}
-
 impl Checkpoint {
     /// Saves atomically.
     pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
@@ -170,7 +111,7 @@ impl Checkpoint {
         })?;
         let crc = CRC.checksum(&bytes);
         bytes.extend_from_slice(&crc.to_le_bytes());
-        write_atomic(path, &bytes).map_err(|source| CheckpointError::Io {
+        crate::atomic::write(path, &bytes).map_err(|source| CheckpointError::Io {
             path: path.into(),
             source,
         })

@@ -21,6 +21,7 @@
 //! - [`checkpoint`]: per-epoch checkpoints for resuming to the same result, and
 //!   [`checksum`]: the CRC-64 that names a configuration.
 
+pub mod atomic;
 pub mod bench;
 pub mod checkpoint;
 pub mod checksum;

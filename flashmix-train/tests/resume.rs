@@ -194,7 +194,7 @@ fn other_runs_and_damage_are_refused() {
 
 #[test]
 fn checkpoint_values_are_checked_not_only_its_checksum() {
-    use flashmix_train::checkpoint::write_atomic;
+    use flashmix_train::atomic::write as write_atomic;
     let d = tempfile::tempdir().unwrap();
     let ck = d.path().join("run.fmc");
     run_at(&ck, &Line(40), &cfg(), Some(1)).unwrap();

@@ -106,7 +106,7 @@ fn model() -> &'static Path {
         assert_eq!(model, flashmix_core::ModelConfig::COMPACT);
         let out = dir.path().join("model");
         train::train(
-            &train,
+            &flashmix_host::stages::buffer::Buffer::open(&train).unwrap(),
             model,
             &tc,
             &out,

@@ -8,8 +8,9 @@
 //! typo never goes unnoticed. `flashmix config <preset>` prints a preset to start from.
 
 use crate::io::sim::{SimConfig, lidar::LidarModel, world::WorldKind};
-use crate::stages::buffer::BuildConfig;
-use crate::stages::frontend::PointAugment;
+use crate::stages::backbone::Backbone;
+use crate::stages::buffer::{Buffer, BuildConfig};
+use crate::stages::frontend::{FrontEnd, PointAugment};
 use crate::stages::preprocess::PreprocessConfig;
 use crate::stages::refine::MapSettings;
 use flashmix_core::model::ModelConfig;
@@ -436,6 +437,17 @@ impl Config {
         }
     }
 
+    /// The front end of the configured preprocessing and sampling: what `localize` and
+    /// `board-data` run on each scan, as the buffers were built.
+    pub fn front_end<'b>(&self, backbone: &'b dyn Backbone) -> FrontEnd<'b> {
+        FrontEnd::seeded(
+            self.preprocess,
+            self.buffer.points,
+            self.buffer.seed,
+            backbone,
+        )
+    }
+
     /// How `export` thins the stored points of the refine file.
     pub fn map_settings(&self) -> MapSettings {
         MapSettings {
@@ -469,6 +481,12 @@ impl Config {
             }
         }
         c
+    }
+
+    /// The regressor for the buffer `buf` trains it on (M and d from its footer).
+    pub fn model_for(&self, buf: &Buffer) -> ModelConfig {
+        let f = buf.footer();
+        self.model_config(f.points as u16, f.channels as u16)
     }
 
     /// The regressor for a buffer of `points` x `channels` descriptors.

@@ -172,10 +172,11 @@ impl Protocol {
         };
         let backbone = self.backbone.load()?;
         let bufs = split::build_split(cfg, split, &dir, backbone.as_ref(), bar)?;
-        let model_cfg = cfg.model_config(cfg.buffer.points as u16, bufs.channels as u16);
+        let train_buf = Buffer::open(&bufs.train)?;
+        let model_cfg = cfg.model_for(&train_buf);
         let model_dir = dir.join("model");
         let trained = train::train(
-            &bufs.train,
+            &train_buf,
             model_cfg,
             &cfg.train_config(),
             &model_dir,
@@ -183,7 +184,7 @@ impl Protocol {
             &cfg.map_settings(),
             &bar("train"),
         )?;
-        let (train, test) = (Buffer::open(&bufs.train)?, Buffer::open(&bufs.test)?);
+        let (train, test) = (train_buf, Buffer::open(&bufs.test)?);
         let base = Baselines::of(&train, &test, cfg.buffer.passes)?;
         let (pf, truth) = predict(&model_dir.join(Variant::F32.blob()), &test)?;
         let (pq, _) = predict(&model_dir.join(Variant::Int8.blob()), &test)?;

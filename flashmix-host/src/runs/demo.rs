@@ -6,6 +6,7 @@ use crate::runs::evaluate::{Report, TrainInfo, evaluate_dir};
 use crate::runs::split::{build_split, sim_split};
 use crate::runs::train::train;
 use crate::stages::backbone::Backbone;
+use crate::stages::buffer::Buffer;
 use anyhow::{Context, Result};
 use indicatif::ProgressBar;
 use std::path::Path;
@@ -23,9 +24,10 @@ pub fn demo(
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let split = sim_split(cfg, out, &bar)?;
     let bufs = build_split(cfg, split, out, backbone, &bar)?;
-    let model = cfg.model_config(cfg.buffer.points as u16, bufs.channels as u16);
+    let train_buf = Buffer::open(&bufs.train)?;
+    let model = cfg.model_for(&train_buf);
     let trained = train(
-        &bufs.train,
+        &train_buf,
         model,
         &cfg.train_config(),
         &out.join("model"),

@@ -29,13 +29,13 @@ pub struct Trained {
     pub dir: PathBuf,
 }
 
-/// Trains `model` on the buffer at `buffer_path`, writing a checkpoint to
+/// Trains `model` on the open buffer `buf`, writing a checkpoint to
 /// `dir/checkpoint.fmc` (at most every `tc.checkpoint_every`, and after the last epoch),
 /// then [`export`]s the blobs and the refine file into `dir`. With
 /// `resume` an existing checkpoint is continued (to the same result as an uninterrupted
 /// run), otherwise training starts over.
 pub fn train(
-    buffer_path: &Path,
+    buf: &Buffer,
     model: ModelConfig,
     tc: &TrainConfig,
     dir: &Path,
@@ -43,18 +43,17 @@ pub fn train(
     refine: &MapSettings,
     progress: &ProgressBar,
 ) -> Result<Trained> {
-    let buf = Buffer::open(buffer_path)?;
-    require_shape(&buf, &model, &"the model")?;
+    require_shape(buf, &model, &"the model")?;
     if buf.len() < 2 {
         bail!(
             "{}: {} scans is too few to train on",
-            buffer_path.display(),
+            buf.path().display(),
             buf.len()
         );
     }
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let model = ModelConfig {
-        regions: regions_for(model.regions, &buf),
+        regions: regions_for(model.regions, buf),
         ..model
     };
     let mut net = Network::new(model, tc.seed);
@@ -73,13 +72,13 @@ pub fn train(
                 .with_context(|| format!("removing the previous model {}", path.display()))?;
         }
     }
-    let report = train_resumable(&mut net, &buf, tc, Some(&ck), None, |e, loss| {
+    let report = train_resumable(&mut net, buf, tc, Some(&ck), None, |e, loss| {
         progress.set_position(e as u64 + 1);
         progress.set_message(format!("loss {loss:.3}"));
     })?;
     let train_seconds = t0.elapsed().as_secs_f64();
     progress.finish_and_clear();
-    export_checkpoint(dir, Checkpoint::load(&ck)?, &buf, refine)?;
+    export_checkpoint(dir, Checkpoint::load(&ck)?, buf, refine)?;
     Ok(Trained {
         train_seconds,
         epoch_loss: report.epoch_loss,

@@ -165,6 +165,24 @@ pub struct FrontEnd<'b> {
     pub backbone: &'b dyn Backbone,
 }
 
+impl<'b> FrontEnd<'b> {
+    /// The front end of a buffer build, a test or a localiser: `points` samples per
+    /// scan, each scan's sampling start seeded by `seed` and its index in its stream.
+    pub fn seeded(
+        preprocess: PreprocessConfig,
+        points: usize,
+        seed: u64,
+        backbone: &'b dyn Backbone,
+    ) -> FrontEnd<'b> {
+        FrontEnd {
+            preprocess,
+            points,
+            start: StartRule::Seeded(seed),
+            backbone,
+        }
+    }
+}
+
 impl std::fmt::Debug for FrontEnd<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("FrontEnd")

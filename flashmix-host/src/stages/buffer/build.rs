@@ -17,7 +17,7 @@ use crate::io::error::ReadError;
 use crate::io::read::ScanIter;
 use crate::io::scan::PosedScan;
 use crate::stages::backbone::Backbone;
-use crate::stages::frontend::{FrontEnd, PointAugment, StartRule, preprocess_hash};
+use crate::stages::frontend::{FrontEnd, PointAugment, preprocess_hash};
 use crate::stages::preprocess::PreprocessConfig;
 use half::vec::HalfFloatVecExt;
 use indicatif::ProgressBar;
@@ -110,12 +110,7 @@ impl Default for BuildConfig {
 impl BuildConfig {
     /// The front end this build runs on every scan: FPS starts seeded per scan.
     pub fn front_end<'b>(&self, backbone: &'b dyn Backbone) -> FrontEnd<'b> {
-        FrontEnd {
-            preprocess: self.preprocess,
-            points: self.points,
-            start: StartRule::Seeded(self.seed),
-            backbone,
-        }
+        FrontEnd::seeded(self.preprocess, self.points, self.seed, backbone)
     }
 
     /// Hash of everything in the pipeline that changes a record (not `batch` or
