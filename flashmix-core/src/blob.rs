@@ -217,10 +217,11 @@ fn f32s(bytes: &[u8]) -> impl Iterator<Item = f32> + '_ {
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
 }
 
-/// Every stored value finite; standard deviations non-negative (a constant input channel
-/// has 0, and standardisation adds a small epsilon), the translation scale and the int8
-/// scales positive (an int8 input scale may be 0: dynamic). The payload length was
-/// checked before.
+/// Every stored value finite; standard deviations at least
+/// [`crate::infer::MIN_INPUT_STD`] (a channel constant in training is stored with 1: a
+/// smaller spread would amplify the channel's every change at run time), the translation
+/// scale and the int8 scales positive (an int8 input scale may be 0: dynamic). The
+/// payload length was checked before.
 fn check_values(config: &ModelConfig, p: Precision, payload: &[u8]) -> Result<(), BlobError> {
     let mut at = 0;
     config.for_each_tensor(|id, spec| {
@@ -235,7 +236,7 @@ fn check_values(config: &ModelConfig, p: Precision, payload: &[u8]) -> Result<()
                         return Err(nonfinite(i));
                     }
                     let out_of_range = match id {
-                        TensorId::InputStd => v < 0.0,
+                        TensorId::InputStd => v < crate::infer::MIN_INPUT_STD,
                         TensorId::TranslationScale => v <= 0.0,
                         _ => false,
                     };

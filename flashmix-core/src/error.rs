@@ -32,7 +32,8 @@ impl Display for BlobError {
             ),
             BlobError::BadStatistic { tensor, index } => write!(
                 f,
-                "the model's {tensor} value {index} is out of range (a standard deviation must be at least 0, a scale above 0)"
+                "the model's {tensor} value {index} is out of range (a standard deviation must be at least {}, a scale above 0; a channel constant in training is exported with a spread of 1)",
+                crate::infer::MIN_INPUT_STD
             ),
             BlobError::Config => f.write_str("the model's shape exceeds this build's limits"),
         }

@@ -18,6 +18,20 @@ use heapless::Vec;
 
 /// Added to the standard deviation before standardising descriptors (the reference's).
 pub const STD_EPS: f32 = 1e-6;
+
+/// The least spread a descriptor channel may be standardised by. A channel whose
+/// measured standard deviation is below it was constant over the training data: it
+/// carries nothing, and dividing it by its spread would amplify whatever it holds at run
+/// time a million times. Such a channel is standardised by 1 instead
+/// ([`standardising_std`]), in training and in the blob alike; a blob whose stored
+/// spread is below it is refused.
+pub const MIN_INPUT_STD: f32 = 1e-6;
+
+/// The spread a channel of measured standard deviation `std` is standardised by: `std`,
+/// or 1 for a constant channel (see [`MIN_INPUT_STD`]).
+pub fn standardising_std(std: f32) -> f32 {
+    if std >= MIN_INPUT_STD { std } else { 1.0 }
+}
 /// LayerNorm epsilon (PyTorch's default).
 pub const LN_EPS: f32 = 1e-5;
 
@@ -114,6 +128,43 @@ pub struct PoseEstimate {
     pub log_q: [f32; 3],
     /// The region the scan was classified into, for a model with regions.
     pub region: Option<u16>,
+    /// How sure the region head is of the scan's place, for a model with regions.
+    pub certainty: Option<Certainty>,
+}
+
+/// How sure a model with regions is of a scan's place, from its region logits (see
+/// [`crate::region::decode`]); nothing beyond the forward pass is computed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Certainty {
+    /// The softmax probability of the top region, in (0, 1].
+    pub p_top: f32,
+    /// The softmax-weighted RMS distance (metres) of the region centres from the anchor:
+    /// how far apart the places the head hesitates between lie.
+    pub spread_m: f32,
+    /// Length (metres) of the regressed offset from the anchor: how far the pose head
+    /// had to move from the places the region head names.
+    pub offset_m: f32,
+}
+
+impl Certainty {
+    /// A position uncertainty (metres): the spread of the hesitated-between places plus
+    /// the regressed offset. Not a calibrated standard deviation; it ranks errors (see
+    /// `BENCHMARKS.md` for how well).
+    pub fn sigma_m(&self) -> f32 {
+        self.spread_m + self.offset_m
+    }
+
+    /// The estimate's confidence in [0, 1]: `1 / (1 + sigma_m)`, 1 for a scan the head
+    /// places at one region centre with no offset.
+    pub fn confidence(&self) -> f32 {
+        let c = 1.0 / (1.0 + self.sigma_m());
+        if c.is_finite() {
+            c.clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    }
 }
 
 impl PoseEstimate {
@@ -514,27 +565,43 @@ impl<'a> Regressor<'a> {
 
         // The anchor: the softmax-weighted centre of the regions, and the top region's
         // orientation (see `region`).
+        let s = self.translation_scale;
         let region = self.region_poses.map(|a| {
             let logits = &out[HEAD_OUT..];
-            let k = region::top(logits);
             let at = |k: usize, i: usize| a.get(REGION_POSE * k + i);
-            let centre = region::soft_centre(logits, |k| [at(k, 0), at(k, 1), at(k, 2)]);
-            (k, centre, Quat::new(at(k, 3), at(k, 4), at(k, 5), at(k, 6)))
+            let d = region::decode(logits, |k| [at(k, 0), at(k, 1), at(k, 2)]);
+            let k = d.top;
+            let certainty = Certainty {
+                p_top: d.p_top,
+                spread_m: d.spread * s.abs(),
+                offset_m: 0.0,
+            };
+            (
+                k,
+                d.centre,
+                Quat::new(at(k, 3), at(k, 4), at(k, 5), at(k, 6)),
+                certainty,
+            )
         });
-        let centre = region.map_or([0.0; 3], |(_, c, _)| c);
-        let s = self.translation_scale;
+        let centre = region.map_or([0.0; 3], |(_, c, _, _)| c);
         let translation =
             core::array::from_fn(|i| (out[i] + centre[i]) * s + self.translation_mean.get(i));
+        let region = region.map(|(k, c, r, mut cert)| {
+            let o = libm::sqrtf(out[0] * out[0] + out[1] * out[1] + out[2] * out[2]);
+            cert.offset_m = o * s.abs();
+            (k, c, r, cert)
+        });
         let log_q = [out[3], out[4], out[5]];
         let offset = Quat::exp(log_q);
-        let rotation = region.map_or(offset, |(_, _, r)| r.mul(&offset).normalized());
+        let rotation = region.map_or(offset, |(_, _, r, _)| r.mul(&offset).normalized());
         PoseEstimate {
             pose: Pose {
                 translation,
                 rotation,
             },
             log_q,
-            region: region.map(|(k, _, _)| k as u16),
+            region: region.map(|(k, _, _, _)| k as u16),
+            certainty: region.map(|(_, _, _, c)| c),
         }
     }
 }

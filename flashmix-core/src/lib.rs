@@ -48,7 +48,7 @@ pub mod scans;
 
 pub use blob::{Blob, BlobError};
 pub use fps::FpsError;
-pub use infer::{InferError, PoseBits, PoseEstimate, Regressor};
+pub use infer::{Certainty, InferError, PoseBits, PoseEstimate, Regressor};
 pub use kernel::DotKernel;
 pub use model::{ModelConfig, Precision};
 pub use pose::{Pose, Quat};

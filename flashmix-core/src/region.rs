@@ -26,22 +26,69 @@ pub fn top(logits: &[f32]) -> usize {
 /// `exp(z_k - max z)`; logits that are not finite, or no logits, give the top region's
 /// centre (the origin for no logits).
 pub fn soft_centre(logits: &[f32], centre: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
+    decode(logits, centre).centre
+}
+
+/// What the region logits say of a scan: its top region, the anchor position
+/// ([`soft_centre`]), and how sure the head is of it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Decoded {
+    /// The top region.
+    pub top: usize,
+    /// The softmax-weighted centre of the regions.
+    pub centre: [f32; 3],
+    /// The softmax probability of the top region, in (0, 1].
+    pub p_top: f32,
+    /// The softmax-weighted root-mean-square distance of the region centres from
+    /// `centre`, in the centres' units: how far apart the places the head hesitates
+    /// between lie. 0 when one region takes all the weight.
+    pub spread: f32,
+}
+
+/// [`soft_centre`] with the head's certainty: the top region's probability and the
+/// spread of the region centres under the softmax. One pass over the logits; the spread
+/// is taken about the top region's centre, so that centres far from the origin lose no
+/// precision. Logits that are not finite give the top region with probability 1 and
+/// spread 0 only where the weights cannot be summed; the centre is then the top region's.
+pub fn decode(logits: &[f32], centre: impl Fn(usize) -> [f32; 3]) -> Decoded {
     if logits.is_empty() {
-        return [0.0; 3];
+        return Decoded {
+            top: 0,
+            centre: [0.0; 3],
+            p_top: 1.0,
+            spread: 0.0,
+        };
     }
     let best = top(logits);
     let max = logits[best];
+    let c0 = centre(best);
     let (mut sum, mut acc) = (0.0f32, [0.0f32; 3]);
+    let (mut d1, mut d2) = ([0.0f32; 3], 0.0f32);
     for (k, &z) in logits.iter().enumerate() {
         let w = libm::expf(z - max);
         let c = centre(k);
         sum += w;
         (0..3).for_each(|i| acc[i] += w * c[i]);
+        let d = [c[0] - c0[0], c[1] - c0[1], c[2] - c0[2]];
+        (0..3).for_each(|i| d1[i] += w * d[i]);
+        d2 += w * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
     }
     if !(sum.is_finite() && sum >= 1.0 && acc.iter().all(|v| v.is_finite())) {
-        return centre(best);
+        return Decoded {
+            top: best,
+            centre: c0,
+            p_top: 1.0,
+            spread: 0.0,
+        };
     }
-    acc.map(|v| v / sum)
+    let mean_d = d1.map(|v| v / sum);
+    let var = d2 / sum - (mean_d[0] * mean_d[0] + mean_d[1] * mean_d[1] + mean_d[2] * mean_d[2]);
+    Decoded {
+        top: best,
+        centre: acc.map(|v| v / sum),
+        p_top: 1.0 / sum,
+        spread: libm::sqrtf(var.max(0.0)),
+    }
 }
 
 #[cfg(test)]
@@ -94,5 +141,19 @@ mod tests {
     fn huge_logits_do_not_overflow() {
         let c = soft_centre(&[1e30, 1e30, -1e30], at);
         assert!((c[0] - 5.0).abs() < 1e-4, "{c:?}");
+    }
+
+    #[test]
+    fn decode_is_sure_of_one_region_and_spread_between_two() {
+        let one = decode(&[0.0, 40.0, 0.0], at);
+        assert_eq!(one.top, 1);
+        assert!(one.p_top > 0.999 && one.spread < 1e-3, "{one:?}");
+        // Two regions 10 apart at equal weight: half each, 5 from their mean.
+        let two = decode(&[8.0, 8.0, -80.0], at);
+        assert!((two.p_top - 0.5).abs() < 1e-4, "{two:?}");
+        assert!((two.spread - 5.0).abs() < 1e-3, "{two:?}");
+        assert_eq!(two.centre, soft_centre(&[8.0, 8.0, -80.0], at));
+        let bad = decode(&[0.0, f32::NAN, 1.0], at);
+        assert_eq!((bad.p_top, bad.spread), (1.0, 0.0));
     }
 }

@@ -123,11 +123,25 @@ fn values_are_checked_not_only_bytes() {
             assert!(e.to_string().contains(&id.to_string()), "{e}");
         }
     }
-    // A constant input channel (standard deviation 0) is a valid model: its standardised
-    // input is 0, and the pose stays finite.
+    // A spread of 0 (or below MIN_INPUT_STD) would divide a varying input by 1e-6: the
+    // blob is refused, naming the tensor; a channel constant in training is exported
+    // with a spread of 1, a valid model whose pose stays finite.
     for p in [Precision::F32, Precision::F16, Precision::Int8] {
+        for tiny in [0.0, flashmix_core::infer::MIN_INPUT_STD / 2.0] {
+            let mut w = params(&TINY);
+            w[offset_of(&TINY, TensorId::InputStd)] = tiny;
+            let e = Blob::new_checked(&encode(&TINY, p, &w)).unwrap_err();
+            assert_eq!(
+                e,
+                BlobError::BadStatistic {
+                    tensor: TensorId::InputStd,
+                    index: 0
+                }
+            );
+            assert!(e.to_string().contains("spread of 1"), "{e}");
+        }
         let mut w = params(&TINY);
-        w[offset_of(&TINY, TensorId::InputStd)] = 0.0;
+        w[offset_of(&TINY, TensorId::InputStd)] = 1.0;
         let bytes = encode(&TINY, p, &w);
         let b = Blob::new_checked(&bytes).unwrap();
         let r = flashmix_core::Regressor::new(&b).unwrap();

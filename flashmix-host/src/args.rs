@@ -12,7 +12,7 @@ pub struct ConfigArg {
     /// config <preset>` prints one). Flags given here override it. Default: the demo
     /// preset.
     #[arg(long)]
-    pub config: Option<String>,
+    pub config: Option<std::ffi::OsString>,
 }
 
 /// Where scans come from.

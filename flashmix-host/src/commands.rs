@@ -124,7 +124,7 @@ pub fn backbone(what: BackboneCommand) -> Result<()> {
         command.push_str(&format!(" --channels {}", s.shape.d));
     }
     if let Some(c) = &config.config {
-        command.push_str(&format!(" --config {c}"));
+        command.push_str(&format!(" --config {}", c.to_string_lossy()));
     }
     let bar = progress("backbone train");
     let r = train(&s, &out, &command, &bar, |epoch, loss, top1| {
@@ -318,7 +318,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
 
 pub fn demo(a: DemoArgs) -> Result<()> {
     let cfg = if a.quick {
-        Config::resolve(Some("demo-quick"))?
+        Config::resolve(Some("demo-quick".as_ref()))?
     } else {
         a.config.resolve()?
     };

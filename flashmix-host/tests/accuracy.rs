@@ -85,7 +85,29 @@ fn quick_protocol_beats_its_baselines() {
         "retrieval_t_median_m=",
         "mean_pose_t_median_m=",
         "train_seconds=",
+        "failures=",
+        "confidence_auroc=",
+        "t_median_top90_m=",
+        "misses_5m_flagged=",
     ] {
         assert!(text.contains(key), "{text}");
+    }
+    // The confidence: refinement's fitness tells a refined pose from a kept regressed
+    // one (measured on the quick town: AUROC 0.992); the region head's certainty ranks
+    // the regressed poses better than chance (0.602-0.613, 357 failures: chance is 0.5
+    // within 0.02) and puts the scans it put more than 5 m off among its 10 % least
+    // confident far more often than chance would (31 of 83, chance 8; asserted: a
+    // fifth, twice chance). A constant confidence scores 0.5; a random one flags a
+    // tenth.
+    let refined = get("town", "int8+refine");
+    if refined.failures >= 5 {
+        assert!(refined.confidence_auroc > 0.9, "{refined}");
+    }
+    for model in ["f32", "int8"] {
+        let town = get("town", model);
+        assert!(town.confidence_auroc > 0.55, "{town}");
+        assert!(town.t_median_top90_m < town.t_median_m, "{town}");
+        let (misses, flagged) = town.misses_5m;
+        assert!(misses > 0 && flagged * 5 >= misses, "{town}");
     }
 }

@@ -214,6 +214,27 @@ fn a_pose_file_without_its_scan_is_named() {
 }
 
 #[test]
+fn a_pose_path_that_is_a_directory_is_named_as_one() {
+    let d = tempfile::tempdir().unwrap();
+    pcd_ascii(&d.path().join("0.pcd"), 1, &["1 2 3 0.5"]);
+    pcd_ascii(&d.path().join("1.pcd"), 1, &["1 2 3 0.5"]);
+    fs::create_dir_all(d.path().join("poses/1.txt")).unwrap();
+    fs::write(
+        d.path().join("poses/0.txt"),
+        "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n",
+    )
+    .unwrap();
+    let e = err_of(pcd::open(d.path()));
+    assert!(
+        e.contains("1.txt is a directory, not a file") && !e.contains("does not exist"),
+        "{e}"
+    );
+    fs::remove_dir(d.path().join("poses/1.txt")).unwrap();
+    let e = err_of(pcd::open(d.path()));
+    assert!(e.contains("1.txt does not exist"), "{e}");
+}
+
+#[test]
 fn pcd_header_that_lies_about_its_size() {
     let d = tempfile::tempdir().unwrap();
     pcd_ascii(&d.path().join("0.pcd"), 5, &["1 2 3 0.5", "4 5 6 0.25"]);

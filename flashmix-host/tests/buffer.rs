@@ -571,3 +571,82 @@ fn a_build_counts_what_each_scan_held_and_lost() {
     // Three voxel points for M = 8: both scans are sparse.
     assert_eq!(c.sparse, 2);
 }
+
+#[test]
+fn a_zero_spread_is_a_constant_channel_and_all_zero_spreads_are_refused() {
+    // A channel whose standard deviation is 0 was constant over the training records:
+    // the exported blob stores a spread of 1 for it (the core refuses a smaller one),
+    // so that whatever it holds at run time is not multiplied by a million. A buffer
+    // whose every channel has zero spread has nothing to train on and is refused.
+    use buffer::format::{Footer, TRAILER, encode_footer, record_size};
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 12);
+    let out = d.path().join("b.fmb");
+    build(&world, &out, &cfg(64, 4)).unwrap();
+    let good = std::fs::read(&out).unwrap();
+    let count = Buffer::open(&out).unwrap().len();
+    let n = good.len();
+    let flen = u32::from_le_bytes(good[n - 12..n - 8].try_into().unwrap()) as usize;
+    let footer: Footer = postcard::from_bytes(&good[n - TRAILER - flen..n - TRAILER]).unwrap();
+    let with_std = |std: Vec<f32>, name: &str| -> PathBuf {
+        let mut b = good[..count * record_size(64, 32)].to_vec();
+        b.extend(
+            encode_footer(&Footer {
+                std,
+                ..footer.clone()
+            })
+            .unwrap(),
+        );
+        let p = d.path().join(name);
+        std::fs::write(&p, b).unwrap();
+        p
+    };
+    let train = |buf: &Path, model: &Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_flashmix"))
+            .args([
+                "train",
+                "--config",
+                "compact",
+                "--epochs",
+                "1",
+                "--min-steps",
+                "1",
+            ])
+            .arg("--buffer")
+            .arg(buf)
+            .arg("--out")
+            .arg(model)
+            .output()
+            .unwrap()
+    };
+    let mut one = footer.std.clone();
+    one[3] = 0.0;
+    let model = d.path().join("m");
+    let o = train(&with_std(one, "one.fmb"), &model);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(model.join("model.f32.fmx")).unwrap();
+    let blob = flashmix_core::Blob::new_checked(&bytes).unwrap();
+    let cfg = blob.config;
+    let mut at = 0;
+    let mut stored = None;
+    cfg.for_each_tensor::<()>(|id, spec| {
+        if id == flashmix_core::model::TensorId::InputStd {
+            stored = Some(f32::from_le_bytes(
+                blob.payload[at + 12..at + 16].try_into().unwrap(),
+            ));
+        }
+        at += spec.stored_len(blob.precision);
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(stored, Some(1.0), "channel 3's spread as exported");
+
+    let o = train(&with_std(vec![0.0; 32], "flat.fmb"), &d.path().join("m2"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && err.contains("flat.fmb")
+            && err.contains("every descriptor channel has zero spread"),
+        "{err}"
+    );
+}

@@ -392,6 +392,77 @@ fn localize_with_refinement_reaches_centimetres() {
     );
 }
 
+/// Each line of the confidence file beside `poses`: its timestamp and confidence.
+fn confidences(poses: &Path) -> Vec<(f64, f64)> {
+    let side = localize::confidence_path(poses);
+    std::fs::read_to_string(&side)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split(' ').map(|w| w.parse().unwrap()).collect();
+            assert_eq!(v.len(), 3, "timestamp, confidence, sigma: {l}");
+            (v[0], v[1])
+        })
+        .collect()
+}
+
+impl Demo {
+    /// The AUROC of the confidences beside `poses` as a detector of a failure (more
+    /// than 2 m off), and the failures.
+    fn confidence_auroc(&self, poses: &Path) -> (f64, usize) {
+        let read = flashmix_host::io::poses::read_sequence(poses).unwrap();
+        let conf = confidences(poses);
+        assert_eq!(conf.len(), read.len(), "one confidence per pose");
+        for (c, p) in conf.iter().zip(&read) {
+            assert!(
+                (c.0 - p.timestamp.unwrap()).abs() < 1e-5,
+                "{c:?} beside {}",
+                p.timestamp.unwrap()
+            );
+            assert!((0.0..=1.0).contains(&c.1), "{c:?}");
+        }
+        let failed: Vec<bool> = read
+            .iter()
+            .zip(&self.truth)
+            .map(|(p, t)| {
+                let v = p.pose.translation.vector;
+                ((v.x - t.0[0]).powi(2) + (v.y - t.0[1]).powi(2)).sqrt() > 2.0
+            })
+            .collect();
+        let c: Vec<f64> = conf.iter().map(|c| c.1).collect();
+        let failures = failed.iter().filter(|f| **f).count();
+        (flashmix_train::eval::auroc(&c, &failed), failures)
+    }
+}
+
+#[test]
+fn the_confidence_beside_each_pose_tells_a_miss_from_a_fix() {
+    // A constant or random confidence scores 0.5 (within 0.02 for some 300 failures);
+    // refinement's fitness separates the refined poses (centimetres) from the kept
+    // regressed ones (metres): measured 0.987; the region head's certainty ranks the
+    // regressed poses less well: measured 0.594.
+    let d = quick_demo();
+    let scratch = tempfile::tempdir().unwrap();
+    for (refine, at_least) in [(true, 0.9), (false, 0.55)] {
+        let poses = scratch.path().join(format!("poses-{refine}.tum"));
+        d.localize(
+            &d.model_dir(),
+            &d.build(),
+            &Geometric::default(),
+            &poses,
+            refine,
+        )
+        .unwrap();
+        let (auroc, failures) = d.confidence_auroc(&poses);
+        eprintln!("refine={refine}: {failures} failures, confidence AUROC {auroc:.3}");
+        assert!(failures >= 5, "too few failures to judge: {failures}");
+        assert!(
+            auroc >= at_least,
+            "refine={refine}: AUROC {auroc} with {failures} failures"
+        );
+    }
+}
+
 #[test]
 fn a_refine_file_of_another_model_or_none_is_refused_before_any_scan() {
     let d = quick_demo();

@@ -292,15 +292,22 @@ fn live_mode_localises_each_revolution_of_replayed_packets() {
     assert_eq!(lines.len(), 2, "stdout: {out}\nstderr: {log}");
     for l in &lines {
         let v: Vec<&str> = l.split(' ').collect();
-        assert_eq!(v.len(), 9, "TUM and a fitness column: {l}");
+        assert_eq!(v.len(), 10, "TUM, confidence and sigma columns: {l}");
         assert!(
             v[..8]
                 .iter()
                 .all(|x| x.parse::<f64>().is_ok_and(f64::is_finite)),
             "{l}"
         );
-        let fitness: f64 = v[8].parse().unwrap();
-        assert!((0.0..=1.0).contains(&fitness), "{l}");
+        // The compact model on five frames has no regions: a refined pose's confidence
+        // comes from its registration alone (0.5-1), a regressed one refinement did not
+        // keep gets 0.
+        let confidence: f64 = v[8].parse().unwrap();
+        assert!(
+            confidence == 0.0 || (0.5..=1.0).contains(&confidence),
+            "{l}"
+        );
+        assert_eq!(v[9], "nan", "no position uncertainty without regions: {l}");
     }
     assert!(
         log.contains("skipped: a 600-byte packet is not a Velodyne data packet"),
@@ -388,8 +395,8 @@ fn a_capture_localises_like_the_live_mode() {
         .collect();
     assert!(t[0] > 1.67e9 && (t[1] - t[0] - 0.1).abs() < 0.01, "{t:?}");
     assert!(
-        lines.iter().all(|l| l.ends_with(" nan")),
-        "no refinement, no fitness"
+        lines.iter().all(|l| l.ends_with(" nan nan")),
+        "no refinement and no regions: no confidence"
     );
     let summary = String::from_utf8_lossy(&out.stderr);
     assert!(

@@ -111,7 +111,12 @@ mod tests {
         std::os::unix::fs::symlink(&target, &link).unwrap();
         write(&link, b"{}").unwrap();
         assert_eq!(std::fs::read(&target).unwrap(), b"{}");
-        assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+        assert!(
+            std::fs::symlink_metadata(&link)
+                .unwrap()
+                .file_type()
+                .is_symlink()
+        );
         assert!(write(d.path(), b"x").is_err());
     }
 }

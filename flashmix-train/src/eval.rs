@@ -121,6 +121,53 @@ pub fn evaluate(
     }
 }
 
+/// How well `confidence` (higher: surer) tells the `failed` estimates from the others:
+/// the area under the ROC curve of low confidence as a detector of failure, the chance
+/// that a failed estimate is less confident than a good one (ties count half). 1: every
+/// failure is below every success; 0.5: no better than chance. NaN where either group is
+/// empty, or a confidence is NaN.
+pub fn auroc(confidence: &[f64], failed: &[bool]) -> f64 {
+    let n = confidence.len().min(failed.len());
+    let (confidence, failed) = (&confidence[..n], &failed[..n]);
+    let bad = failed.iter().filter(|f| **f).count();
+    let good = n - bad;
+    if bad == 0 || good == 0 || confidence.iter().any(|c| c.is_nan()) {
+        return f64::NAN;
+    }
+    // Mann-Whitney: the ranks of the failures among all, ties given their mean rank.
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| confidence[a].total_cmp(&confidence[b]));
+    let mut rank_sum_good = 0.0;
+    let mut i = 0;
+    while i < n {
+        let mut j = i;
+        while j + 1 < n && confidence[order[j + 1]] == confidence[order[i]] {
+            j += 1;
+        }
+        let mean_rank = (i + j) as f64 / 2.0 + 1.0;
+        rank_sum_good += mean_rank * order[i..=j].iter().filter(|&&k| !failed[k]).count() as f64;
+        i = j + 1;
+    }
+    // Pairs (failure, success) in which the success is the surer one.
+    let u = rank_sum_good - (good * (good + 1)) as f64 / 2.0;
+    u / (good as f64 * bad as f64)
+}
+
+/// The median of `errors` over the `share` (in (0, 1]) of the estimates with the highest
+/// `confidence` (at least one; ties broken by order); NaN if there are none, or a
+/// confidence is NaN.
+pub fn median_of_most_confident(errors: &[f64], confidence: &[f64], share: f64) -> f64 {
+    let n = errors.len().min(confidence.len());
+    if confidence[..n].iter().any(|c| c.is_nan()) {
+        return f64::NAN;
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| confidence[b].total_cmp(&confidence[a]));
+    let keep = ((n as f64 * share).round() as usize).clamp(n.min(1), n);
+    let mut kept: Vec<f64> = order[..keep].iter().map(|&i| errors[i]).collect();
+    median(&mut kept)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -145,5 +192,27 @@ mod tests {
             m.reloc_rate, 0.25,
             "only the 1 m, 0 degree scan is within 5 m and 5 degrees"
         );
+    }
+
+    #[test]
+    fn auroc_counts_the_pairs_a_confidence_orders_right() {
+        // Failures all below successes: 1; all above: 0; one of four pairs wrong: 0.75.
+        let failed = [true, true, false, false];
+        assert_eq!(auroc(&[0.1, 0.2, 0.8, 0.9], &failed), 1.0);
+        assert_eq!(auroc(&[0.8, 0.9, 0.1, 0.2], &failed), 0.0);
+        assert_eq!(auroc(&[0.1, 0.85, 0.8, 0.9], &failed), 0.75);
+        // A tie counts half; one constant confidence is chance.
+        assert_eq!(auroc(&[0.5; 4], &failed), 0.5);
+        assert!(auroc(&[0.1, 0.2], &[false, false]).is_nan());
+        assert!(auroc(&[f64::NAN, 0.2], &[true, false]).is_nan());
+    }
+
+    #[test]
+    fn the_most_confident_share_leaves_the_doubtful_out() {
+        let errors = [0.1, 0.2, 50.0, 0.3];
+        let confidence = [0.9, 0.8, 0.1, 0.7];
+        assert_eq!(median_of_most_confident(&errors, &confidence, 0.75), 0.2);
+        assert_eq!(median_of_most_confident(&errors, &confidence, 1.0), 0.25);
+        assert!(median_of_most_confident(&[], &[], 0.9).is_nan());
     }
 }

@@ -393,14 +393,19 @@ impl Config {
         Config::parse(&text, &path.display().to_string())
     }
 
-    /// `--config` resolved: an existing file, else a preset name, else the default.
-    pub fn resolve(arg: Option<&str>) -> Result<Config, ConfigError> {
+    /// `--config` resolved: an existing file, else a preset name, else the default. A
+    /// file's name need not be UTF-8 (a preset's is).
+    pub fn resolve(arg: Option<&std::ffi::OsStr>) -> Result<Config, ConfigError> {
         match arg {
             None => {
                 Config::preset("demo").unwrap_or_else(|| Err(ConfigError::Unknown("demo".into())))
             }
             Some(a) if Path::new(a).is_file() => Config::load(Path::new(a)),
-            Some(a) => Config::preset(a).unwrap_or_else(|| Err(ConfigError::Unknown(a.into()))),
+            Some(a) => {
+                let name = a.to_string_lossy();
+                Config::preset(&name)
+                    .unwrap_or_else(|| Err(ConfigError::Unknown(name.into_owned())))
+            }
         }
     }
 

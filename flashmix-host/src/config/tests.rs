@@ -178,7 +178,7 @@ fn typos_and_bad_values_are_errors_naming_the_key() {
     let e = Config::parse("[preprocess]\nground = { slope = 1 }\n", "x").unwrap_err();
     assert!(matches!(e, ConfigError::Parse { .. }), "{e}");
     assert!(matches!(
-        Config::resolve(Some("no-such-preset")),
+        Config::resolve(Some("no-such-preset".as_ref())),
         Err(ConfigError::Unknown(_))
     ));
 }

@@ -90,7 +90,7 @@ fn numbers(line: &str) -> Result<Vec<f64>, String> {
 }
 
 fn read_text(path: &Path) -> Result<String, ReadError> {
-    std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))
+    crate::io::files::read_input_text(path, "a pose file").map_err(|e| ReadError::io(path, e))
 }
 
 /// Content lines with their 1-based numbers (blank lines and `#` comments skipped).

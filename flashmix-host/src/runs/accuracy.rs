@@ -18,14 +18,16 @@
 use crate::config::{Config, Lidar, World};
 use crate::io::dataset::{self, Format};
 use crate::io::read::ScanIter;
-use crate::runs::evaluate::{predict, recorded_pose, refine_poses};
+use crate::runs::evaluate::{pose_of, predict_estimates, recorded_pose, refine_poses};
+use crate::runs::localize::Confidence;
 use crate::runs::split::{self, Inputs};
 use crate::runs::train;
 use crate::stages::backbone::Choice;
 use crate::stages::buffer::Buffer;
 use crate::stages::model::Variant;
 use anyhow::{Context, Result, bail};
-use flashmix_train::eval::{Poses, evaluate, translation_error};
+use flashmix_core::PoseEstimate;
+use flashmix_train::eval::{Poses, auroc, evaluate, median_of_most_confident, translation_error};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
@@ -57,13 +59,56 @@ pub struct AccuracyLine {
     pub mean_pose_t_median_m: f64,
     /// Training time (s).
     pub train_seconds: f64,
+    /// The AUROC of the confidence ([`Confidence`]) as a detector of failure (more than
+    /// [`FAILURE_M`] or [`FAILURE_DEG`]; indoors [`FAILURE_INDOOR_M`]): the chance that
+    /// a failed estimate is less confident than a good one. NaN where the set has fewer
+    /// than [`MIN_FAILURES`] failures, or the model no confidence.
+    pub confidence_auroc: f64,
+    /// Failures by that definition.
+    pub failures: usize,
+    /// Median translation error (m) of the 90 % most confident scans.
+    pub t_median_top90_m: f64,
+    /// Scans more than 5 m off, and how many of them are among the 10 % least
+    /// confident (the ones a robot would be told to distrust).
+    pub misses_5m: (usize, usize),
 }
+
+/// `v` to three decimals, `nan` where it is not a number.
+fn fixed(v: f64) -> String {
+    if v.is_nan() {
+        "nan".into()
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+/// The scans more than 5 m off, and those of them among the 10 % least confident.
+fn misses_flagged(errors: &[f64], confidence: &[f64]) -> (usize, usize) {
+    let mut order: Vec<usize> = (0..errors.len()).collect();
+    order.sort_by(|&a, &b| confidence[a].total_cmp(&confidence[b]));
+    let doubted = &order[..errors.len() / 10];
+    let misses = errors.iter().filter(|e| **e > 5.0).count();
+    let flagged = doubted.iter().filter(|&&i| errors[i] > 5.0).count();
+    if confidence.iter().any(|c| c.is_nan()) {
+        return (misses, 0);
+    }
+    (misses, flagged)
+}
+
+/// An estimate fails outdoors beyond this translation error (m)...
+pub const FAILURE_M: f64 = 2.0;
+/// ... indoors beyond this one (m) ...
+pub const FAILURE_INDOOR_M: f64 = 0.25;
+/// ... or beyond this rotation error (degrees).
+pub const FAILURE_DEG: f64 = 5.0;
+/// Failures a set needs for its confidence AUROC to be reported.
+pub const MIN_FAILURES: usize = 5;
 
 impl std::fmt::Display for AccuracyLine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "accuracy set={} model={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1}",
+            "accuracy set={} model={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1} failures={} confidence_auroc={} t_median_top90_m={} misses_5m_flagged={}/{}",
             self.set,
             self.model,
             self.t_median_m,
@@ -74,7 +119,12 @@ impl std::fmt::Display for AccuracyLine {
             self.oracle_t_median_m,
             self.retrieval_t_median_m,
             self.mean_pose_t_median_m,
-            self.train_seconds
+            self.train_seconds,
+            self.failures,
+            fixed(self.confidence_auroc),
+            fixed(self.t_median_top90_m),
+            self.misses_5m.1,
+            self.misses_5m.0
         )
     }
 }
@@ -186,12 +236,46 @@ impl Protocol {
         )?;
         let (train, test) = (train_buf, Buffer::open(&bufs.test)?);
         let base = Baselines::of(&train, &test, cfg.buffer.passes)?;
-        let (pf, truth) = predict(&model_dir.join(Variant::F32.blob()), &test)?;
-        let (pq, _) = predict(&model_dir.join(Variant::Int8.blob()), &test)?;
-        let pr = refine_poses(&model_dir.join(Variant::Int8Refine.blob()), &test, &pq)?.poses;
+        let (ef, truth) = predict_estimates(&model_dir.join(Variant::F32.blob()), &test)?;
+        let (eq, _) = predict_estimates(&model_dir.join(Variant::Int8.blob()), &test)?;
+        let pf: Poses = ef.iter().map(pose_of).collect();
+        let pq: Poses = eq.iter().map(pose_of).collect();
+        let refined = refine_poses(&model_dir.join(Variant::Int8Refine.blob()), &test, &pq)?;
+        let pr = refined.poses.clone();
+        let confidence = |e: &[PoseEstimate], refine: bool| -> Vec<f64> {
+            e.iter()
+                .enumerate()
+                .map(|(i, e)| Confidence::of(e, refine.then(|| &refined.done[i])).value)
+                .collect()
+        };
+        let confidences = [
+            confidence(&ef, false),
+            confidence(&eq, false),
+            confidence(&eq, true),
+        ];
+        let failure_m = match cfg.simulate.world {
+            World::Indoor if matches!(plan.source, Source::Sim) => FAILURE_INDOOR_M,
+            _ => FAILURE_M,
+        };
         let mut out = Vec::new();
-        for (variant, pred) in Variant::ALL.into_iter().zip([&pf, &pq, &pr]) {
+        for ((variant, pred), conf) in Variant::ALL
+            .into_iter()
+            .zip([&pf, &pq, &pr])
+            .zip(&confidences)
+        {
             let m = evaluate(pred, &truth, 5.0, 5.0);
+            let te: Vec<f64> = pred
+                .iter()
+                .zip(&truth)
+                .map(|(p, t)| translation_error(p, t))
+                .collect();
+            let failed: Vec<bool> = pred
+                .iter()
+                .zip(&truth)
+                .zip(&te)
+                .map(|((p, t), e)| *e > failure_m || p.1.angle_deg(&t.1) as f64 > FAILURE_DEG)
+                .collect();
+            let failures = failed.iter().filter(|f| **f).count();
             out.push(AccuracyLine {
                 set: set.to_string(),
                 model: variant,
@@ -204,6 +288,14 @@ impl Protocol {
                 retrieval_t_median_m: base.retrieval,
                 mean_pose_t_median_m: base.mean_pose,
                 train_seconds: trained.train_seconds,
+                failures,
+                confidence_auroc: if failures >= MIN_FAILURES {
+                    auroc(conf, &failed)
+                } else {
+                    f64::NAN
+                },
+                t_median_top90_m: median_of_most_confident(&te, conf, 0.9),
+                misses_5m: misses_flagged(&te, conf),
             });
         }
         Ok(out)

@@ -4,11 +4,13 @@
 //! as JSON.
 
 use crate::io::poses::{from_isometry, to_isometry};
+use crate::runs::localize::Confidence;
 use crate::runs::localize::Localizer;
 use crate::stages::buffer::Buffer;
 use crate::stages::model::{F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, ModelFile, Variant};
 use crate::stages::refine::{Outcome, Refinement};
 use anyhow::{Result, bail};
+use flashmix_core::PoseEstimate;
 use flashmix_core::pose::Quat;
 use flashmix_train::eval::{Metrics, PoseDiff, Poses, evaluate};
 use flashmix_train::samples::Samples;
@@ -18,6 +20,17 @@ use std::path::Path;
 
 /// Predicted and true poses of every scan of `buf` by the blob at `model_path`.
 pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
+    let (estimates, truth) = predict_estimates(model_path, buf)?;
+    Ok((estimates.iter().map(pose_of).collect(), truth))
+}
+
+/// A core estimate's pose, as the error measures take it.
+pub fn pose_of(e: &PoseEstimate) -> ([f64; 3], Quat) {
+    (e.pose.translation.map(|v| v as f64), e.pose.rotation)
+}
+
+/// [`predict`] with the core's whole estimates (region certainty included).
+pub fn predict_estimates(model_path: &Path, buf: &Buffer) -> Result<(Vec<PoseEstimate>, Poses)> {
     let file = ModelFile::open(model_path)?;
     file.require_buffer(buf)?;
     let loc = Localizer::new(&file, false)?;
@@ -35,7 +48,7 @@ pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
                 buf.path().display()
             )
         })?;
-        pred.push((e.pose.translation.map(|v| v as f64), e.pose.rotation));
+        pred.push(e);
         truth.push(recorded_pose(buf, i));
     }
     Ok((pred, truth))
@@ -157,6 +170,60 @@ pub struct PairMetrics {
     pub int8_refine: Option<ModelMetrics>,
 }
 
+/// How well a variant's confidence ([`Confidence`]) ranks its errors, a failure being an
+/// estimate outside the report's relocalisation thresholds.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ConfidenceReport {
+    /// The variant.
+    pub model: &'static str,
+    /// Estimates outside the thresholds.
+    pub failures: usize,
+    /// The chance that a failed estimate is less confident than a good one (`null`
+    /// where there are no failures, no successes or no confidence).
+    pub auroc: Option<f64>,
+    /// Median translation error (m) of the 90 % most confident estimates.
+    pub t_median_top90_m: Option<f64>,
+}
+
+impl ConfidenceReport {
+    fn of(v: Variant, pred: &Poses, truth: &Poses, c: &[Confidence], th: (f64, f64)) -> Self {
+        let te: Vec<f64> = pred
+            .iter()
+            .zip(truth)
+            .map(|(p, t)| flashmix_train::eval::translation_error(p, t))
+            .collect();
+        let failed: Vec<bool> = pred
+            .iter()
+            .zip(truth)
+            .zip(&te)
+            .map(|((p, t), e)| *e >= th.0 || p.1.angle_deg(&t.1) as f64 >= th.1)
+            .collect();
+        let value: Vec<f64> = c.iter().map(|c| c.value).collect();
+        let finite = |x: f64| x.is_finite().then_some(x);
+        ConfidenceReport {
+            model: v.name(),
+            failures: failed.iter().filter(|f| **f).count(),
+            auroc: finite(flashmix_train::eval::auroc(&value, &failed)),
+            t_median_top90_m: finite(flashmix_train::eval::median_of_most_confident(
+                &te, &value, 0.9,
+            )),
+        }
+    }
+}
+
+/// The variants that ran and their poses.
+fn models_of<'a>(
+    pf: &'a Poses,
+    pq: &'a Poses,
+    r: Option<&'a Refined>,
+) -> Vec<(Variant, &'a Poses)> {
+    let mut v = vec![(Variant::F32, pf), (Variant::Int8, pq)];
+    if let Some(r) = r {
+        v.push((Variant::Int8Refine, &r.poses));
+    }
+    v
+}
+
 /// What refinement of the int8 poses did.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct RefineReport {
@@ -247,6 +314,8 @@ pub struct Report {
     /// The int8 poses refined against the model folder's refine file, when asked for.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub int8_refine: Option<RefineReport>,
+    /// How well each variant's confidence ranks its errors.
+    pub confidence: Vec<ConfidenceReport>,
     /// int8 poses against f32 poses.
     pub int8_vs_float: PoseDiff,
     /// The configured relocalisation thresholds.
@@ -287,15 +356,29 @@ impl Report {
 /// `poses-<sequence>-truth.tum`.
 pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool) -> Result<Report> {
     let buf = Buffer::open(test)?;
-    let (pf, truth) = predict(&model_dir.join(F32_BLOB), &buf)?;
+    let (ef, truth) = predict_estimates(&model_dir.join(F32_BLOB), &buf)?;
     let t0 = std::time::Instant::now();
-    let (pq, _) = predict(&model_dir.join(INT8_BLOB), &buf)?;
+    let (eq, _) = predict_estimates(&model_dir.join(INT8_BLOB), &buf)?;
     let regress_secs = t0.elapsed().as_secs_f64();
+    let (pf, pq): (Poses, Poses) = (
+        ef.iter().map(pose_of).collect(),
+        eq.iter().map(pose_of).collect(),
+    );
     let refined = if refine {
         Some(refine_poses(&model_dir.join(INT8_BLOB), &buf, &pq)?)
     } else {
         None
     };
+    let of = |e: &[PoseEstimate], r: Option<&Refined>| -> Vec<Confidence> {
+        e.iter()
+            .enumerate()
+            .map(|(i, e)| Confidence::of(e, r.map(|r| &r.done[i])))
+            .collect()
+    };
+    let mut confidences = vec![of(&ef, None), of(&eq, None)];
+    if let Some(r) = &refined {
+        confidences.push(of(&eq, Some(r)));
+    }
     let f = buf.footer();
     let mut pngs = Vec::new();
     let mut per_sequence = BTreeMap::new();
@@ -310,10 +393,7 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
                 .collect::<Vec<_>>()
         };
         let t = pick(&truth);
-        let mut models = vec![(Variant::F32, &pf), (Variant::Int8, &pq)];
-        if let Some(r) = &refined {
-            models.push((Variant::Int8Refine, &r.poses));
-        }
+        let models = models_of(&pf, &pq, refined.as_ref());
         let metrics: Vec<ModelMetrics> = models
             .iter()
             .map(|(_, pred)| ModelMetrics::of(&pick(pred), &t, th).0)
@@ -341,7 +421,18 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
             crate::io::atomic::write(&tum, text.as_bytes())
                 .map_err(|e| anyhow::anyhow!("writing {}: {e}", tum.display()))
         };
-        for ((tag, pred), m) in models.iter().zip(&metrics) {
+        // Beside each variant's poses, their confidences (as `localize` writes them).
+        let write_confidence = |tag: &str, c: &[Confidence]| -> Result<()> {
+            let path = model_dir.join(format!("poses-{name}-{tag}.confidence"));
+            let text: String = rows
+                .iter()
+                .zip(&times)
+                .map(|(&i, &t)| format!("{t:.6} {}\n", c[i].columns()))
+                .collect();
+            crate::io::atomic::write(&path, text.as_bytes())
+                .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
+        };
+        for (((tag, pred), m), conf) in models.iter().zip(&metrics).zip(&confidences) {
             let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
             let t_err: Vec<f64> = rows
                 .iter()
@@ -367,6 +458,7 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             pngs.push(path.display().to_string());
             write_tum(tag.name(), pred)?;
+            write_confidence(tag.name(), conf)?;
         }
         write_tum("truth", &truth)?;
     }
@@ -381,6 +473,11 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
     let calibrated = predict(&model_dir.join(INT8_CALIBRATED_BLOB), &buf)
         .ok()
         .map(|(pc, _)| ModelMetrics::of(&pc, &truth, th).0);
+    let confidence = models_of(&pf, &pq, refined.as_ref())
+        .into_iter()
+        .zip(&confidences)
+        .map(|((v, pred), c)| ConfidenceReport::of(v, pred, &truth, c, th))
+        .collect();
     Ok(Report {
         float: ModelMetrics::of(&pf, &truth, th).0,
         int8: ModelMetrics::of(&pq, &truth, th).0,
@@ -395,6 +492,7 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
                 r.stored_points,
             )
         }),
+        confidence,
         int8_vs_float: PoseDiff::between(&pf, &pq),
         reloc_thresholds: Thresholds {
             t_m: th.0,

@@ -26,7 +26,7 @@ use indicatif::ProgressBar;
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Scans read before a parallel pass over them.
@@ -189,6 +189,76 @@ impl Estimate {
     pub fn fitness(&self) -> Option<f64> {
         self.refinement.as_ref().map(|r| r.fitness)
     }
+
+    /// How far the pose can be trusted ([`Confidence`]).
+    pub fn confidence(&self) -> Confidence {
+        Confidence::of(&self.regressed, self.refinement.as_ref())
+    }
+}
+
+/// How far an estimate can be trusted: a confidence in [0, 1] and, for a regressed pose,
+/// a position uncertainty.
+///
+/// - A refined pose (refinement kept the registration): `0.5 + 0.5 * fitness`, the
+///   registration's share of scan points on stored points, above every pose refinement
+///   did not keep. Its `sigma_m` is NaN (not estimated).
+/// - A regressed pose: the region head's confidence ([`flashmix_core::Certainty`],
+///   `1 / (1 + sigma_m)` with `sigma_m` the spread of the places the head hesitates
+///   between plus the regressed offset, metres), halved where refinement ran and did not
+///   keep a registration (0 for a model without regions).
+/// - A model without regions, not refined, gives NaN for both: it has nothing to say.
+///
+/// `BENCHMARKS.md` has how well each ranks the errors (the accuracy protocol's
+/// `confidence_auroc`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Confidence {
+    /// In [0, 1]; higher is surer; NaN where unknown.
+    pub value: f64,
+    /// Position uncertainty (metres), isotropic; NaN where unknown.
+    pub sigma_m: f64,
+}
+
+impl Confidence {
+    /// The confidence of `regressed`, after `refinement` where it ran.
+    pub fn of(regressed: &PoseEstimate, refinement: Option<&Refinement>) -> Confidence {
+        let (c, sigma) = regressed.certainty.map_or((f64::NAN, f64::NAN), |c| {
+            (c.confidence() as f64, c.sigma_m() as f64)
+        });
+        match refinement {
+            None => Confidence {
+                value: c,
+                sigma_m: sigma,
+            },
+            Some(r) if r.outcome == Outcome::Refined => Confidence {
+                value: 0.5 + 0.5 * r.fitness.clamp(0.0, 1.0),
+                sigma_m: f64::NAN,
+            },
+            Some(_) => Confidence {
+                value: if c.is_finite() { 0.5 * c } else { 0.0 },
+                sigma_m: sigma,
+            },
+        }
+    }
+
+    /// `confidence sigma_m` as the pose lines' extra columns (`nan` where unknown).
+    pub fn columns(&self) -> String {
+        let f = |v: f64, digits: usize| {
+            if v.is_finite() {
+                format!("{v:.digits$}")
+            } else {
+                "nan".to_string()
+            }
+        };
+        format!("{} {}", f(self.value, 4), f(self.sigma_m, 3))
+    }
+}
+
+/// The file beside a pose file `out` that holds each pose's confidence: `out` with the
+/// extension `confidence` (`poses.tum` -> `poses.confidence`), one line per pose,
+/// `timestamp confidence sigma_m`. The pose file itself stays plain TUM or KITTI, which
+/// evo and other tools read.
+pub fn confidence_path(out: &Path) -> PathBuf {
+    out.with_extension("confidence")
 }
 
 /// Why a scan could not be localised.
@@ -305,6 +375,7 @@ pub fn localize(
     let mut busy = StageTimes::default();
     let t = Instant::now();
     let mut text = String::new();
+    let mut confidence = String::new();
     let mut n = 0u64;
     let mut batch: Vec<PosedScan> = Vec::with_capacity(BATCH);
     let mut scans = inputs.into_iter().flat_map(|(_, scans)| scans).peekable();
@@ -329,6 +400,11 @@ pub fn localize(
             busy.add(&e.times);
             text.push_str(&format.line(scan.scan.timestamp, &e.pose));
             text.push('\n');
+            confidence.push_str(&format!(
+                "{:.6} {}\n",
+                scan.scan.timestamp,
+                e.confidence().columns()
+            ));
             n += 1;
             progress.inc(1);
         }
@@ -336,6 +412,9 @@ pub fn localize(
     progress.finish_and_clear();
     crate::io::atomic::write(out, text.as_bytes())
         .with_context(|| format!("writing {}", out.display()))?;
+    let side = confidence_path(out);
+    crate::io::atomic::write(&side, confidence.as_bytes())
+        .with_context(|| format!("writing {}", side.display()))?;
     Ok(Localized {
         scans: n as usize,
         outcomes,

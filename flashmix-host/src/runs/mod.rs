@@ -5,6 +5,7 @@
 //! fuzz target ([`formats`]) and what a file is ([`inspect`]).
 
 pub mod accuracy;
+#[cfg(feature = "learned")]
 pub mod backbone_training;
 pub mod board;
 pub mod demo;

@@ -8,6 +8,7 @@ use crate::stages::model::{
 };
 use crate::stages::refine::{MapSettings, REFINE_FILE};
 use anyhow::{Context, Result, bail};
+use flashmix_core::infer::MIN_INPUT_STD;
 use flashmix_core::model::ModelConfig;
 use flashmix_train::checkpoint::Checkpoint;
 use flashmix_train::network::Network;
@@ -47,6 +48,14 @@ pub fn train(
     if buf.len() < 2 {
         bail!(
             "{}: {} scans is too few to train on",
+            buf.path().display(),
+            buf.len()
+        );
+    }
+    let f = buf.footer();
+    if f.std.iter().all(|&s| s < MIN_INPUT_STD) {
+        bail!(
+            "{}: every descriptor channel has zero spread (its std, below {MIN_INPUT_STD}, over all {} records): the scans' descriptors are all alike, nothing to train on",
             buf.path().display(),
             buf.len()
         );

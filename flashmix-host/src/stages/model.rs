@@ -8,6 +8,7 @@ use crate::stages::refine::{self, IcpSettings, MapSettings, RefineError, RefineM
 use anyhow::{Context, Result, bail};
 use flashmix_core::blob::{self, InputSource};
 use flashmix_core::infer::InputRanges;
+use flashmix_core::infer::standardising_std;
 use flashmix_core::model::{ModelConfig, Precision};
 use flashmix_core::{Blob, Regressor};
 use flashmix_train::checkpoint::Checkpoint;
@@ -247,9 +248,10 @@ pub fn export_checkpoint(
     }
     let f = buf.footer();
     let m = ck.translation_mean;
+    let spread: Vec<f32> = f.std.iter().map(|&s| standardising_std(s)).collect();
     let params = net.export_params(&DataStats {
         input_mean: &f.mean,
-        input_std: &f.std,
+        input_std: &spread,
         translation_mean: [m[0] as f32, m[1] as f32, m[2] as f32],
         translation_scale: 1.0 / ck.translation_factor,
         region_poses: &ck.region_poses,

@@ -33,7 +33,8 @@ fn euler_pose(x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64) -> Isomet
 /// Oxford Radar RobotCar: `velodyne_left` (or `velodyne_right`) with `gps/ins.csv`.
 pub fn oxford(dir: &Path, lidar: &str) -> Result<ScanIter, ReadError> {
     let ins = dir.join("gps/ins.csv");
-    let text = std::fs::read_to_string(&ins).map_err(|e| ReadError::io(&ins, e))?;
+    let text = crate::io::files::read_input_text(&ins, "a sensor file")
+        .map_err(|e| ReadError::io(&ins, e))?;
     let header: Vec<&str> = text
         .lines()
         .next()
@@ -100,7 +101,8 @@ pub fn oxford(dir: &Path, lidar: &str) -> Result<ScanIter, ReadError> {
 /// `None` where neither folder holds both files.
 pub fn oxford_extrinsic(dir: &Path, lidar: &str) -> Result<Option<Isometry3<f64>>, ReadError> {
     let read = |path: &Path| -> Result<Isometry3<f64>, ReadError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))?;
+        let text = crate::io::files::read_input_text(path, "a pose or time file")
+            .map_err(|e| ReadError::io(path, e))?;
         let v: Vec<f64> = text
             .split_whitespace()
             .map(str::parse)
@@ -210,10 +212,10 @@ pub fn vreloc(seq: &Path) -> Result<ScanIter, ReadError> {
             .unwrap_or_default()
             .to_string();
         let pose_file = seq.join(format!("{stem}.pose.txt"));
-        if !pose_file.is_file() {
+        if let Some(why) = crate::io::files::missing(&pose_file) {
             return Err(ReadError::Pairing {
                 path: s,
-                reason: format!("no pose: {} does not exist", pose_file.display()),
+                reason: format!("no pose: {} {why}", pose_file.display()),
             });
         }
         items.push((s, poses::read_single(&pose_file)?.pose));

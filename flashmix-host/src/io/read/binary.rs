@@ -107,7 +107,7 @@ fn check_intensity(path: &Path, intensity: &[f32], len: usize) -> Result<(), Rea
 
 /// Reads and decodes one binary scan file.
 pub fn read(path: &Path, layout: BinLayout) -> Result<Scan, ReadError> {
-    let bytes = std::fs::read(path).map_err(|e| ReadError::io(path, e))?;
+    let bytes = crate::io::files::read_input(path, "a scan").map_err(|e| ReadError::io(path, e))?;
     decode(path, &bytes, layout)
 }
 

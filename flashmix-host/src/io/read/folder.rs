@@ -46,10 +46,10 @@ pub fn open(
         for s in &scans {
             let stem = s.file_stem().unwrap_or_default();
             let pose_file = per_scan.join(stem).with_extension("txt");
-            if !pose_file.is_file() {
+            if let Some(why) = crate::io::files::missing(&pose_file) {
                 return Err(ReadError::Pairing {
                     path: s.clone(),
-                    reason: format!("no pose: {} does not exist", pose_file.display()),
+                    reason: format!("no pose: {} {why}", pose_file.display()),
                 });
             }
             v.push(poses::read_single(&pose_file)?.pose);

@@ -30,7 +30,8 @@ pub fn write_bin(path: &Path, scan: &Scan) -> Result<(), ReadError> {
 
 /// The `Tr` of a KITTI `calib.txt`.
 pub fn read_calib(path: &Path) -> Result<Isometry3<f64>, ReadError> {
-    let text = std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))?;
+    let text = crate::io::files::read_input_text(path, "a calibration or time file")
+        .map_err(|e| ReadError::io(path, e))?;
     for (i, line) in text.lines().enumerate() {
         if let Some(rest) = line.trim().strip_prefix("Tr:") {
             let nums: Result<Vec<f64>, _> = rest.split_whitespace().map(str::parse).collect();
@@ -124,7 +125,8 @@ fn read_times(path: &Path, n: usize) -> Result<Option<Vec<f64>>, ReadError> {
     if !crate::io::files::present(path) {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))?;
+    let text = crate::io::files::read_input_text(path, "a calibration or time file")
+        .map_err(|e| ReadError::io(path, e))?;
     let mut out = Vec::with_capacity(n);
     for (i, l) in text
         .lines()

@@ -245,7 +245,8 @@ pub fn bag_files(path: &Path) -> Result<Vec<PathBuf>, ReadError> {
     }
     let meta = path.join("metadata.yaml");
     if crate::io::files::present(&meta) {
-        let text = std::fs::read_to_string(&meta).map_err(|e| ReadError::io(&meta, e))?;
+        let text = crate::io::files::read_input_text(&meta, "a bag's metadata")
+            .map_err(|e| ReadError::io(&meta, e))?;
         let listed = listed_files(&text);
         if !listed.is_empty() {
             return Ok(listed.iter().map(|f| path.join(f)).collect());

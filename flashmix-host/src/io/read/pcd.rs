@@ -148,6 +148,7 @@ pub fn read_pcd(path: &Path) -> Result<Scan, ReadError> {
         path: path.into(),
         reason,
     };
+    crate::io::files::check_input(path, "a scan").map_err(|e| ReadError::io(path, e))?;
     check_layout(path).map_err(|reason| bad(format!("not a readable PCD file: {reason}")))?;
     let reader = DynReader::open(path).map_err(|e| bad(format!("not a readable PCD file: {e}")))?;
     let meta = reader.meta().clone();

@@ -28,6 +28,7 @@ pub fn read_ply(path: &Path) -> Result<Scan, ReadError> {
         path: path.into(),
         reason,
     };
+    crate::io::files::check_input(path, "a scan").map_err(|e| ReadError::io(path, e))?;
     let f = std::fs::File::open(path).map_err(|e| ReadError::io(path, e))?;
     let mut r = std::io::BufReader::new(f);
     let parser = Parser::<DefaultElement>::new();

@@ -65,7 +65,8 @@ pub fn read_csv(
     header: usize,
     parse: impl Fn(&[f64]) -> Result<Option<(f64, nalgebra::Isometry3<f64>)>, String>,
 ) -> Result<Trajectory, ReadError> {
-    let text = std::fs::read_to_string(path).map_err(|e| ReadError::io(path, e))?;
+    let text = crate::io::files::read_input_text(path, "a pose or time file")
+        .map_err(|e| ReadError::io(path, e))?;
     parse_csv(&text, path, header, parse)
 }
 

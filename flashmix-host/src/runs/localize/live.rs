@@ -4,10 +4,9 @@
 //! [`ScanLocalizer`] and written as one line the moment it is done.
 //!
 //! A line is a TUM pose (`t x y z qx qy qz qw`, t when the revolution's first packet
-//! arrived: Unix time in seconds, or the capture's stamp) followed by a ninth column,
-//! the registration's fitness (the share of the scan's sampled points within reach of a
-//! stored point at the final pose, 0-1) where the model is refined, else `nan`. Lines
-//! are flushed one by one.
+//! arrived: Unix time in seconds, or the capture's stamp) followed by two columns, the
+//! pose's confidence (0-1) and its position uncertainty in metres
+//! ([`super::Confidence`]; `nan` where unknown). Lines are flushed one by one.
 //!
 //! Bad packets (truncated, of another model, damaged) are skipped and counted, with the
 //! first few named on the log; an incomplete revolution (the first, or one a silence in
@@ -117,8 +116,11 @@ pub enum LiveError {
 
 /// The line of one localised revolution.
 pub fn line(rev: &Revolution, e: &Estimate) -> String {
-    let fitness = e.fitness().map_or("nan".to_string(), |f| format!("{f:.4}"));
-    format!("{} {fitness}", PoseFormat::Tum.line(rev.time, &e.pose))
+    format!(
+        "{} {}",
+        PoseFormat::Tum.line(rev.time, &e.pose),
+        e.confidence().columns()
+    )
 }
 
 /// Writes a line for each revolution ready.

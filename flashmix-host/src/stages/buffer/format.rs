@@ -17,6 +17,7 @@
 //! naming the file and the record.
 
 use super::BufferError;
+use flashmix_core::infer::standardising_std;
 use half::f16;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
@@ -401,7 +402,8 @@ impl Buffer {
     }
 
     /// Descriptors of record `i` as f32, standardised with the buffer's statistics
-    /// (`(x - mean) / (std + 1e-6)`, as the reference does), into `out` (M x d).
+    /// (`(x - mean) / (std + 1e-6)`, as the reference does; a constant channel's std taken
+    /// as 1, as the exported blob stores it: [`standardising_std`]), into `out` (M x d).
     pub fn standardized(&self, i: usize, out: &mut [f32]) {
         let (m, d) = (self.footer.points as usize, self.footer.channels as usize);
         for (k, (o, v)) in out
@@ -410,7 +412,8 @@ impl Buffer {
             .enumerate()
         {
             let c = k % d;
-            *o = (v.to_f32() - self.footer.mean[c]) / (self.footer.std[c] + 1e-6);
+            *o =
+                (v.to_f32() - self.footer.mean[c]) / (standardising_std(self.footer.std[c]) + 1e-6);
         }
     }
 
