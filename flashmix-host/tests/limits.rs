@@ -39,25 +39,38 @@ fn refused(o: &Output, file: &str) {
 
 const HUGE: u64 = 2 << 30;
 
+/// A one-scan KITTI folder `dir/name`, its scan written by `scan`, its pose file by
+/// `poses`; the `buffer` arguments that read it into `dir/name.fmb`.
+fn kitti(dir: &Path, name: &str, scan: impl Fn(&Path), poses: impl Fn(&Path)) -> Vec<String> {
+    let seq = dir.join(name);
+    fs::create_dir_all(seq.join("velodyne")).unwrap();
+    scan(&seq.join("velodyne/000000.bin"));
+    poses(&seq.join("poses.txt"));
+    let out = dir.join(format!("{name}.fmb"));
+    [
+        "buffer",
+        "--input",
+        seq.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+fn one_pose(path: &Path) {
+    fs::write(path, "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 #[test]
 fn a_two_gib_kitti_scan_is_refused_before_it_is_read() {
     let d = tempfile::tempdir().unwrap();
-    let seq = d.path().join("seq");
-    fs::create_dir_all(seq.join("velodyne")).unwrap();
-    sparse(&seq.join("velodyne/000000.bin"), HUGE);
-    fs::write(seq.join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
-    let s = |p: &Path| p.to_str().unwrap().to_string();
-    let o = flashmix_within_4_gib(
-        &[
-            "buffer",
-            "--input",
-            &s(&seq),
-            "--out",
-            &s(&d.path().join("b.fmb")),
-        ],
-        &[],
-    );
-    refused(&o, "000000.bin");
+    let args = kitti(d.path(), "seq", |p| sparse(p, HUGE), one_pose);
+    refused(&flashmix_within_4_gib(&strs(&args), &[]), "000000.bin");
 }
 
 #[test]
@@ -67,7 +80,7 @@ fn a_two_gib_ply_scan_and_pose_file_are_refused() {
     let ply = d.path().join("ply");
     fs::create_dir_all(&ply).unwrap();
     sparse(&ply.join("0.ply"), HUGE);
-    fs::write(ply.join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+    one_pose(&ply.join("poses.txt"));
     let o = flashmix_within_4_gib(
         &[
             "buffer",
@@ -79,46 +92,31 @@ fn a_two_gib_ply_scan_and_pose_file_are_refused() {
         &[],
     );
     refused(&o, "0.ply");
-
-    let kitti = d.path().join("kitti");
-    fs::create_dir_all(kitti.join("velodyne")).unwrap();
-    fs::write(kitti.join("velodyne/000000.bin"), [0u8; 16]).unwrap();
-    sparse(&kitti.join("poses.txt"), HUGE);
-    let o = flashmix_within_4_gib(
-        &[
-            "buffer",
-            "--input",
-            &s(&kitti),
-            "--out",
-            &s(&d.path().join("c.fmb")),
-        ],
-        &[],
+    let args = kitti(
+        d.path(),
+        "kitti",
+        |p| fs::write(p, [0u8; 16]).unwrap(),
+        |p| sparse(p, HUGE),
     );
-    refused(&o, "poses.txt");
+    refused(&flashmix_within_4_gib(&strs(&args), &[]), "poses.txt");
 }
 
 #[test]
 fn the_bound_is_a_setting() {
     // 1 MB: a 2 MB scan is refused by name; the message gives the bound in force.
     let d = tempfile::tempdir().unwrap();
-    let seq = d.path().join("seq");
-    fs::create_dir_all(seq.join("velodyne")).unwrap();
-    fs::write(seq.join("velodyne/000000.bin"), vec![0u8; 2 << 20]).unwrap();
-    fs::write(seq.join("poses.txt"), "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
-    let s = |p: &Path| p.to_str().unwrap().to_string();
-    let args = [
-        "buffer",
-        "--input",
-        &s(&seq),
-        "--out",
-        &s(&d.path().join("b.fmb")),
-    ];
-    let o = flashmix_within_4_gib(&args, &[(MAX_INPUT_SETTING, "1")]);
+    let args = kitti(
+        d.path(),
+        "seq",
+        |p| fs::write(p, vec![0u8; 2 << 20]).unwrap(),
+        one_pose,
+    );
+    let o = flashmix_within_4_gib(&strs(&args), &[(MAX_INPUT_SETTING, "1")]);
     refused(&o, "000000.bin");
     assert!(String::from_utf8_lossy(&o.stderr).contains("1 MB at most"));
     // The default reads it (an all-zero scan: every point at the origin, dropped by the
     // range filter, so the build stops on an empty scan, named, not on its size).
-    let o = flashmix_within_4_gib(&args, &[]);
+    let o = flashmix_within_4_gib(&strs(&args), &[]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!err.contains(MAX_INPUT_SETTING), "{err}");
     const { assert!(DEFAULT_MAX_INPUT_MB >= 256) };
