@@ -32,7 +32,7 @@ pub struct TrainConfig {
     /// At least this many optimiser steps, however few the scans: a short recording
     /// runs more epochs (0: `epochs` alone decides). See [`TrainConfig::schedule`].
     pub min_steps: usize,
-    /// Scans per batch [1024]; at most a quarter of the scans (see
+    /// Scans per batch \[1024\]; at most a quarter of the scans (see
     /// [`TrainConfig::schedule`]).
     pub batch: usize,
     /// Peak learning rate [0.01].

@@ -1,7 +1,7 @@
 //! The accuracy protocol (`flashmix bench accuracy`): fixed, seeded train / test splits
 //! of simulated and real places, the regressor trained with the given settings and
 //! evaluated in f32, int8, and int8 refined against the training scans' stored points
-//! ([`crate::refine`]), beside three baselines on the same split:
+//! ([`crate::stages::refine`]), beside three baselines on the same split:
 //!
 //! - **mean pose**: every test scan placed at the mean training position;
 //! - **oracle**: the training pose nearest the true pose (what a perfect lookup of the

@@ -64,7 +64,7 @@ pub fn prepare(
     Ok(out)
 }
 
-/// What [`write`] produced.
+/// What [`fn@write`] produced.
 #[derive(Clone, Debug)]
 pub struct BoardData {
     /// The folder.

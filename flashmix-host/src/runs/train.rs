@@ -32,7 +32,7 @@ pub struct Trained {
 
 /// Trains `model` on the open buffer `buf`, writing a checkpoint to
 /// `dir/checkpoint.fmc` (at most every `tc.checkpoint_every`, and after the last epoch),
-/// then [`export`]s the blobs and the refine file into `dir`. With
+/// then [`export`](crate::stages::model::export)s the blobs and the refine file into `dir`. With
 /// `resume` an existing checkpoint is continued (to the same result as an uninterrupted
 /// run), otherwise training starts over.
 pub fn train(

@@ -2,12 +2,12 @@
 //! [`flashmix_core::model`] plus what only training needs (BatchNorm before folding,
 //! dropout, the projector). All trainable parameters live in one flat vector, so the
 //! optimiser is one loop; where each tensor lives is derived from the core's one tensor
-//! walk ([`layout`]).
+//! walk (`layout`).
 //!
 //! Batches are `B x M x d` standardised descriptors (row-major). The stages, each with
-//! its forward, backward and cache: [`mixer`], [`aggregate`], [`head`] (predictor and
-//! pose head) and [`projector`] (training only); [`dense`] is the one linear layer and
-//! [`export`] folds BatchNorm into the core's layout.
+//! its forward, backward and cache: `mixer`, `aggregate`, `head` (predictor and
+//! pose head) and `projector` (training only); `dense` is the one linear layer and
+//! `export` folds BatchNorm into the core's layout.
 
 mod aggregate;
 mod dense;

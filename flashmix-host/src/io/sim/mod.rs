@@ -255,7 +255,7 @@ fn remove_scans_from(velo: &Path, n: usize) -> Result<(), ReadError> {
     Ok(())
 }
 
-/// Writes `text` to `path` atomically (see [`crate::atomic`]).
+/// Writes `text` to `path` atomically (see [`crate::io::atomic`]).
 pub fn write_atomic(path: &Path, text: &str) -> Result<(), ReadError> {
     crate::io::atomic::write(path, text.as_bytes()).map_err(|e| ReadError::io(path, e))
 }

@@ -1,4 +1,4 @@
-//! Building a buffer: each scan through the [`crate::frontend`] (preprocess, farthest
+//! Building a buffer: each scan through the [`crate::stages::frontend`] (preprocess, farthest
 //! point sampling to M from a seeded start, the backbone on the M sampled points with
 //! neighbourhoods from all voxel points), f16 descriptors; per-channel statistics over
 //! the whole buffer at the end.

@@ -11,7 +11,7 @@
 //! stored points than the prior did ([`Outcome`]).
 //!
 //! - [`map`]: the stored points, built from a training buffer;
-//! - [`file`]: `refine.fmr`, the file beside the model that carries them;
+//! - [`mod@file`]: `refine.fmr`, the file beside the model that carries them;
 //! - [`icp`]: the registration and the checks that decide whether it is kept.
 
 pub mod file;

@@ -1,5 +1,5 @@
 //! `learned` (feature `learned`, on by default): a small point network trained once on
-//! simulated worlds that no scene of the accuracy protocol uses ([`train`]), frozen, and
+//! simulated worlds that no scene of the accuracy protocol uses ([`crate::runs::backbone_training`]), frozen, and
 //! shipped with the project ([`SHIPPED`]); other weights load from a safetensors file.
 //!
 //! The network ([`net`]) is a set-abstraction layer over each point's `k` nearest
