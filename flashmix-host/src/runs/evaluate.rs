@@ -356,48 +356,14 @@ impl Report {
 /// `poses-<sequence>-truth.tum`.
 pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool) -> Result<Report> {
     let buf = Buffer::open(test)?;
-    let (ef, truth) = predict_estimates(&model_dir.join(F32_BLOB), &buf)?;
-    let t0 = std::time::Instant::now();
-    let (eq, _) = predict_estimates(&model_dir.join(INT8_BLOB), &buf)?;
-    let regress_secs = t0.elapsed().as_secs_f64();
-    let (pf, pq): (Poses, Poses) = (
-        ef.iter().map(pose_of).collect(),
-        eq.iter().map(pose_of).collect(),
-    );
-    let refined = if refine {
-        Some(refine_poses(&model_dir.join(INT8_BLOB), &buf, &pq)?)
-    } else {
-        None
-    };
-    let of = |e: &[PoseEstimate], r: Option<&Refined>| -> Vec<Confidence> {
-        e.iter()
-            .enumerate()
-            .map(|(i, e)| Confidence::of(e, r.map(|r| &r.done[i])))
-            .collect()
-    };
-    let mut confidences = vec![of(&ef, None), of(&eq, None)];
-    if let Some(r) = &refined {
-        confidences.push(of(&eq, Some(r)));
-    }
-    let f = buf.footer();
+    let p = Predictions::of(model_dir, &buf, refine)?;
     let mut pngs = Vec::new();
     let mut per_sequence = BTreeMap::new();
-    for (s, name) in f.sequences.iter().enumerate() {
+    for (s, name) in buf.footer().sequences.iter().enumerate() {
         let rows: Vec<usize> = (0..buf.len())
             .filter(|&i| buf.record(i).is_ok_and(|r| r.sequence as usize == s))
             .collect();
-        let pick = |v: &Poses| rows.iter().map(|&i| v[i]).collect::<Poses>();
-        let xy = |v: &Poses| {
-            rows.iter()
-                .map(|&i| [v[i].0[0], v[i].0[1]])
-                .collect::<Vec<_>>()
-        };
-        let t = pick(&truth);
-        let models = models_of(&pf, &pq, refined.as_ref());
-        let metrics: Vec<ModelMetrics> = models
-            .iter()
-            .map(|(_, pred)| ModelMetrics::of(&pick(pred), &t, th).0)
-            .collect();
+        let metrics = p.write_sequence(model_dir, &buf, name, &rows, th, &mut pngs)?;
         per_sequence.insert(
             name.clone(),
             PairMetrics {
@@ -406,6 +372,135 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
                 int8_refine: metrics.get(2).cloned(),
             },
         );
+    }
+    let blob_len = |n: &str| {
+        std::fs::metadata(model_dir.join(n))
+            .map(|m| m.len())
+            .unwrap_or(0)
+    };
+    let parameters = ModelFile::open(&model_dir.join(F32_BLOB))?
+        .config()
+        .param_count();
+    let truth = &p.truth;
+    let calibrated = predict(&model_dir.join(INT8_CALIBRATED_BLOB), &buf)
+        .ok()
+        .map(|(pc, _)| ModelMetrics::of(&pc, truth, th).0);
+    let confidence = p
+        .variants()
+        .into_iter()
+        .zip(&p.confidences)
+        .map(|((v, pred), c)| ConfidenceReport::of(v, pred, truth, c, th))
+        .collect();
+    Ok(Report {
+        float: ModelMetrics::of(&p.f32, truth, th).0,
+        int8: ModelMetrics::of(&p.int8, truth, th).0,
+        per_sequence,
+        int8_calibrated: calibrated,
+        int8_refine: p.refined.as_ref().map(|r| {
+            RefineReport::of(
+                &r.done,
+                ModelMetrics::of(&r.poses, truth, th).0,
+                r.secs,
+                p.regress_secs,
+                r.stored_points,
+            )
+        }),
+        confidence,
+        int8_vs_float: PoseDiff::between(&p.f32, &p.int8),
+        reloc_thresholds: Thresholds {
+            t_m: th.0,
+            r_deg: th.1,
+        },
+        parameters,
+        blob_bytes: BlobBytes {
+            f32: blob_len(F32_BLOB),
+            int8: blob_len(INT8_BLOB),
+        },
+        test_buffer: test.display().to_string(),
+        trajectory_png: pngs,
+        train: None,
+    })
+}
+
+/// Every variant's poses of a test buffer, with their confidences: what
+/// [`evaluate_dir`] reports and writes.
+struct Predictions {
+    f32: Poses,
+    int8: Poses,
+    /// The int8 poses refined, where asked for.
+    refined: Option<Refined>,
+    /// The recorded poses.
+    truth: Poses,
+    /// Each variant's confidences, in [`Variant::ALL`]'s order.
+    confidences: Vec<Vec<Confidence>>,
+    /// Seconds the int8 regression took.
+    regress_secs: f64,
+}
+
+impl Predictions {
+    /// The f32 and int8 blobs of `model_dir` on every record of `buf`, and the int8
+    /// poses refined where `refine` asks for it.
+    fn of(model_dir: &Path, buf: &Buffer, refine: bool) -> Result<Predictions> {
+        let (ef, truth) = predict_estimates(&model_dir.join(F32_BLOB), buf)?;
+        let t0 = std::time::Instant::now();
+        let (eq, _) = predict_estimates(&model_dir.join(INT8_BLOB), buf)?;
+        let regress_secs = t0.elapsed().as_secs_f64();
+        let int8: Poses = eq.iter().map(pose_of).collect();
+        let refined = if refine {
+            Some(refine_poses(&model_dir.join(INT8_BLOB), buf, &int8)?)
+        } else {
+            None
+        };
+        let of = |e: &[PoseEstimate], r: Option<&Refined>| -> Vec<Confidence> {
+            e.iter()
+                .enumerate()
+                .map(|(i, e)| Confidence::of(e, r.map(|r| &r.done[i])))
+                .collect()
+        };
+        let mut confidences = vec![of(&ef, None), of(&eq, None)];
+        if let Some(r) = &refined {
+            confidences.push(of(&eq, Some(r)));
+        }
+        Ok(Predictions {
+            f32: ef.iter().map(pose_of).collect(),
+            int8,
+            refined,
+            truth,
+            confidences,
+            regress_secs,
+        })
+    }
+
+    /// The variants that ran and their poses.
+    fn variants(&self) -> Vec<(Variant, &Poses)> {
+        models_of(&self.f32, &self.int8, self.refined.as_ref())
+    }
+
+    /// The metrics of each variant on the records `rows` (one sequence, `name`), and
+    /// beside the model: each variant's trajectory picture (its path pushed to `pngs`),
+    /// its poses as TUM lines and their confidences, and the recorded poses.
+    fn write_sequence(
+        &self,
+        model_dir: &Path,
+        buf: &Buffer,
+        name: &str,
+        rows: &[usize],
+        th: (f64, f64),
+        pngs: &mut Vec<String>,
+    ) -> Result<Vec<ModelMetrics>> {
+        let truth = &self.truth;
+        let pick = |v: &Poses| rows.iter().map(|&i| v[i]).collect::<Poses>();
+        let xy = |v: &Poses| {
+            rows.iter()
+                .map(|&i| [v[i].0[0], v[i].0[1]])
+                .collect::<Vec<_>>()
+        };
+        let t = pick(truth);
+        let models = self.variants();
+        let metrics: Vec<ModelMetrics> = models
+            .iter()
+            .map(|(_, pred)| ModelMetrics::of(&pick(pred), &t, th).0)
+            .collect();
         let times: Vec<f64> = rows
             .iter()
             .map(|&i| buf.record(i).map_or(0.0, |r| r.timestamp))
@@ -432,7 +527,7 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
             crate::io::atomic::write(&path, text.as_bytes())
                 .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
         };
-        for (((tag, pred), m), conf) in models.iter().zip(&metrics).zip(&confidences) {
+        for (((tag, pred), m), conf) in models.iter().zip(&metrics).zip(&self.confidences) {
             let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
             let t_err: Vec<f64> = rows
                 .iter()
@@ -449,7 +544,7 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
             let plot = crate::io::plot::TrajectoryPlot {
                 title: &title,
                 model: tag.name(),
-                truth: &xy(&truth),
+                truth: &xy(truth),
                 predicted: &xy(pred),
                 t_err: &t_err,
                 r_err: &r_err,
@@ -460,51 +555,7 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
             write_tum(tag.name(), pred)?;
             write_confidence(tag.name(), conf)?;
         }
-        write_tum("truth", &truth)?;
+        write_tum("truth", truth)?;
+        Ok(metrics)
     }
-    let blob_len = |n: &str| {
-        std::fs::metadata(model_dir.join(n))
-            .map(|m| m.len())
-            .unwrap_or(0)
-    };
-    let parameters = ModelFile::open(&model_dir.join(F32_BLOB))?
-        .config()
-        .param_count();
-    let calibrated = predict(&model_dir.join(INT8_CALIBRATED_BLOB), &buf)
-        .ok()
-        .map(|(pc, _)| ModelMetrics::of(&pc, &truth, th).0);
-    let confidence = models_of(&pf, &pq, refined.as_ref())
-        .into_iter()
-        .zip(&confidences)
-        .map(|((v, pred), c)| ConfidenceReport::of(v, pred, &truth, c, th))
-        .collect();
-    Ok(Report {
-        float: ModelMetrics::of(&pf, &truth, th).0,
-        int8: ModelMetrics::of(&pq, &truth, th).0,
-        per_sequence,
-        int8_calibrated: calibrated,
-        int8_refine: refined.map(|r| {
-            RefineReport::of(
-                &r.done,
-                ModelMetrics::of(&r.poses, &truth, th).0,
-                r.secs,
-                regress_secs,
-                r.stored_points,
-            )
-        }),
-        confidence,
-        int8_vs_float: PoseDiff::between(&pf, &pq),
-        reloc_thresholds: Thresholds {
-            t_m: th.0,
-            r_deg: th.1,
-        },
-        parameters,
-        blob_bytes: BlobBytes {
-            f32: blob_len(F32_BLOB),
-            int8: blob_len(INT8_BLOB),
-        },
-        test_buffer: test.display().to_string(),
-        trajectory_png: pngs,
-        train: None,
-    })
 }
