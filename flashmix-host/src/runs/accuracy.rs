@@ -18,7 +18,7 @@
 use crate::config::{Config, Lidar, World};
 use crate::io::dataset::{self, Format};
 use crate::io::read::ScanIter;
-use crate::runs::evaluate::{pose_of, predict_estimates, recorded_pose, refine_poses};
+use crate::runs::evaluate::{pose_of, predict_estimates, recorded_pose, refine_poses, scan_errors};
 use crate::runs::localize::Confidence;
 use crate::runs::split::{self, Inputs};
 use crate::runs::train;
@@ -26,7 +26,6 @@ use crate::stages::backbone::Choice;
 use crate::stages::buffer::Buffer;
 use crate::stages::model::Variant;
 use anyhow::{Context, Result, bail};
-use flashmix_core::PoseEstimate;
 use flashmix_train::eval::{Poses, auroc, evaluate, median_of_most_confident, translation_error};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -242,16 +241,11 @@ impl Protocol {
         let pq: Poses = eq.iter().map(pose_of).collect();
         let refined = refine_poses(&model_dir.join(Variant::Int8Refine.blob()), &test, &pq)?;
         let pr = refined.poses.clone();
-        let confidence = |e: &[PoseEstimate], refine: bool| -> Vec<f64> {
-            e.iter()
-                .enumerate()
-                .map(|(i, e)| Confidence::of(e, refine.then(|| &refined.done[i])).value)
-                .collect()
-        };
+        let values = |c: Vec<Confidence>| -> Vec<f64> { c.iter().map(|c| c.value).collect() };
         let confidences = [
-            confidence(&ef, false),
-            confidence(&eq, false),
-            confidence(&eq, true),
+            values(Confidence::all(&ef, None)),
+            values(Confidence::all(&eq, None)),
+            values(Confidence::all(&eq, Some(&refined.done))),
         ];
         let failure_m = match cfg.simulate.world {
             World::Indoor if matches!(plan.source, Source::Sim) => FAILURE_INDOOR_M,
@@ -264,16 +258,11 @@ impl Protocol {
             .zip(&confidences)
         {
             let m = evaluate(pred, &truth, 5.0, 5.0);
-            let te: Vec<f64> = pred
+            let (te, re) = scan_errors(pred, &truth);
+            let failed: Vec<bool> = te
                 .iter()
-                .zip(&truth)
-                .map(|(p, t)| translation_error(p, t))
-                .collect();
-            let failed: Vec<bool> = pred
-                .iter()
-                .zip(&truth)
-                .zip(&te)
-                .map(|((p, t), e)| *e > failure_m || p.1.angle_deg(&t.1) as f64 > FAILURE_DEG)
+                .zip(&re)
+                .map(|(t, r)| *t > failure_m || *r > FAILURE_DEG)
                 .collect();
             let failures = failed.iter().filter(|f| **f).count();
             out.push(AccuracyLine {

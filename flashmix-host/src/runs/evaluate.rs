@@ -24,6 +24,20 @@ pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
     Ok((estimates.iter().map(pose_of).collect(), truth))
 }
 
+/// Each scan's translation error (m) and rotation error (degrees) of `pred` against
+/// `truth`.
+pub fn scan_errors(pred: &Poses, truth: &Poses) -> (Vec<f64>, Vec<f64>) {
+    pred.iter()
+        .zip(truth)
+        .map(|(p, t)| {
+            (
+                flashmix_train::eval::translation_error(p, t),
+                p.1.angle_deg(&t.1) as f64,
+            )
+        })
+        .unzip()
+}
+
 /// A core estimate's pose, as the error measures take it.
 pub fn pose_of(e: &PoseEstimate) -> ([f64; 3], Quat) {
     (e.pose.translation.map(|v| v as f64), e.pose.rotation)
@@ -187,16 +201,11 @@ pub struct ConfidenceReport {
 
 impl ConfidenceReport {
     fn of(v: Variant, pred: &Poses, truth: &Poses, c: &[Confidence], th: (f64, f64)) -> Self {
-        let te: Vec<f64> = pred
+        let (te, re) = scan_errors(pred, truth);
+        let failed: Vec<bool> = te
             .iter()
-            .zip(truth)
-            .map(|(p, t)| flashmix_train::eval::translation_error(p, t))
-            .collect();
-        let failed: Vec<bool> = pred
-            .iter()
-            .zip(truth)
-            .zip(&te)
-            .map(|((p, t), e)| *e >= th.0 || p.1.angle_deg(&t.1) as f64 >= th.1)
+            .zip(&re)
+            .map(|(t, r)| *t >= th.0 || *r >= th.1)
             .collect();
         let value: Vec<f64> = c.iter().map(|c| c.value).collect();
         let finite = |x: f64| x.is_finite().then_some(x);
@@ -451,15 +460,9 @@ impl Predictions {
         } else {
             None
         };
-        let of = |e: &[PoseEstimate], r: Option<&Refined>| -> Vec<Confidence> {
-            e.iter()
-                .enumerate()
-                .map(|(i, e)| Confidence::of(e, r.map(|r| &r.done[i])))
-                .collect()
-        };
-        let mut confidences = vec![of(&ef, None), of(&eq, None)];
+        let mut confidences = vec![Confidence::all(&ef, None), Confidence::all(&eq, None)];
         if let Some(r) = &refined {
-            confidences.push(of(&eq, Some(r)));
+            confidences.push(Confidence::all(&eq, Some(&r.done)));
         }
         Ok(Predictions {
             f32: ef.iter().map(pose_of).collect(),
@@ -529,14 +532,7 @@ impl Predictions {
         };
         for (((tag, pred), m), conf) in models.iter().zip(&metrics).zip(&self.confidences) {
             let path = model_dir.join(format!("trajectory-{name}-{tag}.png"));
-            let t_err: Vec<f64> = rows
-                .iter()
-                .map(|&i| flashmix_train::eval::translation_error(&pred[i], &truth[i]))
-                .collect();
-            let r_err: Vec<f64> = rows
-                .iter()
-                .map(|&i| pred[i].1.angle_deg(&truth[i].1) as f64)
-                .collect();
+            let (t_err, r_err) = scan_errors(&pick(pred), &t);
             let title = format!(
                 "{name}, {tag}: median {:.3} m / {:.2} deg",
                 m.t_median_m, m.r_median_deg

@@ -240,6 +240,16 @@ impl Confidence {
         }
     }
 
+    /// The confidence of each of `regressed`, after the refinement of the same index in
+    /// `refined` where refinement ran.
+    pub fn all(regressed: &[PoseEstimate], refined: Option<&[Refinement]>) -> Vec<Confidence> {
+        regressed
+            .iter()
+            .enumerate()
+            .map(|(i, e)| Confidence::of(e, refined.and_then(|r| r.get(i))))
+            .collect()
+    }
+
     /// `confidence sigma_m` as the pose lines' extra columns (`nan` where unknown).
     pub fn columns(&self) -> String {
         let f = |v: f64, digits: usize| {
