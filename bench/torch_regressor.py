@@ -12,14 +12,18 @@ in bfloat16, the weights, gradients and optimiser state in fp32).
     pip install torch numpy
     cargo build --release -p flashmix-host
     python3 bench/torch_regressor.py [--points 512 1024] [--batch 256] [--steps 3]
-                                     [--no-bf16] [--flashmix target/release/flashmix]
+                                     [--bf16 auto|on|off] [--flashmix target/release/flashmix]
 
-Prints one table: samples/s of both, the ratios to fp32 and to bf16, and GFLOP/s of each against this
-machine's fp32 GEMM peak as PyTorch's own 2048^3 matmul measures it, on all cores. Both
-use every core (flashmix: rayon over the samples of the batch); PyTorch runs again on
-one thread for reference. `--no-bf16` leaves out the bf16 column: on a CPU without bf16
-products PyTorch emulates them, at a small fraction of its fp32 speed, which says nothing
-of a bf16 path and takes minutes.
+Prints one table: samples/s of both, the ratios to fp32 and to bf16, and GFLOP/s of each
+against this machine's GEMM peaks as PyTorch's own 2048^3 matmul measures them (fp32, and
+bf16 where it runs), on all cores. Both use every core (flashmix: rayon over the samples
+of the batch); PyTorch runs again on one thread for reference.
+
+The bf16 column runs only where the CPU has bf16 products (`--bf16 auto`, the default:
+the `avx512_bf16` or `amx_bf16` flag in /proc/cpuinfo on x86-64, `bf16` among an Arm
+CPU's features); elsewhere PyTorch emulates them at a small fraction of its fp32 speed,
+which says nothing of a bf16 path and takes minutes, and the script says why it skips
+the column. `--bf16 on` runs it anyway, `--bf16 off` (or `--no-bf16`) never.
 """
 
 import argparse
@@ -89,9 +93,25 @@ def torch_samples_per_s(m, batch, steps, threads, bf16=False):
     return batch * steps / (time.perf_counter() - start)
 
 
-def gemm_peak_gflops(threads):
+def bf16_products():
+    """(has them, why): whether this CPU multiplies bf16 in hardware, from its flags."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            words = set(f.read().split())
+    except OSError as e:
+        return False, f"cannot read /proc/cpuinfo ({e.strerror})"
+    found = sorted(words & {"avx512_bf16", "amx_bf16"})
+    if found:
+        return True, "the CPU has " + " and ".join(found)
+    if "asimd" in words and "bf16" in words:
+        return True, "the CPU has Arm's bf16 instructions"
+    return False, ("the CPU has no bf16 products (no avx512_bf16, amx_bf16 or Arm bf16 "
+                   "in /proc/cpuinfo): PyTorch would emulate them")
+
+
+def gemm_peak_gflops(threads, dtype=torch.float32):
     torch.set_num_threads(threads)
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    a, b = torch.randn(2048, 2048, dtype=dtype), torch.randn(2048, 2048, dtype=dtype)
     a @ b
     start = time.perf_counter()
     reps = 8
@@ -121,13 +141,24 @@ def main():
     ap.add_argument("--points", type=int, nargs="+", default=[512, 1024])
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--steps", type=int, default=3)
-    ap.add_argument("--no-bf16", action="store_true", help="leave out the bf16 autocast column")
+    ap.add_argument("--bf16", choices=["auto", "on", "off"], default="auto",
+                    help="the bf16 autocast column: where the CPU has bf16 products (auto), "
+                         "always, or never")
+    ap.add_argument("--no-bf16", action="store_true", help="the same as --bf16 off")
     ap.add_argument("--flashmix", default="target/release/flashmix", help="the binary to time")
     args = ap.parse_args()
     cores = torch.get_num_threads()
+    has_bf16, why = bf16_products()
+    mode = "off" if args.no_bf16 else args.bf16
+    run_bf16 = mode == "on" or (mode == "auto" and has_bf16)
+    if mode == "auto":
+        print(f"bf16 column: {'runs' if has_bf16 else 'skipped'}, {why}")
     peak1, peak_all = gemm_peak_gflops(1), gemm_peak_gflops(cores)
     print(f"fp32 GEMM peak (torch 2048^3 matmul): {peak1:.0f} GFLOP/s on 1 thread, "
           f"{peak_all:.0f} on {cores}")
+    if run_bf16:
+        peak_bf16 = gemm_peak_gflops(cores, torch.bfloat16)
+        print(f"bf16 GEMM peak (torch 2048^3 matmul): {peak_bf16:.0f} GFLOP/s on {cores}")
     print(f"| M | flashmix ({cores} cores) | torch fp32 ({cores} threads) | torch bf16 autocast "
           f"({cores} threads) | torch fp32 (1 thread) | flashmix / torch fp32 "
           f"| flashmix / torch bf16 | flashmix GFLOP/s (% of fp32 peak) "
@@ -136,14 +167,12 @@ def main():
     for m in args.points:
         ours = flashmix_samples_per_s(args.flashmix, m, args.batch, args.steps)
         t_all = torch_samples_per_s(m, args.batch, args.steps, cores)
-        if args.no_bf16:
-            t_bf16 = float("nan")
-        else:
+        if run_bf16:
             t_bf16 = torch_samples_per_s(m, args.batch, args.steps, cores, bf16=True)
         t_one = torch_samples_per_s(m, args.batch, args.steps, 1)
         f = flops_per_sample(m) / 1e9
-        bf16 = "-" if args.no_bf16 else f"{t_bf16:.1f}"
-        ratio_bf16 = "-" if args.no_bf16 else f"{ours / t_bf16:.2f}"
+        bf16 = f"{t_bf16:.1f} ({100 * t_bf16 * f / peak_bf16:.0f} % of bf16 peak)" if run_bf16 else "-"
+        ratio_bf16 = f"{ours / t_bf16:.2f}" if run_bf16 else "-"
         print(f"| {m} | {ours:.1f} | {t_all:.1f} | {bf16} | {t_one:.1f} | "
               f"{ours / t_all:.2f} | {ratio_bf16} | "
               f"{ours * f:.0f} ({100 * ours * f / peak_all:.0f} %) | "
