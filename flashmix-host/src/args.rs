@@ -2,7 +2,7 @@
 //! (`--config`, the input, the backbone) flattened into them.
 
 use clap::{Args, Subcommand, ValueEnum};
-use flashmix_host::config::{Lidar, World};
+use flashmix_host::io::sim::settings::{Lidar, World};
 use std::path::PathBuf;
 
 /// `--config`: a TOML file or a preset name.

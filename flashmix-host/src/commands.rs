@@ -247,7 +247,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     cfg.validate("the command line")?;
     let buf = Buffer::open(&a.buffer)?;
     let model = cfg.model_for(&buf);
-    let plan = cfg.train_config().schedule(buf.len());
+    let plan = cfg.train.schedule(buf.len());
     if plan.epochs > cfg.train.epochs {
         println!(
             "train: {} epochs, not {}: [train] min_steps = {} raises them so that training takes at least that many optimiser steps ({} an epoch over {} records); --min-steps 0 turns the floor off",
@@ -259,15 +259,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         );
     }
     let bar = progress("train");
-    let t = train::train(
-        &buf,
-        model,
-        &cfg.train_config(),
-        &a.out,
-        a.resume,
-        &cfg.map_settings(),
-        &bar,
-    )?;
+    let t = train::train(&buf, model, &cfg.train, &a.out, a.resume, &cfg.refine, &bar)?;
     println!(
         "train seconds={:.1} final_loss={:.4} model={}",
         t.train_seconds,
@@ -281,7 +273,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
     let mut cfg = a.config.resolve()?;
     cfg.refine.max_points = a.refine_points.unwrap_or(cfg.refine.max_points);
     cfg.validate("the command line")?;
-    let e = model::export(&a.model, &a.buffer, &cfg.map_settings())?;
+    let e = model::export(&a.model, &a.buffer, &cfg.refine)?;
     println!("export epochs={}", e.epochs);
     for (path, len) in &e.blobs {
         println!("  {} ({len} bytes)", path.display());

@@ -317,7 +317,7 @@ fn export_from_the_checkpoint_gives_the_very_files_train_wrote() {
         String::from_utf8_lossy(&out.stderr)
     );
     // The epochs the schedule ran: the configured ones, or more to reach the step floor.
-    let epochs = d.cfg.train_config().schedule(d.train_scans).epochs;
+    let epochs = d.cfg.train.schedule(d.train_scans).epochs;
     assert!(
         text.contains(&format!("export epochs={epochs}")) && text.contains("int8 vs f32 on"),
         "{text}"

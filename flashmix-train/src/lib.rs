@@ -16,12 +16,15 @@
 //!   NT-Xent, SigLIP) and [`cluster`]: the KMeans that mines their positives;
 //! - [`optim`]: Adam, the one-cycle schedule, gradient clipping;
 //! - [`samples`]: what the trainer reads, a scene's descriptors and poses;
+//! - [`settings`]: a run's settings (the `[train]` section) and the range check of a key,
+//!   and [`augment`]: the descriptor augmentation of the extra passes;
 //! - [`trainer`]: the training loop over any [`samples::Samples`];
 //! - [`eval`]: the reference's error measures;
 //! - [`checkpoint`]: per-epoch checkpoints for resuming to the same result, and
 //!   [`checksum`]: the CRC-64 that names a configuration.
 
 pub mod atomic;
+pub mod augment;
 pub mod bench;
 pub mod checkpoint;
 pub mod checksum;
@@ -36,4 +39,5 @@ pub mod optim;
 pub mod region;
 pub mod regularise;
 pub mod samples;
+pub mod settings;
 pub mod trainer;

@@ -73,7 +73,7 @@ pub fn regions_for(requested: u16, data: &dyn Samples) -> u16 {
     (distinct.len() / SCANS_PER_REGION).min(requested as usize) as u16
 }
 
-/// Target distributions of the region logits (see [`crate::trainer::TrainConfig::region_smoothing`]).
+/// Target distributions of the region logits (see [`crate::settings::TrainConfig::region_smoothing`]).
 pub(crate) struct SoftLabels {
     /// Region centres (xy, relative to the mean) and whether any scan belongs to them.
     centres: Vec<([f64; 2], bool)>,

@@ -15,171 +15,15 @@ use crate::optim::{Adam, OneCycle, clip_grad_norm};
 use crate::region::{NO_ANCHOR, SoftLabels, regions};
 use crate::regularise::Regulariser;
 use crate::samples::Samples;
+use crate::settings::{Schedule, TrainConfig};
 use flashmix_core::model::HEAD_OUT;
 use flashmix_core::pose::Quat;
 use flashmix_core::region;
+use rand::SeedableRng;
 use rand::rngs::SmallRng;
 use rand::seq::SliceRandom;
-use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use std::path::Path;
-
-/// Settings of a training run (the reference's values in brackets).
-#[derive(Clone, Debug, PartialEq)]
-pub struct TrainConfig {
-    /// Passes over the data [300-400 outdoor].
-    pub epochs: usize,
-    /// At least this many optimiser steps, however few the scans: a short recording
-    /// runs more epochs (0: `epochs` alone decides). See [`TrainConfig::schedule`].
-    pub min_steps: usize,
-    /// Scans per batch \[1024\]; at most a quarter of the scans (see
-    /// [`TrainConfig::schedule`]).
-    pub batch: usize,
-    /// Peak learning rate [0.01].
-    pub max_lr: f32,
-    /// Warm-up fraction [0.1].
-    pub warmup: f32,
-    /// Final learning rate [the reference code: max_lr / 25 / final_div_factor, 4e-9 Oxford,
-    /// 4e-6 DCC, 4e-7 vReLoc; its paper rounds them to 1e-6 and 1e-5].
-    pub final_lr: f32,
-    /// Weight of the rotation term [100 Oxford, 50 DCC, 20 vReLoc].
-    pub rot_weight: f32,
-    /// Factor of the translation targets: the network regresses `(t - mean) * factor`
-    /// and the exported model divides by it [5 vReLoc, whose rooms are a few metres
-    /// across; 1 outdoors].
-    pub translation_factor: f32,
-    /// Gradient-norm clip [1.0 DCC, vReLoc; none Oxford].
-    pub clip: Option<f32>,
-    /// Predictor dropout [0.08].
-    pub dropout: f32,
-    /// Seed of initialisation, batching and dropout.
-    pub seed: u64,
-    /// Regulariser on the projector's output [triplet Oxford and DCC, Barlow Twins vReLoc].
-    pub regulariser: Regulariser,
-    /// Its weight `s` in `pose + s * reg` [100 Oxford, 1 DCC, 1e-4 vReLoc].
-    pub reg_weight: f32,
-    /// KMeans clusters of the training positions: same cluster = positive [1000 outdoor,
-    /// 50 indoor].
-    pub clusters: usize,
-    /// Projector widths `(hidden, out)` [2048, 2048].
-    pub projector: (usize, usize),
-    /// Passes over the buffer per epoch: the first as stored, the others augmented
-    /// [1; vReLoc 6].
-    pub passes: usize,
-    /// Augmentation of the extra passes, on the standardised descriptors of a scan:
-    /// `x * (1 + scale * u) + shift * s_c + jitter * e`, with `u` uniform in [-1, 1] per
-    /// scan, `s_c` uniform in [-1, 1] per scan and channel, `e` uniform in [-1, 1] per
-    /// value.
-    pub augment: Augment,
-    /// Weight of the region cross-entropy, for a model with regions.
-    pub region_weight: f32,
-    /// Soft region labels: the target of a scan's region logits is a Gaussian of its
-    /// distance (xy) to each region's centre, with this many times the typical spacing of
-    /// neighbouring centres as its standard deviation; 0: one-hot on the scan's region.
-    pub region_smoothing: f32,
-    /// Least time between two checkpoints (the last epoch of a call always writes one);
-    /// zero: after every epoch. Not part of the run: a resumed run may use another.
-    pub checkpoint_every: std::time::Duration,
-}
-
-/// Strengths of the descriptor augmentation (see [`TrainConfig::augment`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Augment {
-    /// Relative scale change per scan.
-    pub scale: f32,
-    /// Shift per scan and channel.
-    pub shift: f32,
-    /// Noise per value.
-    pub jitter: f32,
-}
-
-impl Default for Augment {
-    fn default() -> Self {
-        Augment {
-            scale: 0.1,
-            shift: 0.1,
-            jitter: 0.05,
-        }
-    }
-}
-
-impl Augment {
-    /// Augments one scan's `M x d` standardised descriptors in place, from `seed`.
-    pub fn apply(&self, x: &mut [f32], d: usize, seed: u64) {
-        let mut rng = SmallRng::seed_from_u64(seed);
-        let scale = 1.0 + self.scale * rng.random_range(-1.0f32..=1.0);
-        let shift: Vec<f32> = (0..d)
-            .map(|_| self.shift * rng.random_range(-1.0f32..=1.0))
-            .collect();
-        for row in x.chunks_exact_mut(d) {
-            for (v, s) in row.iter_mut().zip(&shift) {
-                *v = *v * scale + s + self.jitter * rng.random_range(-1.0f32..=1.0);
-            }
-        }
-    }
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        TrainConfig {
-            epochs: 300,
-            min_steps: 0,
-            batch: 1024,
-            max_lr: 0.01,
-            warmup: 0.1,
-            final_lr: 1e-5,
-            rot_weight: 50.0,
-            translation_factor: 1.0,
-            clip: Some(1.0),
-            dropout: 0.08,
-            seed: 0,
-            regulariser: Regulariser::None,
-            reg_weight: 1.0,
-            clusters: 1000,
-            projector: (2048, 2048),
-            passes: 1,
-            augment: Augment::default(),
-            region_weight: 1.0,
-            region_smoothing: 0.0,
-            checkpoint_every: std::time::Duration::from_secs(30),
-        }
-    }
-}
-
-/// How a run of a config over `n` scans is counted: the batch, the steps per epoch and
-/// the epochs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Schedule {
-    /// Scans per batch.
-    pub batch: usize,
-    /// Optimiser steps per epoch (the last partial batch is dropped).
-    pub steps_per_epoch: usize,
-    /// Epochs.
-    pub epochs: usize,
-}
-
-impl Schedule {
-    /// Optimiser steps in all.
-    pub fn steps(&self) -> usize {
-        self.steps_per_epoch * self.epochs
-    }
-}
-
-impl TrainConfig {
-    /// The schedule over `n` scans: the batch is at most a quarter of the scans (so an
-    /// epoch is at least four steps of different samples), and the epochs at least those
-    /// that reach [`TrainConfig::min_steps`].
-    pub fn schedule(&self, n: usize) -> Schedule {
-        let batch = self.batch.min((n / 4).max(1)).max(1);
-        let steps_per_epoch = (n * self.passes.max(1) / batch).max(1);
-        let epochs = self.epochs.max(self.min_steps.div_ceil(steps_per_epoch));
-        Schedule {
-            batch,
-            steps_per_epoch,
-            epochs,
-        }
-    }
-}
 
 /// What a run produced besides the weights.
 #[derive(Clone, Debug, PartialEq)]
@@ -249,15 +93,15 @@ fn run_hash(cfg: &TrainConfig, n: usize, data: u64) -> u64 {
         cfg.warmup,
         cfg.final_lr,
         cfg.rot_weight,
-        cfg.clip,
+        cfg.clip(),
         cfg.dropout,
         cfg.seed,
-        cfg.regulariser,
+        cfg.regulariser(),
         cfg.reg_weight,
         cfg.clusters,
-        cfg.projector,
+        cfg.projector(),
         cfg.passes,
-        cfg.augment,
+        cfg.augment(),
         cfg.region_weight,
         cfg.region_smoothing,
         cfg.translation_factor
@@ -266,7 +110,7 @@ fn run_hash(cfg: &TrainConfig, n: usize, data: u64) -> u64 {
 }
 
 /// [`train`] with a checkpoint written (atomically) to `checkpoint` after the last epoch
-/// of this call and after any epoch that ends [`TrainConfig::checkpoint_every`] or more
+/// of this call and after any epoch that ends [`TrainConfig::checkpoint_secs`] or more
 /// after the previous checkpoint, resuming from it when it exists, and stopping after
 /// `stop_after` epochs in this call if given. A resumed run ends with the same weights, bit for bit, as an uninterrupted
 /// one: batches are drawn from a per-epoch seed, dropout from a per-step seed.
@@ -302,7 +146,7 @@ pub fn train_resumable(
         }
         let mean_loss = total / run.plan.steps_per_epoch.max(1) as f32;
         report.epoch_loss.push(mean_loss);
-        let due = epoch + 1 == last || saved.elapsed() >= cfg.checkpoint_every;
+        let due = epoch + 1 == last || saved.elapsed() >= cfg.checkpoint_every();
         if let Some(path) = checkpoint.filter(|_| due) {
             saved = std::time::Instant::now();
             run.save(path, net, &adam, &report, epoch + 1)?;
@@ -370,10 +214,10 @@ impl<'a> Run<'a> {
             (0..3).for_each(|k| mean[k] += t[k] / n as f64);
         }
         net.dropout = cfg.dropout;
-        let regularised = cfg.regulariser != Regulariser::None;
+        let regularised = cfg.regulariser() != Regulariser::None;
         let labels = if regularised {
-            if net.projector() != Some(cfg.projector) {
-                net.add_projector(cfg.projector.0, cfg.projector.1, cfg.seed);
+            if net.projector() != Some(cfg.projector()) {
+                net.add_projector(cfg.projector_hidden, cfg.projector_out, cfg.seed);
             }
             let xy: Vec<[f64; 2]> = (0..n)
                 .map(|i| {
@@ -471,7 +315,7 @@ impl<'a> Run<'a> {
             self.data.tokens(i, xs);
             if pass > 0 {
                 let key = (epoch * self.plan.steps_per_epoch + b) as u64 * size as u64 + j as u64;
-                cfg.augment
+                cfg.augment()
                     .apply(xs, d, cfg.seed ^ key.wrapping_mul(0xD1B5_4A32_D192_ED03));
             }
             let (t, q) = self.data.pose(i);
@@ -529,9 +373,12 @@ impl<'a> Run<'a> {
         if let (true, Some(sc)) = (self.regularised, net.siglip_scalars()) {
             let s = cfg.reg_weight;
             let scalars = [net.params[sc], net.params[sc + 1]];
-            let r =
-                cfg.regulariser
-                    .loss(&cache.projection, cfg.projector.1, &batch.labels, scalars);
+            let r = cfg.regulariser().loss(
+                &cache.projection,
+                cfg.projector_out,
+                &batch.labels,
+                scalars,
+            );
             loss += s * r.loss;
             let d_proj: Vec<f32> = r.d_embed.iter().map(|g| g * s).collect();
             net.backward_with(&cache, &d_out, Some(&d_proj), grad);
@@ -540,7 +387,7 @@ impl<'a> Run<'a> {
         } else {
             net.backward(&cache, &d_out, grad);
         }
-        if let Some(c) = cfg.clip {
+        if let Some(c) = cfg.clip() {
             clip_grad_norm(grad, c);
         }
         adam.step(&mut net.params, grad, self.sched.lr(step));

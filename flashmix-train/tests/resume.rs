@@ -5,7 +5,8 @@ use flashmix_core::model::ModelConfig;
 use flashmix_train::checkpoint::{Checkpoint, CheckpointError};
 use flashmix_train::network::Network;
 use flashmix_train::samples::Samples;
-use flashmix_train::trainer::{TrainConfig, TrainReport, train, train_resumable};
+use flashmix_train::settings::{RegulariserKind, TrainConfig};
+use flashmix_train::trainer::{TrainReport, train, train_resumable};
 use std::path::Path;
 
 const CFG: ModelConfig = ModelConfig {
@@ -46,7 +47,7 @@ fn cfg() -> TrainConfig {
         epochs: 6,
         batch: 8,
         max_lr: 3e-3,
-        ..TrainConfig::default()
+        ..TrainConfig::reference()
     }
 }
 
@@ -76,19 +77,19 @@ fn resumed_run_equals_uninterrupted_run() {
 #[test]
 fn resumed_regularised_run_equals_uninterrupted_run() {
     // The projector, the SigLIP scalars and the clusters come back from the checkpoint.
-    use flashmix_train::regularise::Regulariser;
     for regulariser in [
-        Regulariser::Triplet { margin: 0.05 },
-        Regulariser::BarlowTwins {
-            off_diagonal: 0.005,
-        },
-        Regulariser::SigLip,
+        RegulariserKind::Triplet,
+        RegulariserKind::BarlowTwins,
+        RegulariserKind::Siglip,
     ] {
         let c = TrainConfig {
             regulariser,
+            margin: 0.05,
+            off_diagonal: 0.005,
             reg_weight: 0.5,
             clusters: 6,
-            projector: (12, 10),
+            projector_hidden: 12,
+            projector_out: 10,
             ..cfg()
         };
         resumes_bit_identically(&c);
@@ -99,7 +100,7 @@ fn resumed_regularised_run_equals_uninterrupted_run() {
 
 #[test]
 fn augmentation_is_seeded_and_zero_strength_is_identity() {
-    use flashmix_train::trainer::Augment;
+    use flashmix_train::augment::Augment;
     let x: Vec<f32> = (0..24).map(|i| (i as f32 * 0.3).sin()).collect();
     let (mut a, mut b) = (x.clone(), x.clone());
     Augment::default().apply(&mut a, 4, 7);
@@ -299,13 +300,10 @@ fn a_checkpoint_resumes_only_on_the_data_it_started_on() {
 #[test]
 fn checkpoints_wait_for_their_interval_but_the_last_epoch_always_writes_one() {
     let d = tempfile::tempdir().unwrap();
-    for (every, written_after_first) in [
-        (std::time::Duration::from_secs(3600), false),
-        (std::time::Duration::ZERO, true),
-    ] {
-        let ck = d.path().join(format!("every-{}.fmc", every.as_secs()));
+    for (every, written_after_first) in [(3600.0, false), (0.0, true)] {
+        let ck = d.path().join(format!("every-{every}.fmc"));
         let c = TrainConfig {
-            checkpoint_every: every,
+            checkpoint_secs: every,
             ..cfg()
         };
         let mut seen = Vec::new();

@@ -99,7 +99,7 @@ fn model() -> &'static Path {
             &ProgressBar::hidden(),
         )
         .unwrap();
-        let mut tc = cfg.train_config();
+        let mut tc = cfg.train.clone();
         tc.epochs = 20;
         tc.batch = 8;
         let model = cfg.model_config(cfg.buffer.points as u16, 32);

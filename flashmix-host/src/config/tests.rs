@@ -24,13 +24,13 @@ fn presets_carry_the_reference_settings() {
     assert_eq!(dcc.preprocess, PreprocessConfig::DCC);
     assert_eq!(dcc.train.rot_weight, 50.0);
     assert_eq!(
-        dcc.train_config().regulariser,
-        Regulariser::Triplet { margin: 0.05 }
+        dcc.train.regulariser(),
+        flashmix_train::regularise::Regulariser::Triplet { margin: 0.05 }
     );
     assert_eq!(dcc.train.reg_weight, 1.0);
     let ox = Config::preset("oxford").unwrap().unwrap();
     assert_eq!(ox.preprocess, PreprocessConfig::OXFORD);
-    assert_eq!(ox.train_config().clip, None);
+    assert_eq!(ox.train.clip(), None);
     assert_eq!(
         ox.model_config(1024, 32),
         flashmix_core::model::ModelConfig::PAPER
@@ -44,16 +44,19 @@ fn presets_carry_the_reference_settings() {
     }
     assert_eq!(vr.eval.reloc_m, 0.25);
     assert_eq!(vr.train.batch, 1280);
-    assert_eq!(vr.train.regulariser, RegulariserKind::BarlowTwins);
+    assert_eq!(
+        vr.train.regulariser,
+        flashmix_train::settings::RegulariserKind::BarlowTwins
+    );
     assert_eq!((vr.train.reg_weight, vr.train.clusters), (1e-4, 50));
     // vReLoc regresses 5 x t (the exported model divides by 5); Oxford trains on one
     // scan per metre, its test traversal on all.
-    assert_eq!(vr.train_config().translation_factor, 5.0);
+    assert_eq!(vr.train.translation_factor, 5.0);
     assert_eq!(ox.build_config(true).min_spacing_m, 1.0);
     assert_eq!(ox.build_config(false).min_spacing_m, 0.0);
     for name in ["oxford", "dcc", "compact", "demo"] {
         let c = Config::preset(name).unwrap().unwrap();
-        assert_eq!(c.train_config().translation_factor, 1.0, "{name}");
+        assert_eq!(c.train.translation_factor, 1.0, "{name}");
     }
     // The final learning rate of the reference code: max_lr / 25 / final_div_factor.
     for (name, final_div) in [("oxford", 1e5f32), ("dcc", 100.0), ("vreloc", 100.0)] {
@@ -152,8 +155,9 @@ fn every_bad_value_names_its_own_key() {
         }
     }
     // Every key checked is covered above.
-    let checked: Vec<&str> = Config::default().checks().iter().map(|c| c.key).collect();
-    for k in checked {
+    let checked = Config::default().checks();
+    for (section, c) in checked {
+        let k = format!("{section}.{}", c.key);
         assert!(cases.iter().any(|(_, key)| *key == k), "{k} has no test");
     }
 }

@@ -15,9 +15,10 @@
 //! last), `town-b` (another seed and sensor), `room` (the indoor world), and the two real
 //! samples `nuscenes-39` and `hilti-30` (train on even scans, test on odd ones).
 
-use crate::config::{Config, Lidar, World};
+use crate::config::Config;
 use crate::io::dataset::{self, Format};
 use crate::io::read::ScanIter;
+use crate::io::sim::settings::{Lidar, World};
 use crate::runs::evaluate::{pose_of, predict_estimates, recorded_pose, refine_poses, scan_errors};
 use crate::runs::localize::Confidence;
 use crate::runs::split::{self, Inputs};
@@ -227,10 +228,10 @@ impl Protocol {
         let trained = train::train(
             &train_buf,
             model_cfg,
-            &cfg.train_config(),
+            &cfg.train,
             &model_dir,
             false,
-            &cfg.map_settings(),
+            &cfg.refine,
             &bar("train"),
         )?;
         let (train, test) = (train_buf, Buffer::open(&bufs.test)?);

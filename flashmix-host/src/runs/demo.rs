@@ -29,10 +29,10 @@ pub fn demo(
     let trained = train(
         &train_buf,
         model,
-        &cfg.train_config(),
+        &cfg.train,
         &out.join("model"),
         false,
-        &cfg.map_settings(),
+        &cfg.refine,
         &bar("train"),
     )?;
     let mut report = evaluate_dir(

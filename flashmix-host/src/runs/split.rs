@@ -114,7 +114,7 @@ mod tests {
 
     fn tiny(seed: u64) -> Config {
         let mut c = Config::preset("demo-quick").unwrap().unwrap();
-        c.simulate.world = crate::config::World::Indoor;
+        c.simulate.world = crate::io::sim::settings::World::Indoor;
         c.simulate.seed = seed;
         c.simulate.traversals = 2;
         c.simulate.max_scans = Some(6);

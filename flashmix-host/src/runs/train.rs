@@ -13,7 +13,8 @@ use flashmix_core::model::ModelConfig;
 use flashmix_train::checkpoint::Checkpoint;
 use flashmix_train::network::Network;
 use flashmix_train::region::regions_for;
-use flashmix_train::trainer::{TrainConfig, train_resumable};
+use flashmix_train::settings::TrainConfig;
+use flashmix_train::trainer::train_resumable;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
@@ -31,7 +32,7 @@ pub struct Trained {
 }
 
 /// Trains `model` on the open buffer `buf`, writing a checkpoint to
-/// `dir/checkpoint.fmc` (at most every `tc.checkpoint_every`, and after the last epoch),
+/// `dir/checkpoint.fmc` (at most every `tc.checkpoint_secs`, and after the last epoch),
 /// then [`export`](crate::stages::model::export)s the blobs and the refine file into `dir`. With
 /// `resume` an existing checkpoint is continued (to the same result as an uninterrupted
 /// run), otherwise training starts over.

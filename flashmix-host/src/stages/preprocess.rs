@@ -2,6 +2,7 @@
 //! cut the ground (by height as the reference does, or by a RANSAC plane), and keep the
 //! first point of each 0.5 m voxel.
 
+use flashmix_train::settings::Check;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rustc_hash::FxHashSet;
@@ -89,6 +90,34 @@ impl PreprocessConfig {
         ground: GroundCut::None,
         voxel: 0.5,
     };
+
+    /// Every key's range check (the `[preprocess]` section).
+    pub fn checks(&self) -> Vec<Check> {
+        let ground_ok = match self.ground {
+            GroundCut::None => true,
+            GroundCut::Height(z) => z.is_finite(),
+            GroundCut::Ransac {
+                threshold,
+                iterations,
+            } => threshold.is_finite() && threshold > 0.0 && iterations > 0,
+        };
+        vec![
+            Check::non_negative("min_range", self.min_range),
+            Check::new(
+                "max_range",
+                self.max_range,
+                self.max_range.is_finite() && self.max_range > self.min_range,
+                "must be finite and exceed min_range",
+            ),
+            Check::positive("voxel", self.voxel),
+            Check::new(
+                "ground",
+                self.ground,
+                ground_ok,
+                "a height must be finite; a RANSAC threshold > 0 with iterations > 0",
+            ),
+        ]
+    }
 
     /// A preset by dataset name: `oxford`, `dcc`, `vreloc`.
     pub fn preset(name: &str) -> Option<PreprocessConfig> {

@@ -9,6 +9,7 @@
 
 pub mod geometry;
 pub mod lidar;
+pub mod settings;
 pub mod world;
 
 use crate::io::error::ReadError;

@@ -3,6 +3,7 @@
 
 pub mod build;
 pub mod format;
+pub mod settings;
 
 pub use build::{BuildConfig, BuildSummary, build};
 pub use format::{Buffer, Footer, Record};

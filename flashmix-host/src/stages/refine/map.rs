@@ -12,6 +12,7 @@
 use super::RefineError;
 use crate::stages::buffer::Buffer;
 use flashmix_core::blob::InputSource;
+use flashmix_train::settings::Check;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
@@ -24,8 +25,10 @@ pub const NORMAL_NEIGHBOURS: usize = 10;
 /// sampled points lie about a metre apart where few scans saw a surface.
 pub const NORMAL_RADIUS_M: f32 = 1.0;
 
-/// How the stored points are thinned.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// How the stored points are thinned: the `[refine]` section, which `export` reads when
+/// it writes the refine file beside the model.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct MapSettings {
     /// Voxel edge (metres): one stored point per voxel.
     pub voxel: f32,
@@ -40,6 +43,21 @@ impl Default for MapSettings {
             voxel: 0.1,
             max_points: 1_000_000,
         }
+    }
+}
+
+impl MapSettings {
+    /// Every key's range check.
+    pub fn checks(&self) -> Vec<Check> {
+        vec![
+            Check::new(
+                "voxel",
+                self.voxel,
+                self.voxel.is_finite() && (0.01..=10.0).contains(&self.voxel),
+                "must be 0.01..=10 (metres)",
+            ),
+            Check::within("max_points", self.max_points, 1_000..=100_000_000),
+        ]
     }
 }
 

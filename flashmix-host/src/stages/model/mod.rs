@@ -15,6 +15,8 @@ use flashmix_train::checkpoint::Checkpoint;
 use flashmix_train::network::DataStats;
 use std::path::{Path, PathBuf};
 
+pub mod settings;
+
 /// File names inside a model folder.
 pub const F32_BLOB: &str = "model.f32.fmx";
 /// The int8 blob (input scales per row, computed at run time).
