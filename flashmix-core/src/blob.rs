@@ -1,59 +1,41 @@
 //! The model blob: what `flashmix export` writes and a board flashes.
 //!
 //! ```text
-//! postcard( magic "FMXB", version u16, ModelConfig, Precision, payload: &[u8] ) ++ CRC-32 (LE)
+//! frame "FMXB" v5 ( postcard( ModelConfig, Precision, InputSource, payload: &[u8] ) )
 //! ```
 //!
-//! The CRC (ISO-HDLC, the zip/Ethernet CRC-32) covers every byte before it. The payload
-//! holds the tensors in the order of [`ModelConfig::for_each_tensor`], each laid out as
-//! [`crate::model::TensorSpec::stored_len`] says: vectors as little-endian f32; a linear
-//! layer as its weights (f32, f16 or i8, row-major), its f32 bias, and for int8 one f32
-//! scale per row and the f32 scale of its input.
+//! in the project's one framing ([`crate::frame`]: magic, version, length, CRC-32). The
+//! payload holds the tensors in the order of [`ModelConfig::for_each_tensor`], each laid
+//! out as [`crate::model::TensorSpec::stored_len`] says: vectors as little-endian f32; a
+//! linear layer as its weights (f32, f16 or i8, row-major), its f32 bias, and for int8 one
+//! f32 scale per row and the f32 scale of its input.
 //!
-//! [`Blob::new_checked`] validates everything once (magic, version, checksum, postcard
-//! structure, config limits, payload length) and then borrows the payload: nothing is
-//! copied, so on a board the weights are read from flash. Every failure is a
-//! [`BlobError`]; no input makes it panic.
+//! [`Blob::new_checked`] validates everything once (the frame, postcard structure, config
+//! limits, payload length, values) and then borrows the payload: nothing is copied, so on
+//! a board the weights are read from flash. Every failure is a [`BlobError`]; no input
+//! makes it panic.
 
+use crate::frame::{CRC_LEN, Format, FrameError, HEADER_LEN, OVERHEAD};
 use crate::model::{ConfigError, ModelConfig, Precision, TensorId, TensorSpec};
 use crate::quant;
 use serde::{Deserialize, Serialize};
 
-/// First four bytes of every blob.
-pub const MAGIC: [u8; 4] = *b"FMXB";
-/// The format version this core reads and writes.
-pub const VERSION: u16 = 4;
-/// Bytes of the trailing checksum.
-pub const CRC_LEN: usize = 4;
-const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
-
-/// CRC-32 (ISO-HDLC) of `bytes`, the checksum blobs carry.
-pub fn crc32(bytes: &[u8]) -> u32 {
-    CRC.checksum(bytes)
-}
+/// The blob's format: its magic and the version this core reads and writes.
+pub const FORMAT: Format = Format {
+    name: "model blob",
+    magic: *b"FMXB",
+    version: 5,
+    remake: "export the model again with `flashmix export`",
+};
 
 /// Why bytes are not a usable model blob.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum BlobError {
-    /// Too short to hold a header and a checksum, or a tensor runs past the payload.
+    /// The frame is damaged or of another format or version.
+    Frame(FrameError),
+    /// A tensor runs past the payload (a config the payload length should have refused).
     Truncated,
-    /// The first bytes are not `FMXB`: not a FlashMix model.
-    BadMagic,
-    /// Written by another format version.
-    UnsupportedVersion {
-        /// The version in the blob.
-        found: u16,
-        /// The version this core reads.
-        supported: u16,
-    },
-    /// The stored checksum does not match the bytes (corrupted or cut short).
-    Checksum {
-        /// Checksum stored in the blob.
-        stored: u32,
-        /// Checksum of the bytes.
-        computed: u32,
-    },
     /// The header does not decode (postcard error), or bytes follow the payload.
     Malformed,
     /// The config is outside the limits the core supports.
@@ -127,8 +109,6 @@ impl InputSource {
 
 #[derive(Serialize, Deserialize)]
 struct Header {
-    magic: [u8; 4],
-    version: u16,
     config: ModelConfig,
     precision: Precision,
     source: InputSource,
@@ -159,27 +139,9 @@ pub struct Blob<'a> {
 impl<'a> Blob<'a> {
     /// Checks `bytes` and borrows its payload.
     pub fn new_checked(bytes: &'a [u8]) -> Result<Self, BlobError> {
-        if bytes.len() < MAGIC.len() + 1 + CRC_LEN {
-            return Err(BlobError::Truncated);
-        }
-        if bytes[..4] != MAGIC {
-            return Err(BlobError::BadMagic);
-        }
-        let (_, version) = postcard::take_from_bytes::<([u8; 4], u16)>(bytes)
-            .map_err(|_| BlobError::Malformed)?
-            .0;
-        if version != VERSION {
-            return Err(BlobError::UnsupportedVersion {
-                found: version,
-                supported: VERSION,
-            });
-        }
-        let (body, tail) = bytes.split_at(bytes.len() - CRC_LEN);
+        let body = FORMAT.open(bytes).map_err(BlobError::Frame)?;
+        let tail = &bytes[bytes.len() - CRC_LEN..];
         let stored = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
-        let computed = crc32(body);
-        if stored != computed {
-            return Err(BlobError::Checksum { stored, computed });
-        }
         let (repr, rest) =
             postcard::take_from_bytes::<Repr<'a>>(body).map_err(|_| BlobError::Malformed)?;
         if !rest.is_empty() {
@@ -311,8 +273,6 @@ pub enum EncodeError {
 
 fn header(config: ModelConfig, precision: Precision, source: InputSource) -> Header {
     Header {
-        magic: MAGIC,
-        version: VERSION,
         config,
         precision,
         source,
@@ -339,7 +299,7 @@ pub fn encoded_len(
     let h = postcard::experimental::serialized_size(&header(*config, precision, *source))
         .map_err(|_| EncodeError::Header)?;
     let p = config.payload_len(precision);
-    Ok(h + varint_len(p) + p + CRC_LEN)
+    Ok(OVERHEAD + h + varint_len(p) + p)
 }
 
 /// Writes the blob of a model given as its flat f32 parameter vector (the order of
@@ -385,17 +345,18 @@ pub fn encode(
         });
     }
     let out = &mut out[..needed];
-    let h = postcard::to_slice(&header(*config, precision, *source), out)
+    let inner = &mut out[HEADER_LEN..needed - CRC_LEN];
+    let h = postcard::to_slice(&header(*config, precision, *source), inner)
         .map_err(|_| EncodeError::Header)?
         .len();
     let payload_len = config.payload_len(precision);
-    let v = postcard::to_slice(&payload_len, &mut out[h..])
+    let v = postcard::to_slice(&payload_len, &mut inner[h..])
         .map_err(|_| EncodeError::Header)?
         .len();
-    let (body, crc) = out.split_at_mut(needed - CRC_LEN);
-    write_payload(config, precision, params, input_scales, &mut body[h + v..]);
-    let sum = crc32(body);
-    crc.copy_from_slice(&sum.to_le_bytes());
+    write_payload(config, precision, params, input_scales, &mut inner[h + v..]);
+    let inner_len = inner.len() as u64;
+    out[..HEADER_LEN].copy_from_slice(&FORMAT.header(inner_len));
+    Format::seal(out);
     Ok(needed)
 }
 

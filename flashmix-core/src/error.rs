@@ -10,16 +10,8 @@ use core::fmt::{Display, Formatter, Result};
 impl Display for BlobError {
     fn fmt(&self, f: &mut Formatter<'_>) -> Result {
         match self {
-            BlobError::Truncated => f.write_str("the model blob is cut short"),
-            BlobError::BadMagic => f.write_str("not a FlashMix model blob (no FMXB magic)"),
-            BlobError::UnsupportedVersion { found, supported } => write!(
-                f,
-                "model blob format version {found}, this build reads version {supported} (export the model again with `flashmix export`)"
-            ),
-            BlobError::Checksum { stored, computed } => write!(
-                f,
-                "the model blob is damaged: its CRC-32 is {stored:08x}, its bytes give {computed:08x}"
-            ),
+            BlobError::Frame(e) => write!(f, "{e}"),
+            BlobError::Truncated => f.write_str("a tensor runs past the model blob's payload"),
             BlobError::Malformed => f.write_str("the model blob's header does not decode"),
             BlobError::InvalidConfig(e) => write!(f, "the model's shape is unsupported: {e}"),
             BlobError::PayloadLength { expected, found } => write!(
@@ -121,19 +113,11 @@ impl core::error::Error for InferError {}
 impl Display for ScanSetError {
     fn fmt(&self, f: &mut Formatter<'_>) -> Result {
         match self {
+            ScanSetError::Frame(e) => write!(f, "{e}"),
             ScanSetError::Truncated => f.write_str("the scan set is cut short"),
-            ScanSetError::BadMagic => f.write_str("not a FlashMix scan set (no FMXS magic)"),
-            ScanSetError::UnsupportedVersion { found, supported } => write!(
-                f,
-                "scan set format version {found}, this build reads version {supported}"
+            ScanSetError::Malformed => f.write_str(
+                "the scan set has bytes after its last scan, d = 0, or a reserved field set",
             ),
-            ScanSetError::Checksum { stored, computed } => write!(
-                f,
-                "the scan set is damaged: its CRC-32 is {stored:08x}, its bytes give {computed:08x}"
-            ),
-            ScanSetError::Malformed => {
-                f.write_str("the scan set has bytes after its last scan, or d = 0")
-            }
             ScanSetError::Misaligned => f.write_str(
                 "the scan set is not 4-byte aligned in memory (or the target is big-endian)",
             ),

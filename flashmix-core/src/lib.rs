@@ -19,7 +19,9 @@
 //! borrow the blob's bytes, so on a board they stay in flash. Its shape is a
 //! [`model::ModelConfig`], with the reference's `paper` preset and a `compact` preset sized
 //! for a Cortex-M7. All working memory is one caller-provided `&mut [f32]` whose length
-//! [`model::ModelConfig::scratch_len`] gives.
+//! [`model::ModelConfig::scratch_len`] gives. Every file the project writes, the blob and
+//! the scan set ([`scans`]) among them, is one [`frame`]: magic, version, length, payload,
+//! CRC-32.
 //!
 //! ```
 //! use flashmix_core::model::ModelConfig;
@@ -37,6 +39,7 @@ extern crate std;
 pub mod blob;
 mod error;
 pub mod fps;
+pub mod frame;
 pub mod infer;
 pub mod kernel;
 pub mod linear;

@@ -3,48 +3,40 @@
 //! read in place, like the model blob.
 //!
 //! ```text
-//! magic "FMXS" | version u16 | d u16 | count u32
-//! count x ( n u32 | n x [x, y, z] f32 | n x d f32 )
-//! CRC-32 (ISO-HDLC) of everything before it
+//! frame "FMXS" v2 (
+//!   d u16 | reserved u16 = 0 | count u32
+//!   count x ( n u32 | n x [x, y, z] f32 | n x d f32 )
+//! )
 //! ```
 //!
-//! All numbers are little-endian and every field is 4-byte aligned, so on a
+//! in the project's one framing ([`crate::frame`]). All numbers are little-endian and,
+//! the frame's header being 16 bytes, every field is 4-byte aligned, so on a
 //! little-endian target whose copy of the bytes starts 4-byte aligned the points and
 //! descriptors are borrowed as `&[[f32; 3]]` and `&[f32]` without a copy.
 //! [`ScanSet::new_checked`] validates the whole string once; [`encode`] writes one into a
 //! caller buffer. No input makes either panic.
 
-use crate::blob::crc32;
+use crate::frame::{Format, FrameError, HEADER_LEN, OVERHEAD};
 
-/// First four bytes of every scan set.
-pub const MAGIC: [u8; 4] = *b"FMXS";
-/// The format version this core reads and writes.
-pub const VERSION: u16 = 1;
-const HEADER: usize = 12;
+/// The scan set's format: its magic and the version this core reads and writes.
+pub const FORMAT: Format = Format {
+    name: "scan set",
+    magic: *b"FMXS",
+    version: 2,
+    remake: "write it again with `flashmix board-data`",
+};
+/// Bytes of the scan set's own header (d, reserved, count) inside the frame.
+const HEADER: usize = 8;
 
 /// Why bytes are not a usable scan set, or a scan set cannot be written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ScanSetError {
-    /// Shorter than its header, its scans and its checksum say.
+    /// The frame is damaged or of another format or version.
+    Frame(FrameError),
+    /// Shorter than its header and its scans say.
     Truncated,
-    /// The first bytes are not `FMXS`.
-    BadMagic,
-    /// Written by another format version.
-    UnsupportedVersion {
-        /// The version in the bytes.
-        found: u16,
-        /// The version this core reads.
-        supported: u16,
-    },
-    /// The stored checksum does not match the bytes.
-    Checksum {
-        /// Checksum stored.
-        stored: u32,
-        /// Checksum of the bytes.
-        computed: u32,
-    },
-    /// Bytes follow the last scan, or `d` is 0.
+    /// Bytes follow the last scan, `d` is 0, or the reserved field is not 0.
     Malformed,
     /// The bytes do not start 4-byte aligned (or this target is big-endian), so they
     /// cannot be borrowed as `f32`s.
@@ -99,28 +91,14 @@ fn record_len(n: usize, d: usize) -> Option<usize> {
 impl<'a> ScanSet<'a> {
     /// Validates magic, version, checksum, every record's length and the alignment.
     pub fn new_checked(bytes: &'a [u8]) -> Result<Self, ScanSetError> {
-        if bytes.len() < HEADER + 4 {
+        let body = FORMAT.open(bytes).map_err(ScanSetError::Frame)?;
+        if body.len() < HEADER {
             return Err(ScanSetError::Truncated);
         }
-        if bytes[..4] != MAGIC {
-            return Err(ScanSetError::BadMagic);
-        }
-        let version = u16::from_le_bytes([bytes[4], bytes[5]]);
-        if version != VERSION {
-            return Err(ScanSetError::UnsupportedVersion {
-                found: version,
-                supported: VERSION,
-            });
-        }
-        let (body, tail) = bytes.split_at(bytes.len() - 4);
-        let stored = u32_at(tail, 0).ok_or(ScanSetError::Truncated)?;
-        let computed = crc32(body);
-        if stored != computed {
-            return Err(ScanSetError::Checksum { stored, computed });
-        }
-        let d = u16::from_le_bytes([bytes[6], bytes[7]]) as usize;
-        let count = u32_at(bytes, 8).ok_or(ScanSetError::Truncated)? as usize;
-        if d == 0 {
+        let d = u16::from_le_bytes([body[0], body[1]]) as usize;
+        let reserved = u16::from_le_bytes([body[2], body[3]]);
+        let count = u32_at(body, 4).ok_or(ScanSetError::Truncated)? as usize;
+        if d == 0 || reserved != 0 {
             return Err(ScanSetError::Malformed);
         }
         let mut at = HEADER;
@@ -136,7 +114,7 @@ impl<'a> ScanSet<'a> {
             return Err(ScanSetError::Malformed);
         }
         if bytemuck::try_cast_slice::<u8, f32>(&body[..4]).is_err()
-            || u32::from_le_bytes(MAGIC) != u32::from_ne_bytes(MAGIC)
+            || u32::from_le_bytes(FORMAT.magic) != u32::from_ne_bytes(FORMAT.magic)
         {
             return Err(ScanSetError::Misaligned);
         }
@@ -169,7 +147,7 @@ impl<'a> ScanSet<'a> {
 
 /// Bytes [`encode`] writes for scans of these point counts and `d` channels.
 pub fn encoded_len(point_counts: impl IntoIterator<Item = usize>, d: usize) -> Option<usize> {
-    let mut len = HEADER + 4;
+    let mut len = OVERHEAD + HEADER;
     for n in point_counts {
         len = len.checked_add(record_len(n, d)?)?;
     }
@@ -205,14 +183,13 @@ pub fn encode<'s>(
             given: out.len(),
         });
     }
-    let mut at = 0;
+    let mut at = HEADER_LEN;
     let mut put = |bytes: &[u8]| {
         out[at..at + bytes.len()].copy_from_slice(bytes);
         at += bytes.len();
     };
-    put(&MAGIC);
-    put(&VERSION.to_le_bytes());
     put(&d.to_le_bytes());
+    put(&0u16.to_le_bytes());
     put(&(scans.clone().count() as u32).to_le_bytes());
     for s in scans {
         put(&(s.points.len() as u32).to_le_bytes());
@@ -220,7 +197,7 @@ pub fn encode<'s>(
             put(&v.to_le_bytes());
         }
     }
-    let crc = crc32(&out[..at]);
-    out[at..at + 4].copy_from_slice(&crc.to_le_bytes());
-    Ok(at + 4)
+    out[..HEADER_LEN].copy_from_slice(&FORMAT.header((at - HEADER_LEN) as u64));
+    Format::seal(&mut out[..needed]);
+    Ok(needed)
 }

@@ -1,6 +1,7 @@
 //! The model blob: round trips, and every kind of damage decodes to an error.
 
-use flashmix_core::blob::{self, BlobError, EncodeError, InputSource, MAGIC, VERSION};
+use flashmix_core::blob::{self, BlobError, EncodeError, FORMAT, InputSource};
+use flashmix_core::frame::{self, Fault, FrameError};
 use flashmix_core::model::{ModelConfig, Precision, TensorId};
 use flashmix_core::{Blob, Regressor};
 use proptest::prelude::*;
@@ -157,7 +158,7 @@ fn values_are_checked_not_only_bytes() {
     let at = start + 4 * offset_of(&TINY, TensorId::TokenIn(0));
     bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
     let n = bytes.len();
-    let crc = blob::crc32(&bytes[..n - 4]);
+    let crc = frame::crc32(&bytes[..n - 4]);
     bytes[n - 4..].copy_from_slice(&crc.to_le_bytes());
     assert_eq!(
         Blob::new_checked(&bytes).unwrap_err(),
@@ -170,19 +171,26 @@ fn values_are_checked_not_only_bytes() {
 
 #[test]
 fn errors_read_as_sentences() {
-    let e = BlobError::Checksum {
+    let frame = |fault| {
+        BlobError::Frame(FrameError {
+            format: FORMAT,
+            fault,
+        })
+    };
+    let e = frame(Fault::Checksum {
         stored: 1,
         computed: 2,
-    };
+    });
     assert_eq!(
         e.to_string(),
         "the model blob is damaged: its CRC-32 is 00000001, its bytes give 00000002"
     );
-    let e = BlobError::UnsupportedVersion {
-        found: 1,
-        supported: VERSION,
-    };
+    let e = frame(Fault::Version { found: 1 });
     assert!(e.to_string().contains("flashmix export"), "{e}");
+    assert_eq!(
+        frame(Fault::BadMagic).to_string(),
+        "not a FlashMix model blob (no FMXB magic)"
+    );
 }
 
 #[test]
@@ -193,10 +201,10 @@ fn round_trip_every_precision() {
         assert_eq!(b.config, TINY);
         assert_eq!(b.precision, p);
         assert_eq!(b.payload.len(), TINY.payload_len(p));
-        assert_eq!(b.checksum, blob::crc32(&bytes[..bytes.len() - 4]));
+        assert_eq!(b.checksum, frame::crc32(&bytes[..bytes.len() - 4]));
         // The payload is borrowed in place, not copied.
         let start = b.payload.as_ptr() as usize - bytes.as_ptr() as usize;
-        assert!(start < 64 && start + b.payload.len() == bytes.len() - 4);
+        assert!(start < 80 && start + b.payload.len() == bytes.len() - 4);
         Regressor::new(&b).unwrap();
     }
 }
@@ -216,33 +224,34 @@ fn f32_payload_holds_the_parameters_in_layout_order() {
 #[test]
 fn known_header_bytes() {
     let bytes = blob_of(&TINY, Precision::Int8);
-    assert_eq!(&bytes[..4], &MAGIC);
-    assert_eq!(bytes[4], VERSION as u8); // postcard varint of 3
+    // The frame: magic, version 5, reserved 0, the payload's length.
+    assert_eq!(&bytes[..4], b"FMXB");
+    assert_eq!(&bytes[4..8], &[5, 0, 0, 0]);
+    let len = u64::from_le_bytes(bytes[8..16].try_into().unwrap());
+    assert_eq!(len as usize, bytes.len() - frame::OVERHEAD);
     // config as varints: 6, 4, 1, 5, 3, 8, 2, 7, regions 0; precision Int8 = variant 2
-    assert_eq!(&bytes[5..15], &[6, 4, 1, 5, 3, 8, 2, 7, 0, 2]);
+    assert_eq!(&bytes[16..26], &[6, 4, 1, 5, 3, 8, 2, 7, 0, 2]);
 }
 
 #[test]
 fn wrong_magic_version_and_config_are_named() {
+    let fault = |bytes: &[u8]| match Blob::new_checked(bytes) {
+        Err(BlobError::Frame(e)) => Some(e.fault),
+        _ => None,
+    };
     let mut bytes = blob_of(&TINY, Precision::F32);
     bytes[0] = b'X';
-    assert_eq!(Blob::new_checked(&bytes).unwrap_err(), BlobError::BadMagic);
+    assert_eq!(fault(&bytes), Some(Fault::BadMagic));
 
     let mut bytes = blob_of(&TINY, Precision::F32);
     bytes[4] = 1;
-    assert_eq!(
-        Blob::new_checked(&bytes).unwrap_err(),
-        BlobError::UnsupportedVersion {
-            found: 1,
-            supported: VERSION
-        }
-    );
+    assert_eq!(fault(&bytes), Some(Fault::Version { found: 1 }));
 
     // A config the core refuses, with a valid checksum.
     let mut bytes = blob_of(&TINY, Precision::F32);
-    bytes[11] = 0; // predictor_depth = 0
+    bytes[22] = 0; // predictor_depth = 0
     let n = bytes.len();
-    let crc = blob::crc32(&bytes[..n - 4]);
+    let crc = frame::crc32(&bytes[..n - 4]);
     bytes[n - 4..].copy_from_slice(&crc.to_le_bytes());
     assert!(matches!(
         Blob::new_checked(&bytes).unwrap_err(),
@@ -251,8 +260,8 @@ fn wrong_magic_version_and_config_are_named() {
 
     // Dimensions that disagree with the payload, with a valid checksum.
     let mut bytes = blob_of(&TINY, Precision::F32);
-    bytes[12] = 8; // predictor_width 7 -> 8
-    let crc = blob::crc32(&bytes[..n - 4]);
+    bytes[23] = 8; // predictor_width 7 -> 8
+    let crc = frame::crc32(&bytes[..n - 4]);
     bytes[n - 4..].copy_from_slice(&crc.to_le_bytes());
     assert!(matches!(
         Blob::new_checked(&bytes).unwrap_err(),
@@ -323,7 +332,7 @@ proptest! {
     #[test]
     fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..200)) {
         let _ = Blob::new_checked(&bytes);
-        let mut with_magic = MAGIC.to_vec();
+        let mut with_magic = FORMAT.magic.to_vec();
         with_magic.extend_from_slice(&bytes);
         let _ = Blob::new_checked(&with_magic);
     }

@@ -1,6 +1,7 @@
 //! The scan set format: round trips, and every damaged or misaligned input is a typed
 //! error, never a panic.
 
+use flashmix_core::frame::Fault;
 use flashmix_core::scans::{self, ScanSet, ScanSetError, ScanView};
 use proptest::prelude::*;
 
@@ -84,19 +85,28 @@ fn named_errors() {
         let w = aligned(b);
         ScanSet::new_checked(&bytemuck::cast_slice(&w)[..b.len()]).map(|s| s.count)
     };
+    let fault = |b: &[u8]| match check(b) {
+        Err(ScanSetError::Frame(e)) => Some(e.fault),
+        _ => None,
+    };
     let mut b = bytes.clone();
     b[0] = b'X';
-    assert_eq!(check(&b), Err(ScanSetError::BadMagic));
+    assert_eq!(fault(&b), Some(Fault::BadMagic));
     let mut b = bytes.clone();
     b[4] = 9;
-    assert!(matches!(
-        check(&b),
-        Err(ScanSetError::UnsupportedVersion { found: 9, .. })
-    ));
+    assert_eq!(fault(&b), Some(Fault::Version { found: 9 }));
     let mut b = bytes.clone();
     let last = b.len() - 5;
     b[last] ^= 1;
-    assert!(matches!(check(&b), Err(ScanSetError::Checksum { .. })));
+    assert!(matches!(fault(&b), Some(Fault::Checksum { .. })));
+    // The scan set's own header: d = 0, and the reserved field, behind a valid frame.
+    for (at, v) in [(16, 0u8), (18, 1)] {
+        let mut b = bytes.clone();
+        b[at] = v;
+        b[at + 1] = 0;
+        flashmix_core::frame::Format::seal(&mut b);
+        assert_eq!(check(&b), Err(ScanSetError::Malformed), "byte {at}");
+    }
     // Misaligned: the same bytes one past a 4-byte boundary.
     let mut w = vec![0u32; bytes.len() / 4 + 2];
     let all: &mut [u8] = bytemuck::cast_slice_mut(&mut w);

@@ -212,7 +212,7 @@ fn damage_and_foreign_buffers_are_named_errors() {
         Buffer::open(&out)
             .unwrap_err()
             .to_string()
-            .contains("footer checksum")
+            .contains("buffer footer is damaged: its CRC-32")
     );
 
     std::fs::write(&out, &good).unwrap();
@@ -227,7 +227,7 @@ fn damage_and_foreign_buffers_are_named_errors() {
 
 #[test]
 fn values_a_valid_checksum_does_not_vouch_for_are_named_errors() {
-    use buffer::format::{Footer, TRAILER, crc32, encode_footer, record_size};
+    use buffer::format::{FORMAT, Footer, crc32, encode_footer, footer_frame, record_size};
     let d = tempfile::tempdir().unwrap();
     let world = sim_world(d.path(), 3);
     let out = d.path().join("b.fmb");
@@ -237,9 +237,8 @@ fn values_a_valid_checksum_does_not_vouch_for_are_named_errors() {
     let count = Buffer::open(&out).unwrap().len();
     let body = count * rs;
     let footer = |bytes: &[u8]| -> Footer {
-        let n = bytes.len();
-        let flen = u32::from_le_bytes(bytes[n - 12..n - 8].try_into().unwrap()) as usize;
-        postcard::from_bytes(&bytes[n - TRAILER - flen..n - TRAILER]).unwrap()
+        let at = footer_frame(bytes).unwrap();
+        postcard::from_bytes(FORMAT.open(&bytes[at]).unwrap()).unwrap()
     };
     // Record 1 with one value changed at `at` and its CRC recomputed.
     let record = |at: usize, value: &[u8]| -> Vec<u8> {
@@ -578,16 +577,15 @@ fn a_zero_spread_is_a_constant_channel_and_all_zero_spreads_are_refused() {
     // the exported blob stores a spread of 1 for it (the core refuses a smaller one),
     // so that whatever it holds at run time is not multiplied by a million. A buffer
     // whose every channel has zero spread has nothing to train on and is refused.
-    use buffer::format::{Footer, TRAILER, encode_footer, record_size};
+    use buffer::format::{FORMAT, Footer, encode_footer, footer_frame, record_size};
     let d = tempfile::tempdir().unwrap();
     let world = sim_world(d.path(), 12);
     let out = d.path().join("b.fmb");
     build(&world, &out, &cfg(64, 4)).unwrap();
     let good = std::fs::read(&out).unwrap();
     let count = Buffer::open(&out).unwrap().len();
-    let n = good.len();
-    let flen = u32::from_le_bytes(good[n - 12..n - 8].try_into().unwrap()) as usize;
-    let footer: Footer = postcard::from_bytes(&good[n - TRAILER - flen..n - TRAILER]).unwrap();
+    let at = footer_frame(&good).unwrap();
+    let footer: Footer = postcard::from_bytes(FORMAT.open(&good[at]).unwrap()).unwrap();
     let with_std = |std: Vec<f32>, name: &str| -> PathBuf {
         let mut b = good[..count * record_size(64, 32)].to_vec();
         b.extend(

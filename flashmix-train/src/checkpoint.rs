@@ -1,28 +1,32 @@
 //! Training checkpoints: everything needed to continue a run to the same result as an
 //! uninterrupted one (weights, BatchNorm statistics, Adam's moments, epochs done),
-//! written atomically after every epoch with a CRC-32.
+//! written atomically after every epoch.
 //!
-//! File: `postcard(Checkpoint) ++ CRC-32 (LE)`. [`Checkpoint::load`] checks the size
-//! before reading, the CRC, the version, that nothing trails the record, and then its
+//! File: `frame "FMXC" v6 ( postcard(Checkpoint) )` in the project's one framing
+//! ([`flashmix_core::frame`]: magic, version, length, CRC-32). [`Checkpoint::load`] checks
+//! the size before reading, the frame, that nothing trails the record, and then its
 //! values: a valid model shape, tensor sizes that fit it, finite numbers, and counts
 //! that agree (epochs done and their losses, Adam's moments and the parameters).
 
+use flashmix_core::frame::{Format, FrameError};
 use flashmix_core::model::{MAX_DIM, ModelConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Format version of checkpoints.
-pub const VERSION: u16 = 5;
+/// The checkpoint's format: its magic and the version this build reads and writes.
+pub const FORMAT: Format = Format {
+    name: "checkpoint",
+    magic: *b"FMXC",
+    version: 6,
+    remake: "train again: remove it to start over",
+};
 /// Largest checkpoint read (the paper's model with its projector and Adam's moments is
 /// about 150 MB).
 pub const MAX_BYTES: u64 = 1 << 30;
-const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// A training run's state after some epochs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
-    /// Format version.
-    pub version: u16,
     /// The network's shape.
     pub config: ModelConfig,
     /// The training projector's `(hidden, out)` widths, if the run has one.
@@ -64,7 +68,15 @@ pub enum CheckpointError {
         #[source]
         source: std::io::Error,
     },
-    /// It is damaged (checksum or structure).
+    /// Its frame is damaged, or of another format or version.
+    #[error("{path}: {error}")]
+    Frame {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        error: FrameError,
+    },
+    /// It is damaged (structure or values).
     #[error("{path}: damaged checkpoint: {what}")]
     Damaged {
         /// The file.
@@ -105,13 +117,11 @@ impl Checkpoint {
 impl Checkpoint {
     /// Saves atomically.
     pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
-        let mut bytes = postcard::to_stdvec(self).map_err(|e| CheckpointError::Damaged {
+        let payload = postcard::to_stdvec(self).map_err(|e| CheckpointError::Damaged {
             path: path.into(),
             what: e.to_string(),
         })?;
-        let crc = CRC.checksum(&bytes);
-        bytes.extend_from_slice(&crc.to_le_bytes());
-        crate::atomic::write(path, &bytes).map_err(|source| CheckpointError::Io {
+        crate::frame::write(path, &FORMAT, &payload).map_err(|source| CheckpointError::Io {
             path: path.into(),
             source,
         })
@@ -134,21 +144,12 @@ impl Checkpoint {
             )));
         }
         let bytes = std::fs::read(path).map_err(io)?;
-        if bytes.len() < 4 {
-            return Err(damaged("too short".into()));
-        }
-        let (body, c) = bytes.split_at(bytes.len() - 4);
-        if CRC.checksum(body) != u32::from_le_bytes([c[0], c[1], c[2], c[3]]) {
-            return Err(damaged("checksum mismatch".into()));
-        }
-        // The version leads, so another version's layout is named before it is decoded.
-        let (version, _) =
-            postcard::take_from_bytes::<u16>(body).map_err(|e| damaged(e.to_string()))?;
-        if version != VERSION {
-            return Err(damaged(format!(
-                "format version {version}, this build reads version {VERSION} (train again)"
-            )));
-        }
+        let body = FORMAT
+            .open(&bytes)
+            .map_err(|error| CheckpointError::Frame {
+                path: path.into(),
+                error,
+            })?;
         let (ck, rest) =
             postcard::take_from_bytes::<Checkpoint>(body).map_err(|e| damaged(e.to_string()))?;
         if !rest.is_empty() {

@@ -30,6 +30,7 @@ pub mod checkpoint;
 pub mod checksum;
 pub mod cluster;
 pub mod eval;
+pub mod frame;
 pub mod gemm;
 pub mod layers;
 pub mod loss;

@@ -405,7 +405,6 @@ impl<'a> Run<'a> {
     ) -> Result<(), CheckpointError> {
         let (am, av, at) = adam.state();
         Checkpoint {
-            version: crate::checkpoint::VERSION,
             config: net.config,
             projector: net.projector().map(|(h, o)| (h as u32, o as u32)),
             run_hash: self.hash,

@@ -184,18 +184,23 @@ fn other_runs_and_damage_are_refused() {
     let e = run_at(&ck, &Line(48), &cfg(), None).unwrap_err();
     assert!(matches!(e, CheckpointError::OtherRun { .. }), "{e}");
     let mut bytes = std::fs::read(&ck).unwrap();
-    bytes[10] ^= 1;
+    bytes[20] ^= 1;
     std::fs::write(&ck, &bytes).unwrap();
     let e = run_at(&ck, &data, &cfg(), None).unwrap_err();
     assert!(
-        matches!(e, CheckpointError::Damaged { .. }) && e.to_string().contains("checksum"),
+        matches!(e, CheckpointError::Frame { .. }) && e.to_string().contains("CRC-32"),
         "{e}"
     );
+    // A checkpoint of another format version names it and says what to do.
+    bytes[4] = 5;
+    std::fs::write(&ck, &bytes).unwrap();
+    let e = run_at(&ck, &data, &cfg(), None).unwrap_err().to_string();
+    assert!(e.contains("version 5") && e.contains("train again"), "{e}");
 }
 
 #[test]
 fn checkpoint_values_are_checked_not_only_its_checksum() {
-    use flashmix_train::atomic::write as write_atomic;
+    use flashmix_train::checkpoint::FORMAT;
     let d = tempfile::tempdir().unwrap();
     let ck = d.path().join("run.fmc");
     run_at(&ck, &Line(40), &cfg(), Some(1)).unwrap();
@@ -204,9 +209,7 @@ fn checkpoint_values_are_checked_not_only_its_checksum() {
     let load = |c: &Checkpoint, tail: &[u8]| {
         let mut bytes = postcard::to_stdvec(c).unwrap();
         bytes.extend_from_slice(tail);
-        let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&bytes);
-        bytes.extend_from_slice(&crc.to_le_bytes());
-        write_atomic(&ck, &bytes).unwrap();
+        flashmix_train::frame::write(&ck, &FORMAT, &bytes).unwrap();
         Checkpoint::load(&ck).map(|_| ()).map_err(|e| e.to_string())
     };
     assert_eq!(load(&good, &[]), Ok(()));

@@ -1,14 +1,15 @@
 //! What a file of the project is and what it holds, for `flashmix inspect`.
 //!
-//! A file is told by its magic: a model blob, a board scan set and a refine file lead
-//! with theirs, a buffer ends with its trailer's. A training checkpoint has none, so its
-//! name tells it. Where no magic matches, the name says what the file was meant to be, and
-//! the answer says what is wrong with it (empty, shorter than a header, one byte off the
-//! magic), instead of reading it as something else.
+//! A file is told by its magic: every format is the project's one framing
+//! ([`flashmix_core::frame`]), which leads with it; a buffer's footer frame is found from
+//! the buffer's last eight bytes. Where no magic matches, the name says what the file was
+//! meant to be, and the answer says what is wrong with it (empty, shorter than a magic,
+//! one byte off the magic), instead of reading it as something else.
 
 use crate::stages::buffer::{self, Buffer};
 use crate::stages::refine::file as refine_file;
 use anyhow::{Context, Result, anyhow, bail};
+use flashmix_core::frame::Format;
 use flashmix_train::checkpoint::{self, Checkpoint};
 use std::fmt::Write;
 use std::io::{Read, Seek, SeekFrom};
@@ -61,14 +62,14 @@ impl Kind {
         }
     }
 
-    /// Its magic, and whether it leads the file (else it ends it); none for a checkpoint.
-    pub fn magic(self) -> Option<([u8; 4], bool)> {
+    /// Its format (for a buffer, its footer's).
+    pub fn format(self) -> Format {
         match self {
-            Kind::Blob => Some((flashmix_core::blob::MAGIC, true)),
-            Kind::ScanSet => Some((flashmix_core::scans::MAGIC, true)),
-            Kind::Buffer => Some((buffer::format::MAGIC, false)),
-            Kind::Refine => Some((refine_file::MAGIC, true)),
-            Kind::Checkpoint => None,
+            Kind::Blob => flashmix_core::blob::FORMAT,
+            Kind::ScanSet => flashmix_core::scans::FORMAT,
+            Kind::Buffer => buffer::format::FORMAT,
+            Kind::Refine => refine_file::FORMAT,
+            Kind::Checkpoint => checkpoint::FORMAT,
         }
     }
 
@@ -79,45 +80,58 @@ impl Kind {
     }
 }
 
-/// The first and last four bytes of a file (fewer where it is shorter) and its length.
+/// The first four bytes of a file (fewer where it is shorter), the four where the
+/// footer frame its last eight bytes point at would start, and its length.
 struct Ends {
     len: u64,
     head: Vec<u8>,
-    tail: Vec<u8>,
+    /// `None` where the last eight bytes give no place inside the file.
+    footer: Option<Vec<u8>>,
 }
 
 impl Ends {
     fn read(path: &Path) -> std::io::Result<Ends> {
         let len = crate::io::files::check(path, u64::MAX)?;
         let mut f = std::fs::File::open(path)?;
-        let n = len.min(4) as usize;
-        let mut head = vec![0; n];
+        let mut head = vec![0; len.min(4) as usize];
         f.read_exact(&mut head)?;
-        let mut tail = vec![0; n];
-        f.seek(SeekFrom::Start(len - n as u64))?;
-        f.read_exact(&mut tail)?;
-        Ok(Ends { len, head, tail })
+        let trailer = buffer::format::TRAILER as u64;
+        let mut footer = None;
+        if len >= trailer + 4 {
+            let mut t = [0u8; 8];
+            f.seek(SeekFrom::Start(len - trailer))?;
+            f.read_exact(&mut t)?;
+            if let Some(start) = (len - trailer)
+                .checked_sub(u64::from_le_bytes(t))
+                .filter(|s| s + 4 <= len - trailer)
+            {
+                let mut m = vec![0; 4];
+                f.seek(SeekFrom::Start(start))?;
+                f.read_exact(&mut m)?;
+                footer = Some(m);
+            }
+        }
+        Ok(Ends { len, head, footer })
+    }
+
+    /// The bytes where `kind`'s magic belongs.
+    fn at_magic(&self, kind: Kind) -> Option<&[u8]> {
+        match kind {
+            Kind::Buffer => self.footer.as_deref(),
+            _ => Some(&self.head),
+        }
     }
 
     /// The kind whose magic is where it belongs.
     fn kind(&self) -> Option<Kind> {
-        Kind::ALL.into_iter().find(|k| match k.magic() {
-            Some((m, true)) => self.head == m,
-            Some((m, false)) => self.tail == m,
-            None => false,
-        })
+        Kind::ALL
+            .into_iter()
+            .find(|&k| self.at_magic(k).is_some_and(|b| k.format().is_magic(b)))
     }
 
     /// Why a file named as `kind` is not one, from its magic's place.
     fn why_not(&self, kind: Kind) -> String {
-        let Some((magic, leads)) = kind.magic() else {
-            return String::new();
-        };
-        let (place, bytes) = if leads {
-            ("first", &self.head)
-        } else {
-            ("last", &self.tail)
-        };
+        let magic = kind.format().magic;
         let name = String::from_utf8_lossy(&magic).into_owned();
         if self.len == 0 {
             return "the file is empty".into();
@@ -128,16 +142,26 @@ impl Ends {
                 self.len
             );
         }
+        let (place, bytes) = match (kind, self.at_magic(kind)) {
+            (Kind::Buffer, None) => {
+                return format!(
+                    "its last 8 bytes do not give the place of a {name} footer inside the file: \
+                     it was not written as one, or was cut short"
+                );
+            }
+            (Kind::Buffer, Some(b)) => ("the 4 bytes where its footer should start", b),
+            (_, b) => ("its first 4 bytes", b.unwrap_or(&self.head)),
+        };
         let off = bytes.iter().zip(&magic).filter(|(a, b)| a != b).count();
         let shown: Vec<String> = bytes.iter().map(|b| format!("{b:02x}")).collect();
         if off == 1 {
             format!(
-                "its {place} 4 bytes ({}) are one byte off the magic {name}: the file is damaged",
+                "{place} ({}) are one byte off the magic {name}: the file is damaged",
                 shown.join(" ")
             )
         } else {
             format!(
-                "its {place} 4 bytes ({}) are not the magic {name}: it was not written as one, or was cut short",
+                "{place} ({}) are not the magic {name}: it was not written as one, or was cut short",
                 shown.join(" ")
             )
         }
@@ -151,7 +175,7 @@ impl Ends {
 pub fn inspect(file: &Path) -> Result<String> {
     let ends = Ends::read(file).with_context(|| format!("reading {}", file.display()))?;
     let kind = match (ends.kind(), Kind::by_name(file)) {
-        (Some(k), _) | (None, Some(k @ Kind::Checkpoint)) => k,
+        (Some(k), _) => k,
         (None, Some(named)) => bail!(
             "{}: named as a {} (.{}), but {}",
             file.display(),
@@ -160,8 +184,8 @@ pub fn inspect(file: &Path) -> Result<String> {
             ends.why_not(named)
         ),
         (None, None) => bail!(
-            "{}: not a file FlashMix writes: no model blob, scan set or refine file magic at \
-             its start, no buffer trailer at its end, and its name is not a checkpoint's (.fmc)",
+            "{}: not a file FlashMix writes: no model blob, scan set, refine file or checkpoint \
+             magic at its start, no buffer footer at its end, and its name is none of theirs",
             file.display()
         ),
     };
@@ -197,7 +221,7 @@ fn buffer_file(out: &mut String, file: &Path) -> Result<()> {
     say!(
         out,
         "  format version {}, {} scans, M={} d={}, all record checksums ok",
-        f.version,
+        buffer::format::FORMAT.version,
         f.count,
         f.points,
         f.channels
@@ -241,7 +265,7 @@ fn refine(out: &mut String, file: &Path, len: u64) -> Result<()> {
     say!(
         out,
         "  format version {}, {len} bytes (checksum ok)",
-        refine_file::VERSION
+        refine_file::FORMAT.version
     );
     say!(
         out,
@@ -291,7 +315,7 @@ fn blob(out: &mut String, file: &Path, bytes: &[u8]) -> Result<()> {
     say!(
         out,
         "  format version {}, precision {:?}, {} bytes, crc32 {:08x} (ok)",
-        flashmix_core::blob::VERSION,
+        flashmix_core::blob::FORMAT.version,
         b.precision,
         bytes.len(),
         b.checksum
@@ -345,7 +369,7 @@ fn checkpoint_file(out: &mut String, file: &Path, len: u64) -> Result<()> {
     say!(
         out,
         "  format version {}, {len} bytes (checksum ok)",
-        checkpoint::VERSION
+        checkpoint::FORMAT.version
     );
     shape(out, &c.config);
     let last = c
@@ -392,11 +416,20 @@ mod tests {
         let e = why("scans.fms", b"FMXT....");
         assert!(e.contains("one byte off the magic FMXS"), "{e}");
         let e = why("train.fmb", b"0123456789abcdef");
-        assert!(e.contains("its last 4 bytes") && e.contains("FMBF"), "{e}");
+        assert!(e.contains("its last 8 bytes") && e.contains("FMBF"), "{e}");
+        let mut b = b"FMBG....".to_vec();
+        b.extend_from_slice(&8u64.to_le_bytes());
+        let e = why("train.fmb", &b);
+        assert!(
+            e.contains("where its footer should start") && e.contains("one byte off"),
+            "{e}"
+        );
         let e = why("poses.txt", b"1 0 0 0 0 1 0 0 0 0 1 0\n");
         assert!(e.contains("not a file FlashMix writes"), "{e}");
-        // A checkpoint has no magic: its name sends it to the checkpoint reader.
         let e = why("checkpoint.fmc", b"junk");
-        assert!(e.contains("damaged checkpoint"), "{e}");
+        assert!(
+            e.contains("training checkpoint (.fmc)") && e.contains("not the magic FMXC"),
+            "{e}"
+        );
     }
 }

@@ -10,7 +10,7 @@
 //! bit-identical to one built in a single run.
 
 use super::BufferError;
-use super::format::{self, Footer, Record, VERSION, crc_ok, record_size};
+use super::format::{self, FORMAT, Footer, Record, crc_ok, record_size};
 use crate::io::checksum::hash64;
 use crate::io::dataset::InputFiles;
 use crate::io::error::ReadError;
@@ -287,7 +287,7 @@ pub fn build(
 ) -> Result<BuildSummary, BufferError> {
     let (m, d) = (cfg.points, backbone.channels());
     let meta = BuildMeta {
-        version: VERSION,
+        version: FORMAT.version,
         points: m as u32,
         channels: d as u32,
         backbone_id: backbone.id().to_string(),
@@ -494,7 +494,6 @@ impl Partial {
         let (m, d) = (meta.points as usize, meta.channels as usize);
         let (mean, std) = statistics(&self.path, records, m, d)?;
         let footer = Footer {
-            version: VERSION,
             points: meta.points,
             channels: meta.channels,
             count: records as u64,

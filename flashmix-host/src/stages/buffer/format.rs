@@ -1,42 +1,54 @@
-//! The descriptor buffer file (`.fmb`): one fixed-size record per scan, then a footer.
+//! The descriptor buffer file (`.fmb`): one fixed-size record per scan, then the footer.
 //!
 //! ```text
-//! record 0 | record 1 | ... | footer (postcard) | footer length u32 | footer CRC-32 u32 | "FMBF"
+//! record 0 | record 1 | ... | frame "FMBF" v3 ( footer (postcard) ) | that frame's length u64
 //! ```
 //!
 //! A record (little-endian) is `sequence u32, voxel points u32, timestamp f64, pose
 //! (t x y z, q w x y z) 7 x f64, M x 3 f32 sampled xyz, M x d f16 descriptors, CRC-32 of the
 //! record's preceding bytes`. Fixed-size records make the file memory-mappable with O(1)
 //! access to scan `i`; records come first so a build can stream them to disk and append
-//! the footer (count, statistics) once it knows them.
+//! the footer (count, statistics) once it knows them. The footer is the project's one
+//! framing ([`flashmix_core::frame`]: magic, version, length, CRC-32), found from the
+//! file's last eight bytes.
 //!
-//! [`Buffer::open`] checks the trailer, the footer's CRC and version, the sizes, and every
-//! record's CRC, then the values a valid CRC does not vouch for: finite statistics and
-//! standard deviations >= 0, and in every record a finite timestamp, a finite pose with
-//! a unit quaternion, and finite points and descriptors. Damage is a [`BufferError`]
-//! naming the file and the record.
+//! [`Buffer::open`] checks the footer's frame, the sizes, and every record's CRC, then the
+//! values a valid CRC does not vouch for: finite statistics and standard deviations at
+//! least 0, and in every record a finite timestamp, a finite pose with a unit
+//! quaternion, and finite points and descriptors. Damage is a [`BufferError`] naming the
+//! file and the record.
 
 use super::BufferError;
+use flashmix_core::frame::{self, CRC_LEN, Format};
 use flashmix_core::infer::standardising_std;
 use half::f16;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Last four bytes of every buffer.
-pub const MAGIC: [u8; 4] = *b"FMBF";
-/// The format version written and read.
-pub const VERSION: u16 = 2;
-/// Bytes of the trailer (footer length, footer CRC, magic).
-pub const TRAILER: usize = 12;
+/// The buffer footer's format: its magic and the version written and read.
+pub const FORMAT: Format = Format {
+    name: "buffer footer",
+    magic: *b"FMBF",
+    version: 3,
+    remake: "build the buffer again with `flashmix buffer`",
+};
+/// Bytes after the footer's frame: its length.
+pub const TRAILER: usize = 8;
 const FIXED: usize = 4 + 4 + 8 + 7 * 8;
-/// Slice-by-16 tables: records are tens of kilobytes, read and written whole.
-const CRC32: crc::Crc<u32, crc::Table<16>> =
-    crc::Crc::<u32, crc::Table<16>>::new(&crc::CRC_32_ISO_HDLC);
 
-/// CRC-32 (ISO-HDLC).
+/// CRC-32 (ISO-HDLC), each record's checksum.
 pub fn crc32(b: &[u8]) -> u32 {
-    CRC32.checksum(b)
+    frame::crc32(b)
+}
+
+/// Where the footer's frame sits in a file of these bytes (`None` if the last eight
+/// bytes do not give a place inside the file).
+pub fn footer_frame(bytes: &[u8]) -> Option<std::ops::Range<usize>> {
+    let n = bytes.len();
+    let len = u64::from_le_bytes(bytes.get(n.checked_sub(TRAILER)?..)?.try_into().ok()?);
+    let start = (n - TRAILER).checked_sub(usize::try_from(len).ok()?)?;
+    Some(start..n - TRAILER)
 }
 
 /// Bytes of one record for M points of d channels.
@@ -47,8 +59,6 @@ pub const fn record_size(m: usize, d: usize) -> usize {
 /// Everything about a buffer but its records.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Footer {
-    /// Format version.
-    pub version: u16,
     /// M, sampled points per scan.
     pub points: u32,
     /// d, descriptor channels.
@@ -184,14 +194,11 @@ pub fn crc_ok(b: &[u8]) -> bool {
     crc32(body) == u32::from_le_bytes([c[0], c[1], c[2], c[3]])
 }
 
-/// The footer and trailer bytes that close a buffer.
+/// The footer's frame and its length: the bytes that close a buffer.
 pub fn encode_footer(f: &Footer) -> Result<Vec<u8>, postcard::Error> {
-    let mut out = postcard::to_stdvec(f)?;
-    let len = out.len() as u32;
-    let crc = crc32(&out);
+    let mut out = flashmix_train::frame::encode(&FORMAT, &postcard::to_stdvec(f)?);
+    let len = out.len() as u64;
     out.extend_from_slice(&len.to_le_bytes());
-    out.extend_from_slice(&crc.to_le_bytes());
-    out.extend_from_slice(&MAGIC);
     Ok(out)
 }
 
@@ -225,30 +232,22 @@ impl Buffer {
             path: path.into(),
             what,
         };
-        let n = map.len();
-        if n < TRAILER || map[n - 4..] != MAGIC {
+        let at = footer_frame(&map).filter(|r| FORMAT.is_magic(&map[r.clone()]));
+        let Some(at) = at else {
             return Err(BufferError::NotABuffer { path: path.into() });
-        }
-        let flen = u32::from_le_bytes(map[n - 12..n - 8].try_into().unwrap_or([0; 4])) as usize;
-        let fcrc = u32::from_le_bytes(map[n - 8..n - 4].try_into().unwrap_or([0; 4]));
-        if flen + TRAILER > n {
-            return Err(damaged(format!("footer length {flen} exceeds the file")));
-        }
-        let fbytes = &map[n - TRAILER - flen..n - TRAILER];
-        if crc32(fbytes) != fcrc {
-            return Err(damaged("footer checksum mismatch".into()));
-        }
+        };
+        let fbytes = FORMAT
+            .open(&map[at.clone()])
+            .map_err(|error| BufferError::Frame {
+                path: path.into(),
+                error,
+            })?;
+        let c = &map[at.end - CRC_LEN..at.end];
+        let fcrc = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
         let footer: Footer = postcard::from_bytes(fbytes)
             .map_err(|e| damaged(format!("footer does not decode: {e}")))?;
-        if footer.version != VERSION {
-            return Err(BufferError::Version {
-                path: path.into(),
-                found: footer.version,
-                supported: VERSION,
-            });
-        }
         let rs = record_size(footer.points as usize, footer.channels as usize);
-        let body = n - TRAILER - flen;
+        let body = at.start;
         if footer.count.checked_mul(rs as u64) != Some(body as u64) {
             return Err(damaged(format!(
                 "{} records of {rs} bytes do not fill the {body} bytes before the footer",

@@ -23,23 +23,19 @@ pub enum BufferError {
         #[source]
         source: std::io::Error,
     },
-    /// The file does not end with a buffer trailer.
-    #[error("{path}: not a FlashMix buffer (no FMBF trailer)")]
+    /// The file does not end with a buffer footer.
+    #[error("{path}: not a FlashMix buffer (no FMBF footer at its end)")]
     NotABuffer {
         /// The file.
         path: PathBuf,
     },
-    /// Another format version.
-    #[error(
-        "{path}: buffer format version {found}, this build reads {supported} (build the buffer again with `flashmix buffer`)"
-    )]
-    Version {
+    /// The footer's frame is damaged, or of another version.
+    #[error("{path}: {error}")]
+    Frame {
         /// The file.
         path: PathBuf,
-        /// Version in the file.
-        found: u16,
-        /// Version read here.
-        supported: u16,
+        /// What is wrong.
+        error: flashmix_core::frame::FrameError,
     },
     /// The footer or the layout is inconsistent.
     #[error("{path}: damaged buffer: {what}")]

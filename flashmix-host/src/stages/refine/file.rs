@@ -1,29 +1,33 @@
 //! `refine.fmr`: the stored points a refinement registers against, beside the model.
 //!
 //! ```text
-//! "FMRF" | version u16 | header length u32 | header (postcard) |
-//! points N x 3 f32 | normals N x 3 f32 | training positions K x 3 f64 | CRC-32 u32
+//! frame "FMRF" v2 ( header length u32 | header (postcard) |
+//!   points N x 3 f32 | normals N x 3 f32 | training positions K x 3 f64 )
 //! ```
 //!
-//! All little-endian; the CRC-32 (ISO-HDLC) covers every byte before it. The header holds
-//! the voxel edge, the models' input source, the checksums of the model blobs the file
-//! was written for, N and K. [`read`] maps the file, checks the CRC, the sizes and every
-//! value (finite points and positions, normals of unit length or zero); [`check_model`]
-//! refuses a file written for another model than the one about to use it.
+//! in the project's one framing ([`flashmix_core::frame`]: magic, version, length,
+//! CRC-32); all little-endian. The header holds the voxel edge, the models' input source,
+//! the checksums of the model blobs the file was written for, N and K. [`read`] maps the
+//! file, checks the frame, the sizes and every value (finite points and positions,
+//! normals of unit length or zero); [`check_model`] refuses a file written for another
+//! model than the one about to use it.
 
 use super::RefineError;
 use super::map::RefineMap;
-use crate::stages::buffer::format::crc32;
 use flashmix_core::blob::InputSource;
+use flashmix_core::frame::Format;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The file's name inside a model folder.
 pub const REFINE_FILE: &str = "refine.fmr";
-/// First four bytes of every refine file.
-pub const MAGIC: [u8; 4] = *b"FMRF";
-/// The format version written and read.
-pub const VERSION: u16 = 1;
+/// The refine file's format: its magic and the version written and read.
+pub const FORMAT: Format = Format {
+    name: "refine file",
+    magic: *b"FMRF",
+    version: 2,
+    remake: "export the model again with `flashmix export`",
+};
 /// Largest refine file read (the default cap of a million points is 24 MB).
 pub const MAX_BYTES: u64 = 2 << 30;
 
@@ -46,9 +50,7 @@ pub fn encode(map: &RefineMap) -> Vec<u8> {
         positions: map.positions.len() as u64,
     })
     .unwrap_or_default();
-    let mut out = Vec::with_capacity(10 + header.len() + 24 * map.points.len() + 28);
-    out.extend_from_slice(&MAGIC);
-    out.extend_from_slice(&VERSION.to_le_bytes());
+    let mut out = Vec::with_capacity(4 + header.len() + 24 * map.points.len() + 24);
     out.extend_from_slice(&(header.len() as u32).to_le_bytes());
     out.extend_from_slice(&header);
     for v in map.points.iter().chain(&map.normals).flatten() {
@@ -57,9 +59,7 @@ pub fn encode(map: &RefineMap) -> Vec<u8> {
     for v in map.positions.iter().flatten() {
         out.extend_from_slice(&v.to_le_bytes());
     }
-    let crc = crc32(&out);
-    out.extend_from_slice(&crc.to_le_bytes());
-    out
+    flashmix_train::frame::encode(&FORMAT, &out)
 }
 
 /// Writes `map` to `path` atomically.
@@ -93,31 +93,19 @@ pub fn read(path: &Path) -> Result<RefineMap, RefineError> {
 pub fn decode(b: &[u8], path: &Path) -> Result<RefineMap, RefineError> {
     let p = || path.to_path_buf();
     let damaged = |what: String| RefineError::Damaged { path: p(), what };
-    if b.len() < 4 || b[..4] != MAGIC {
-        return Err(RefineError::NotARefineFile { path: p() });
-    }
-    if b.len() < 14 {
-        return Err(RefineError::Checksum { path: p() });
-    }
-    let version = u16::from_le_bytes([b[4], b[5]]);
-    if version != VERSION {
-        return Err(RefineError::Version {
-            path: p(),
-            found: version,
-            supported: VERSION,
-        });
-    }
-    let (body, tail) = b.split_at(b.len() - 4);
-    if crc32(body) != u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]) {
-        return Err(RefineError::Checksum { path: p() });
-    }
-    let hlen = u32::from_le_bytes([b[6], b[7], b[8], b[9]]) as usize;
+    let body = FORMAT
+        .open(b)
+        .map_err(|error| RefineError::Frame { path: p(), error })?;
+    let hlen = body
+        .get(..4)
+        .map(|l| u32::from_le_bytes([l[0], l[1], l[2], l[3]]) as usize)
+        .ok_or_else(|| damaged(format!("no header length in {} bytes", body.len())))?;
     let header_bytes = body
-        .get(10..10usize.saturating_add(hlen))
+        .get(4..4usize.saturating_add(hlen))
         .ok_or_else(|| damaged(format!("a header of {hlen} bytes in a file of {}", b.len())))?;
     let h: Header = postcard::from_bytes(header_bytes)
         .map_err(|e| damaged(format!("unreadable header ({e})")))?;
-    let data = &body[10 + hlen..];
+    let data = &body[4 + hlen..];
     let (n, k) = (h.points as u128, h.positions as u128);
     let want = n * 24 + k * 24;
     if want != data.len() as u128 {
@@ -249,11 +237,11 @@ mod tests {
         let mut future = good.clone();
         future[4] = 9;
         let cases: [(&[u8], &str); 5] = [
-            (&flipped, "checksum mismatch"),
-            (&good[..good.len() - 7], "checksum mismatch"),
+            (&flipped, "refine file is damaged: its CRC-32"),
+            (&good[..good.len() - 7], "cut short or appended to"),
             (b"PK\x03\x04 a zip file", "not a FlashMix refine file"),
             (&future, "version 9"),
-            (b"FMRF", "checksum mismatch"),
+            (b"FMRF", "refine file is cut short"),
         ];
         for (bytes, want) in cases {
             std::fs::write(&path, bytes).unwrap();

@@ -44,29 +44,13 @@ pub enum RefineError {
         /// Where it was looked for.
         path: PathBuf,
     },
-    /// The file does not start with the refine magic.
-    #[error("{path}: not a FlashMix refine file (no FMRF magic)")]
-    NotARefineFile {
+    /// Its frame is damaged, or of another format or version.
+    #[error("{path}: {error}")]
+    Frame {
         /// The file.
         path: PathBuf,
-    },
-    /// Another format version.
-    #[error(
-        "{path}: refine file format version {found}, this build reads {supported} (export the model again)"
-    )]
-    Version {
-        /// The file.
-        path: PathBuf,
-        /// Version in the file.
-        found: u16,
-        /// Version read here.
-        supported: u16,
-    },
-    /// The checksum does not match: the file is damaged or cut short.
-    #[error("{path}: damaged refine file (checksum mismatch)")]
-    Checksum {
-        /// The file.
-        path: PathBuf,
+        /// What is wrong.
+        error: flashmix_core::frame::FrameError,
     },
     /// The layout or a value is wrong although the checksum matches.
     #[error("{path}: damaged refine file: {what}")]
