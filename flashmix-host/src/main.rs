@@ -1,5 +1,9 @@
 //! `flashmix`: the command-line front end. It only parses arguments and wires library
 //! stages together ([`commands`]); the work lives in the `flashmix_host` library.
+// The flags' doc comments are clap's help texts, which name the configuration key a
+// flag overrides in brackets (`[train.epochs]`) and placeholders in angle brackets
+// (`<out>`): text, not links or HTML.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 
 mod args;
 mod commands;

@@ -138,9 +138,9 @@ pub struct TrainConfig {
     /// KMeans clusters of the training positions: same cluster = positive [1000 outdoor,
     /// 50 indoor].
     pub clusters: usize,
-    /// Projector hidden width [2048].
+    /// Projector hidden width \[2048\].
     pub projector_hidden: usize,
-    /// Projector output width [2048].
+    /// Projector output width \[2048\].
     pub projector_out: usize,
     /// Passes over the buffer per epoch: the first as stored, the others augmented
     /// (see [`Augment`]) [1; vReLoc 6].
