@@ -15,7 +15,7 @@
 //! a board the weights are read from flash. Every failure is a [`BlobError`]; no input
 //! makes it panic.
 
-use crate::frame::{CRC_LEN, Format, FrameError, HEADER_LEN, OVERHEAD};
+use crate::frame::{CRC_LEN, Fault, Format, FrameError, HEADER_LEN, OVERHEAD};
 use crate::model::{ConfigError, ModelConfig, Precision, TensorId, TensorSpec};
 use crate::quant;
 use serde::{Deserialize, Serialize};
@@ -139,7 +139,9 @@ pub struct Blob<'a> {
 impl<'a> Blob<'a> {
     /// Checks `bytes` and borrows its payload.
     pub fn new_checked(bytes: &'a [u8]) -> Result<Self, BlobError> {
-        let body = FORMAT.open(bytes).map_err(BlobError::Frame)?;
+        let body = FORMAT
+            .open(bytes)
+            .map_err(|e| BlobError::Frame(legacy_version(e, bytes)))?;
         let tail = &bytes[bytes.len() - CRC_LEN..];
         let stored = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
         let (repr, rest) =
@@ -170,6 +172,20 @@ impl<'a> Blob<'a> {
             checksum: stored,
         })
     }
+}
+
+/// Blobs from before the framing (versions 1 to 4) held their version as one byte at byte
+/// 4, the config after it: such a blob is named by that version, not by the two bytes a
+/// frame's version is.
+fn legacy_version(mut e: FrameError, bytes: &[u8]) -> FrameError {
+    if let (Fault::Version { .. }, Some(&v)) = (e.fault, bytes.get(4)) {
+        if (1..FORMAT.version).contains(&u16::from(v)) {
+            e.fault = Fault::Version {
+                found: u16::from(v),
+            };
+        }
+    }
+    e
 }
 
 /// The little-endian f32s of `bytes`.

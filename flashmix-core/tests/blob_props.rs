@@ -246,6 +246,16 @@ fn wrong_magic_version_and_config_are_named() {
     let mut bytes = blob_of(&TINY, Precision::F32);
     bytes[4] = 1;
     assert_eq!(fault(&bytes), Some(Fault::Version { found: 1 }));
+    // A blob from before the framing: version 4 as one byte, the config after it.
+    let mut old = b"FMXB".to_vec();
+    old.extend_from_slice(&[4, 0x80, 0x01, 0x20]);
+    old.resize(64, 0);
+    assert_eq!(fault(&old), Some(Fault::Version { found: 4 }));
+    let e = Blob::new_checked(&old).unwrap_err().to_string();
+    assert!(
+        e.contains("version 4") && e.contains("flashmix export"),
+        "{e}"
+    );
 
     // A config the core refuses, with a valid checksum.
     let mut bytes = blob_of(&TINY, Precision::F32);

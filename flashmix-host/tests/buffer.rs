@@ -194,6 +194,20 @@ fn damage_and_foreign_buffers_are_named_errors() {
     );
     assert!(e.to_string().contains("b.fmb") && e.to_string().contains("record 3"));
 
+    // A buffer from before the framing: its footer (led by its version, 2), the footer's
+    // length and CRC, then FMBF.
+    let mut old = good[..rs].to_vec();
+    old.extend_from_slice(&[2, 64, 32]);
+    old.extend_from_slice(&3u32.to_le_bytes());
+    old.extend_from_slice(&0u32.to_le_bytes());
+    old.extend_from_slice(b"FMBF");
+    std::fs::write(&out, &old).unwrap();
+    let e = Buffer::open(&out).unwrap_err().to_string();
+    assert!(
+        e.contains("buffer footer format version 2") && e.contains("flashmix buffer"),
+        "{e}"
+    );
+
     std::fs::write(&out, &good[..good.len() - 1]).unwrap();
     assert!(matches!(
         Buffer::open(&out).unwrap_err(),

@@ -8,7 +8,7 @@
 //! values: a valid model shape, tensor sizes that fit it, finite numbers, and counts
 //! that agree (epochs done and their losses, Adam's moments and the parameters).
 
-use flashmix_core::frame::{Format, FrameError};
+use flashmix_core::frame::{Fault, Format, FrameError};
 use flashmix_core::model::{MAX_DIM, ModelConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -114,6 +114,20 @@ impl Checkpoint {
     }
 }
 
+/// Checkpoints from before the framing (versions 1 to 5) had no magic and led with their
+/// version, one byte: such a file is named by that version, so that the message says to
+/// train again rather than that it is no checkpoint.
+fn legacy_version(mut e: FrameError, bytes: &[u8]) -> FrameError {
+    if let (Fault::BadMagic, Some(&v)) = (e.fault, bytes.first()) {
+        if (1..FORMAT.version).contains(&u16::from(v)) {
+            e.fault = Fault::Version {
+                found: u16::from(v),
+            };
+        }
+    }
+    e
+}
+
 impl Checkpoint {
     /// Saves atomically.
     pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
@@ -148,7 +162,7 @@ impl Checkpoint {
             .open(&bytes)
             .map_err(|error| CheckpointError::Frame {
                 path: path.into(),
-                error,
+                error: legacy_version(error, &bytes),
             })?;
         let (ck, rest) =
             postcard::take_from_bytes::<Checkpoint>(body).map_err(|e| damaged(e.to_string()))?;

@@ -196,6 +196,15 @@ fn other_runs_and_damage_are_refused() {
     std::fs::write(&ck, &bytes).unwrap();
     let e = run_at(&ck, &data, &cfg(), None).unwrap_err().to_string();
     assert!(e.contains("version 5") && e.contains("train again"), "{e}");
+    // A checkpoint from before the framing: no magic, its version (5) first.
+    let mut old = vec![5u8, 6, 4, 1];
+    old.resize(64, 0);
+    std::fs::write(&ck, &old).unwrap();
+    let e = run_at(&ck, &data, &cfg(), None).unwrap_err().to_string();
+    assert!(
+        e.contains("checkpoint format version 5") && e.contains("train again"),
+        "{e}"
+    );
 }
 
 #[test]

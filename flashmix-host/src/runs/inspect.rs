@@ -176,13 +176,16 @@ pub fn inspect(file: &Path) -> Result<String> {
     let ends = Ends::read(file).with_context(|| format!("reading {}", file.display()))?;
     let kind = match (ends.kind(), Kind::by_name(file)) {
         (Some(k), _) => k,
-        (None, Some(named)) => bail!(
-            "{}: named as a {} (.{}), but {}",
-            file.display(),
-            named.noun(),
-            named.extension(),
-            ends.why_not(named)
-        ),
+        (None, Some(named)) => match older_version(file, named) {
+            Some(e) => bail!("{e}"),
+            None => bail!(
+                "{}: named as a {} (.{}), but {}",
+                file.display(),
+                named.noun(),
+                named.extension(),
+                ends.why_not(named)
+            ),
+        },
         (None, None) => bail!(
             "{}: not a file FlashMix writes: no model blob, scan set, refine file or checkpoint \
              magic at its start, no buffer footer at its end, and its name is none of theirs",
@@ -205,6 +208,24 @@ pub fn inspect(file: &Path) -> Result<String> {
         Kind::Checkpoint => checkpoint_file(&mut out, file, ends.len)?,
     }
     Ok(out)
+}
+
+/// The reader's own refusal of a file of an older format version, where it has one: a
+/// buffer or a checkpoint from before the framing has no magic where this build looks.
+fn older_version(file: &Path, kind: Kind) -> Option<String> {
+    let error = match kind {
+        Kind::Buffer => match Buffer::open(file) {
+            Err(buffer::BufferError::Frame { error, .. }) => error,
+            _ => return None,
+        },
+        Kind::Checkpoint => match Checkpoint::load(file) {
+            Err(checkpoint::CheckpointError::Frame { error, .. }) => error,
+            _ => return None,
+        },
+        _ => return None,
+    };
+    matches!(error.fault, flashmix_core::frame::Fault::Version { .. })
+        .then(|| format!("{}: {error}", file.display()))
 }
 
 /// `writeln!` into a `String`, which cannot fail.
@@ -426,6 +447,11 @@ mod tests {
         );
         let e = why("poses.txt", b"1 0 0 0 0 1 0 0 0 0 1 0\n");
         assert!(e.contains("not a file FlashMix writes"), "{e}");
+        let e = why("checkpoint.fmc", &[5, 6, 4, 1, 0, 0, 0, 0]);
+        assert!(
+            e.contains("checkpoint format version 5") && e.contains("train again"),
+            "{e}"
+        );
         let e = why("checkpoint.fmc", b"junk");
         assert!(
             e.contains("training checkpoint (.fmc)") && e.contains("not the magic FMXC"),

@@ -19,7 +19,7 @@
 //! file and the record.
 
 use super::BufferError;
-use flashmix_core::frame::{self, CRC_LEN, Format};
+use flashmix_core::frame::{self, CRC_LEN, Fault, Format, FrameError};
 use flashmix_core::infer::standardising_std;
 use half::f16;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
@@ -49,6 +49,21 @@ pub fn footer_frame(bytes: &[u8]) -> Option<std::ops::Range<usize>> {
     let len = u64::from_le_bytes(bytes.get(n.checked_sub(TRAILER)?..)?.try_into().ok()?);
     let start = (n - TRAILER).checked_sub(usize::try_from(len).ok()?)?;
     Some(start..n - TRAILER)
+}
+
+/// The version of a buffer from before the framing (versions 1 and 2: footer, its length
+/// u32, its CRC u32, `FMBF` last; the footer led by its version, one byte), if `bytes`
+/// end like one.
+fn legacy_version(bytes: &[u8]) -> Option<u16> {
+    let n = bytes.len();
+    if n < 12 || bytes[n - 4..] != FORMAT.magic {
+        return None;
+    }
+    let flen = u32::from_le_bytes(bytes[n - 12..n - 8].try_into().ok()?) as usize;
+    let v = *bytes.get((n - 12).checked_sub(flen)?)?;
+    (1..FORMAT.version)
+        .contains(&u16::from(v))
+        .then_some(u16::from(v))
 }
 
 /// Bytes of one record for M points of d channels.
@@ -234,7 +249,16 @@ impl Buffer {
         };
         let at = footer_frame(&map).filter(|r| FORMAT.is_magic(&map[r.clone()]));
         let Some(at) = at else {
-            return Err(BufferError::NotABuffer { path: path.into() });
+            return Err(match legacy_version(&map) {
+                Some(found) => BufferError::Frame {
+                    path: path.into(),
+                    error: FrameError {
+                        format: FORMAT,
+                        fault: Fault::Version { found },
+                    },
+                },
+                None => BufferError::NotABuffer { path: path.into() },
+            });
         };
         let fbytes = FORMAT
             .open(&map[at.clone()])
