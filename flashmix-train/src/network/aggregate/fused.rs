@@ -14,7 +14,9 @@
 use super::mask;
 use crate::gemm::chain::{KC, LANES, padded, panels, supported};
 
-/// The aggregation's weights, packed for the kernels, and its bias.
+/// The aggregation's weights, packed for the kernels, and its bias. Elsewhere than on
+/// x86-64 none is ever made ([`Panels::new`] says `None`), so its fields go unread there.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 pub(crate) struct Panels {
     /// Forward: panel `p` holds outputs `16 p .. 16 p + 16`, input by input
     /// (`d x 16`), the last panel padded with zeros.
@@ -134,7 +136,8 @@ impl Panels {
 }
 
 /// One piece of a tile's pre-activation gradient: outputs `j .. j + len` of `n`
-/// tokens, token `t`'s at `dz[t * row ..][.. len]`.
+/// tokens, token `t`'s at `dz[t * row ..][.. len]` (read by the x86-64 kernels only).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 struct Piece<'z> {
     dz: &'z [f32],
     row: usize,
