@@ -8,9 +8,10 @@
 //! All little-endian. The CRC-32 (ISO-HDLC, the zip/Ethernet CRC) covers every byte
 //! before it, header included. The header is 16 bytes, so a payload whose copy starts
 //! 8-byte aligned keeps that alignment. A format is its name, its magic and its version
-//! ([`Format`]); [`Format::open`] checks a frame and borrows its payload, [`Format::header`]
-//! and [`crc32`] write one without an allocator. Every failure is a [`FrameError`] that
-//! names the format; no input makes either panic.
+//! ([`Format`]); [`Format::open`] checks a frame and borrows its payload, and
+//! [`Format::encode_into`] (or [`Format::header`] and [`Format::seal`]) writes one
+//! without an allocator. Every failure is a [`FrameError`] that names the format; no
+//! input makes either panic.
 
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 16;
@@ -26,11 +27,6 @@ const CRC: crc::Crc<u32, crc::Table<16>> =
 /// CRC-32 (ISO-HDLC) of `bytes`.
 pub fn crc32(bytes: &[u8]) -> u32 {
     CRC.checksum(bytes)
-}
-
-/// A running CRC-32 (ISO-HDLC), for a frame written or read in pieces.
-pub fn crc32_digest() -> crc::Digest<'static, u32, crc::Table<16>> {
-    CRC.digest()
 }
 
 /// A file format: what its frame says it is.
@@ -157,13 +153,12 @@ impl Format {
         let out = out.get_mut(..n)?;
         out[..HEADER_LEN].copy_from_slice(&self.header(payload.len() as u64));
         out[HEADER_LEN..n - CRC_LEN].copy_from_slice(payload);
-        let crc = crc32(&out[..n - CRC_LEN]);
-        out[n - CRC_LEN..].copy_from_slice(&crc.to_le_bytes());
+        Format::seal(out);
         Some(n)
     }
 
-    /// Seals a frame whose header and payload are already in `out[..n - CRC_LEN]`,
-    /// writing its checksum into the last [`CRC_LEN`] bytes of `out[..n]`.
+    /// Seals a frame whose header and payload fill `out` but for its last [`CRC_LEN`]
+    /// bytes, writing the checksum there.
     pub fn seal(out: &mut [u8]) {
         let Some(at) = out.len().checked_sub(CRC_LEN) else {
             return;

@@ -1,17 +1,14 @@
 //! The project's one file framing ([`flashmix_core::frame`]) for files built in memory:
 //! a payload framed into a `Vec`, and written atomically.
 
-use flashmix_core::frame::{Format, HEADER_LEN, OVERHEAD};
+use flashmix_core::frame::{Format, OVERHEAD};
 use std::path::Path;
 
 /// The frame of `payload` as `format`.
 pub fn encode(format: &Format, payload: &[u8]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(payload.len() + OVERHEAD);
-    out.extend_from_slice(&format.header(payload.len() as u64));
-    out.extend_from_slice(payload);
-    out.extend_from_slice(&[0; 4]);
-    Format::seal(&mut out);
-    debug_assert_eq!(out.len(), HEADER_LEN + payload.len() + 4);
+    let mut out = vec![0; payload.len() + OVERHEAD];
+    let n = format.encode_into(payload, &mut out);
+    debug_assert_eq!(n, Some(out.len()));
     out
 }
 
