@@ -46,6 +46,8 @@ fn quick_protocol_beats_its_baselines() {
         assert!(town.reloc_5m5deg > 0.75, "{town}");
         if real.is_some() {
             let real = get("nuscenes-39", model);
+            // Its 39 scans split even / odd: 19 test scans.
+            assert_eq!(real.scans, 19, "{real}");
             assert!(real.t_median_m < real.retrieval_t_median_m, "{real}");
             assert!(real.t_median_m < 0.2 * real.mean_pose_t_median_m, "{real}");
         }
@@ -76,6 +78,7 @@ fn quick_protocol_beats_its_baselines() {
     for key in [
         "set=town",
         "model=f32",
+        "scans=",
         "t_median_m=",
         "r_median_deg=",
         "t_mean_m=",

@@ -11,7 +11,6 @@
 //! below checks one thing of it. A test that changes the model folder works on its own
 //! copy.
 
-use flashmix_core::pose::Quat;
 use flashmix_host::config::Config;
 use flashmix_host::io::dataset::{self, Format};
 use flashmix_host::runs::evaluate::ModelMetrics;
@@ -21,7 +20,6 @@ use flashmix_host::stages::buffer::{Buffer, BuildConfig};
 use flashmix_host::stages::model::{self, Variant};
 use flashmix_host::stages::refine::{self, REFINE_FILE};
 use flashmix_train::eval::{Metrics, Poses, evaluate};
-use flashmix_train::samples::Samples;
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -53,15 +51,14 @@ fn quick_demo() -> &'static Demo {
             demo::demo(&dir, &cfg, &Geometric::default(), |_| ProgressBar::hidden()).unwrap();
         let train = Buffer::open(&dir.join("train.fmb")).unwrap();
         let test = Buffer::open(&dir.join("test.fmb")).unwrap();
-        let mut mean = [0.0; 3];
+        let mut mean = nalgebra::Vector3::zeros();
         for i in 0..train.len() {
-            let (t, _) = train.pose(i);
-            (0..3).for_each(|k| mean[k] += t[k] / train.len() as f64);
+            mean += train.pose_of(i).translation.vector / train.len() as f64;
         }
-        let truth: Poses = (0..test.len())
-            .map(|i| evaluate::recorded_pose(&test, i))
-            .collect();
-        let baseline = evaluate(&vec![(mean, Quat::IDENTITY); truth.len()], &truth, 5.0, 5.0);
+        let truth: Poses = (0..test.len()).map(|i| test.pose_of(i)).collect();
+        let centre =
+            nalgebra::Isometry3::from_parts(mean.into(), nalgebra::UnitQuaternion::identity());
+        let baseline = evaluate(&vec![centre; truth.len()], &truth, 5.0, 5.0);
         eprintln!(
             "f32 {:?}\nint8 {:?}\nmean pose {baseline:?}",
             report.float, report.int8
@@ -137,12 +134,7 @@ impl Demo {
         let mut err: Vec<f64> = read
             .iter()
             .zip(&self.truth)
-            .map(|(p, t)| {
-                (0..3)
-                    .map(|k| (p.pose.translation.vector[k] - t.0[k]).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-            })
+            .map(|(p, t)| flashmix_train::eval::translation_error(&p.pose, t))
             .collect();
         err.sort_by(f64::total_cmp);
         err[err.len() / 2]
@@ -281,8 +273,8 @@ fn tum_files_beside_the_report_hold_every_test_scan() {
     let recorded = tum("truth");
     assert_eq!(recorded.len(), d.truth.len());
     for (p, t) in recorded.iter().zip(&d.truth) {
-        let v = p.pose.translation.vector;
-        assert!((v.x - t.0[0]).abs() < 1e-6 && (v.z - t.0[2]).abs() < 1e-6);
+        let (v, t) = (p.pose.translation.vector, t.translation.vector);
+        assert!((v.x - t.x).abs() < 1e-6 && (v.z - t.z).abs() < 1e-6);
     }
     for v in Variant::ALL {
         assert_eq!(tum(v.name()).len(), d.truth.len(), "{v}");
@@ -425,8 +417,8 @@ impl Demo {
             .iter()
             .zip(&self.truth)
             .map(|(p, t)| {
-                let v = p.pose.translation.vector;
-                ((v.x - t.0[0]).powi(2) + (v.y - t.0[1]).powi(2)).sqrt() > 2.0
+                let d = p.pose.translation.vector - t.translation.vector;
+                d.xy().norm() > 2.0
             })
             .collect();
         let c: Vec<f64> = conf.iter().map(|c| c.1).collect();

@@ -1,10 +1,13 @@
 //! Evaluation measures of the reference: translation error (3-D distance), rotation error
 //! `2 acos |<q, q*>|`, their means and medians, and the relocalisation rate.
+//!
+//! Poses are nalgebra's `Isometry3<f64>`, the one pose type of the host, and every measure
+//! is computed in f64.
 
-use flashmix_core::pose::{Pose, Quat};
+use nalgebra::Isometry3;
 
-/// Positions (f64, metres) and rotations of a set of scans.
-pub type Poses = Vec<([f64; 3], Quat)>;
+/// Sensor-to-world poses of a set of scans (metres).
+pub type Poses = Vec<Isometry3<f64>>;
 
 /// How far one model's poses are from another's on the same scans.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -24,7 +27,7 @@ pub struct PoseDiff {
 
 impl PoseDiff {
     /// Compares `a` and `b` scan by scan.
-    pub fn between(a: &[([f64; 3], Quat)], b: &[([f64; 3], Quat)]) -> PoseDiff {
+    pub fn between(a: &[Isometry3<f64>], b: &[Isometry3<f64>]) -> PoseDiff {
         let n = a.len().min(b.len());
         let mut d = PoseDiff {
             scans: n,
@@ -35,7 +38,7 @@ impl PoseDiff {
         };
         for (x, y) in a.iter().zip(b) {
             let t = translation_error(x, y);
-            let r = x.1.angle_deg(&y.1) as f64;
+            let r = rotation_error_deg(x, y);
             d.t_mean_m += t / n as f64;
             d.r_mean_deg += r / n as f64;
             d.t_max_m = d.t_max_m.max(t);
@@ -45,12 +48,15 @@ impl PoseDiff {
     }
 }
 
-/// 3-D distance between two poses' positions, in f64.
-pub fn translation_error(p: &([f64; 3], Quat), t: &([f64; 3], Quat)) -> f64 {
-    (0..3)
-        .map(|k| (p.0[k] - t.0[k]).powi(2))
-        .sum::<f64>()
-        .sqrt()
+/// 3-D distance between two poses' positions (m).
+pub fn translation_error(p: &Isometry3<f64>, t: &Isometry3<f64>) -> f64 {
+    (p.translation.vector - t.translation.vector).norm()
+}
+
+/// Angle between two poses' rotations (degrees): `2 acos |<q, q*>|`, computed as
+/// `2 atan2(|v|, |w|)` of the relative rotation, which keeps its precision near zero.
+pub fn rotation_error_deg(p: &Isometry3<f64>, t: &Isometry3<f64>) -> f64 {
+    p.rotation.angle_to(&t.rotation).to_degrees()
 }
 
 /// Errors over a test set.
@@ -88,8 +94,8 @@ pub fn median(v: &mut [f64]) -> f64 {
 /// `r_max_deg` (5 m, 5 degrees outdoors; 0.25 m, 5 degrees indoors). Translations are
 /// compared in f64 (world coordinates can be large).
 pub fn evaluate(
-    predicted: &[([f64; 3], Quat)],
-    truth: &[([f64; 3], Quat)],
+    predicted: &[Isometry3<f64>],
+    truth: &[Isometry3<f64>],
     t_max_m: f64,
     r_max_deg: f64,
 ) -> Metrics {
@@ -101,7 +107,7 @@ pub fn evaluate(
     let mut re: Vec<f64> = predicted
         .iter()
         .zip(truth)
-        .map(|(p, t)| Pose::new([0.0; 3], p.1).rotation_error_deg(&Pose::new([0.0; 3], t.1)) as f64)
+        .map(|(p, t)| rotation_error_deg(p, t))
         .collect();
     let n = te.len().max(1) as f64;
     let reloc = te
@@ -172,25 +178,39 @@ pub fn median_of_most_confident(errors: &[f64], confidence: &[f64], share: f64) 
 mod tests {
     use super::*;
 
+    use nalgebra::Vector3;
+
     #[test]
     fn metrics_of_known_errors() {
-        let q = Quat::IDENTITY;
-        let half = 10f32.to_radians() / 2.0;
-        let q10 = Quat::new(half.cos(), 0.0, 0.0, half.sin());
-        let truth = vec![([0.0; 3], q); 4];
+        let at = |x, y, z| Isometry3::translation(x, y, z);
+        let q10 = Isometry3::rotation(Vector3::z() * 10f64.to_radians());
+        let truth = vec![Isometry3::identity(); 4];
         let pred = vec![
-            ([1.0, 0.0, 0.0], q),
-            ([0.0, 3.0, 4.0], q),
-            ([0.0; 3], q10),
-            ([10.0, 0.0, 0.0], q),
+            at(1.0, 0.0, 0.0),
+            at(0.0, 3.0, 4.0),
+            q10,
+            at(10.0, 0.0, 0.0),
         ];
         let m = evaluate(&pred, &truth, 5.0, 5.0);
         assert!((m.t_mean_m - 4.0).abs() < 1e-9);
         assert!((m.t_median_m - 3.0).abs() < 1e-9);
-        assert!((m.r_median_deg - 0.0).abs() < 1e-3 && (m.r_mean_deg - 2.5).abs() < 1e-2);
+        assert!(m.r_median_deg.abs() < 1e-9 && (m.r_mean_deg - 2.5).abs() < 1e-9);
         assert_eq!(
             m.reloc_rate, 0.25,
             "only the 1 m, 0 degree scan is within 5 m and 5 degrees"
+        );
+    }
+
+    #[test]
+    fn the_rotation_error_is_exact_near_zero_and_ignores_the_quaternion_sign() {
+        let a = Isometry3::rotation(Vector3::new(0.3, -0.2, 0.9));
+        let tiny = a * Isometry3::rotation(Vector3::x() * 1e-7);
+        assert!((rotation_error_deg(&a, &tiny) - 1e-7f64.to_degrees()).abs() < 1e-15);
+        let mut flipped = a;
+        flipped.rotation = nalgebra::Unit::new_unchecked(-a.rotation.into_inner());
+        assert!(rotation_error_deg(&a, &flipped) < 1e-12);
+        assert!(
+            (rotation_error_deg(&Isometry3::identity(), &a) - 0.9695f64.to_degrees()).abs() < 1e-2
         );
     }
 

@@ -5,7 +5,7 @@
 //! +1, bottom row `0 0 0 1`); a bad one is a [`ReadError::Pose`] naming the line.
 
 use crate::io::error::ReadError;
-use flashmix_core::pose::Quat;
+use flashmix_core::pose::Pose;
 use nalgebra::{Isometry3, Matrix3, Quaternion, Translation3, UnitQuaternion};
 use std::path::Path;
 
@@ -329,24 +329,15 @@ pub fn write_tum_line(t: f64, pose: &Isometry3<f64>) -> String {
     )
 }
 
-/// A pose as the error measures take it, as an isometry.
-pub fn to_isometry(p: &([f64; 3], Quat)) -> Isometry3<f64> {
-    let (t, q) = p;
+/// A pose of the core (f32) as the host's pose, the one conversion at the core's edge:
+/// the position widened, the rotation normalised in f64.
+pub fn from_core(p: &Pose) -> Isometry3<f64> {
+    let (t, q) = (p.translation, p.rotation);
     Isometry3::from_parts(
-        Translation3::new(t[0], t[1], t[2]),
+        Translation3::new(t[0] as f64, t[1] as f64, t[2] as f64),
         UnitQuaternion::new_normalize(Quaternion::new(
             q.w as f64, q.x as f64, q.y as f64, q.z as f64,
         )),
-    )
-}
-
-/// An isometry as the error measures take a pose.
-pub fn from_isometry(p: &Isometry3<f64>) -> ([f64; 3], Quat) {
-    let t = p.translation.vector;
-    let q = p.rotation;
-    (
-        [t.x, t.y, t.z],
-        Quat::new(q.w as f32, q.i as f32, q.j as f32, q.k as f32),
     )
 }
 

@@ -17,9 +17,10 @@
 
 use crate::config::Config;
 use crate::io::dataset::{self, Format};
+use crate::io::poses::from_core;
 use crate::io::read::ScanIter;
 use crate::io::sim::settings::{Lidar, World};
-use crate::runs::evaluate::{pose_of, predict_estimates, recorded_pose, refine_poses, scan_errors};
+use crate::runs::evaluate::{predict_estimates, refine_poses, scan_errors};
 use crate::runs::localize::Confidence;
 use crate::runs::split::{self, Inputs};
 use crate::runs::train;
@@ -41,6 +42,8 @@ pub struct AccuracyLine {
     pub set: String,
     /// The variant measured.
     pub model: Variant,
+    /// Test scans measured (the real sets are small: a median of 19 scans moves with one).
+    pub scans: usize,
     /// Median translation error (m).
     pub t_median_m: f64,
     /// Median rotation error (deg).
@@ -108,9 +111,10 @@ impl std::fmt::Display for AccuracyLine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "accuracy set={} model={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1} failures={} confidence_auroc={} t_median_top90_m={} misses_5m_flagged={}/{}",
+            "accuracy set={} model={} scans={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1} failures={} confidence_auroc={} t_median_top90_m={} misses_5m_flagged={}/{}",
             self.set,
             self.model,
+            self.scans,
             self.t_median_m,
             self.r_median_deg,
             self.t_mean_m,
@@ -238,8 +242,8 @@ impl Protocol {
         let base = Baselines::of(&train, &test, cfg.buffer.passes)?;
         let (ef, truth) = predict_estimates(&model_dir.join(Variant::F32.blob()), &test)?;
         let (eq, _) = predict_estimates(&model_dir.join(Variant::Int8.blob()), &test)?;
-        let pf: Poses = ef.iter().map(pose_of).collect();
-        let pq: Poses = eq.iter().map(pose_of).collect();
+        let pf: Poses = ef.iter().map(|e| from_core(&e.pose)).collect();
+        let pq: Poses = eq.iter().map(|e| from_core(&e.pose)).collect();
         let refined = refine_poses(&model_dir.join(Variant::Int8Refine.blob()), &test, &pq)?;
         let pr = refined.poses.clone();
         let values = |c: Vec<Confidence>| -> Vec<f64> { c.iter().map(|c| c.value).collect() };
@@ -269,6 +273,7 @@ impl Protocol {
             out.push(AccuracyLine {
                 set: set.to_string(),
                 model: variant,
+                scans: m.count,
                 t_median_m: m.t_median_m,
                 r_median_deg: m.r_median_deg,
                 t_mean_m: m.t_mean_m,
@@ -333,18 +338,18 @@ impl Baselines {
     pub fn of(train: &Buffer, test: &Buffer, passes: usize) -> Result<Baselines> {
         let recorded = |b: &Buffer, k: usize| (0..b.len()).step_by(k.max(1)).collect::<Vec<_>>();
         let (rtr, rte) = (recorded(train, passes), recorded(test, 1));
-        let poses = |b: &Buffer, rows: &[usize]| -> Poses {
-            rows.iter().map(|&i| recorded_pose(b, i)).collect()
-        };
+        let poses =
+            |b: &Buffer, rows: &[usize]| -> Poses { rows.iter().map(|&i| b.pose_of(i)).collect() };
         let (tr, te) = (poses(train, &rtr), poses(test, &rte));
         if tr.is_empty() || te.is_empty() {
             bail!("{}: an empty split", train.path().display());
         }
-        let mut mean = [0.0; 3];
+        let mut mean = nalgebra::Vector3::zeros();
         for p in &tr {
-            (0..3).for_each(|k| mean[k] += p.0[k] / tr.len() as f64);
+            (0..3).for_each(|k| mean[k] += p.translation.vector[k] / tr.len() as f64);
         }
-        let centre = (mean, flashmix_core::pose::Quat::IDENTITY);
+        let centre =
+            nalgebra::Isometry3::from_parts(mean.into(), nalgebra::UnitQuaternion::identity());
         let mean_pose = median(te.iter().map(|p| translation_error(&centre, p)).collect());
         let oracle = median(
             te.iter()

@@ -3,7 +3,7 @@
 //! trajectory pictures, and the typed report `flashmix eval` and `flashmix demo` write
 //! as JSON.
 
-use crate::io::poses::{from_isometry, to_isometry};
+use crate::io::poses::from_core;
 use crate::runs::localize::Confidence;
 use crate::runs::localize::Localizer;
 use crate::stages::buffer::Buffer;
@@ -11,9 +11,7 @@ use crate::stages::model::{F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, ModelFile,
 use crate::stages::refine::{Outcome, Refinement};
 use anyhow::{Result, bail};
 use flashmix_core::PoseEstimate;
-use flashmix_core::pose::Quat;
 use flashmix_train::eval::{Metrics, PoseDiff, Poses, evaluate};
-use flashmix_train::samples::Samples;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -21,7 +19,10 @@ use std::path::Path;
 /// Predicted and true poses of every scan of `buf` by the blob at `model_path`.
 pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
     let (estimates, truth) = predict_estimates(model_path, buf)?;
-    Ok((estimates.iter().map(pose_of).collect(), truth))
+    Ok((
+        estimates.iter().map(|e| from_core(&e.pose)).collect(),
+        truth,
+    ))
 }
 
 /// Each scan's translation error (m) and rotation error (degrees) of `pred` against
@@ -32,15 +33,10 @@ pub fn scan_errors(pred: &Poses, truth: &Poses) -> (Vec<f64>, Vec<f64>) {
         .map(|(p, t)| {
             (
                 flashmix_train::eval::translation_error(p, t),
-                p.1.angle_deg(&t.1) as f64,
+                flashmix_train::eval::rotation_error_deg(p, t),
             )
         })
         .unzip()
-}
-
-/// A core estimate's pose, as the error measures take it.
-pub fn pose_of(e: &PoseEstimate) -> ([f64; 3], Quat) {
-    (e.pose.translation.map(|v| v as f64), e.pose.rotation)
 }
 
 /// [`predict`] with the core's whole estimates (region certainty included).
@@ -63,7 +59,7 @@ pub fn predict_estimates(model_path: &Path, buf: &Buffer) -> Result<(Vec<PoseEst
             )
         })?;
         pred.push(e);
-        truth.push(recorded_pose(buf, i));
+        truth.push(buf.pose_of(i));
     }
     Ok((pred, truth))
 }
@@ -88,10 +84,10 @@ pub fn refine_poses(model_path: &Path, buf: &Buffer, prior: &Poses) -> Result<Re
     let mut done = Vec::with_capacity(buf.len());
     for (i, p) in prior.iter().enumerate() {
         let r = buf.record(i)?;
-        done.extend(loc.refine(&r.xyz, &to_isometry(p)));
+        done.extend(loc.refine(&r.xyz, p));
     }
     let secs = t0.elapsed().as_secs_f64();
-    let poses = done.iter().map(|r| from_isometry(&r.pose)).collect();
+    let poses = done.iter().map(|r| r.pose).collect();
     Ok(Refined {
         poses,
         done,
@@ -111,15 +107,6 @@ pub struct Refined {
     pub secs: f64,
     /// Points of the refine file.
     pub stored_points: usize,
-}
-
-/// The pose record `i` of `buf` holds, as the error measures take it.
-pub fn recorded_pose(buf: &Buffer, i: usize) -> ([f64; 3], Quat) {
-    let (t, q) = buf.pose(i);
-    (
-        t,
-        Quat::new(q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32),
-    )
 }
 
 /// The poses of the dynamic int8 blob in `model_dir` against its f32 blob's, on every
@@ -454,7 +441,7 @@ impl Predictions {
         let t0 = std::time::Instant::now();
         let (eq, _) = predict_estimates(&model_dir.join(INT8_BLOB), buf)?;
         let regress_secs = t0.elapsed().as_secs_f64();
-        let int8: Poses = eq.iter().map(pose_of).collect();
+        let int8: Poses = eq.iter().map(|e| from_core(&e.pose)).collect();
         let refined = if refine {
             Some(refine_poses(&model_dir.join(INT8_BLOB), buf, &int8)?)
         } else {
@@ -465,7 +452,7 @@ impl Predictions {
             confidences.push(Confidence::all(&eq, Some(&r.done)));
         }
         Ok(Predictions {
-            f32: ef.iter().map(pose_of).collect(),
+            f32: ef.iter().map(|e| from_core(&e.pose)).collect(),
             int8,
             refined,
             truth,
@@ -495,7 +482,7 @@ impl Predictions {
         let pick = |v: &Poses| rows.iter().map(|&i| v[i]).collect::<Poses>();
         let xy = |v: &Poses| {
             rows.iter()
-                .map(|&i| [v[i].0[0], v[i].0[1]])
+                .map(|&i| [v[i].translation.x, v[i].translation.y])
                 .collect::<Vec<_>>()
         };
         let t = pick(truth);
@@ -514,7 +501,7 @@ impl Predictions {
             let text: String = rows
                 .iter()
                 .zip(&times)
-                .map(|(&i, &t)| crate::io::poses::write_tum_line(t, &to_isometry(&pred[i])) + "\n")
+                .map(|(&i, &t)| crate::io::poses::write_tum_line(t, &pred[i]) + "\n")
                 .collect();
             crate::io::atomic::write(&tum, text.as_bytes())
                 .map_err(|e| anyhow::anyhow!("writing {}: {e}", tum.display()))

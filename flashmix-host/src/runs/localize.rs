@@ -13,7 +13,7 @@
 
 pub mod live;
 
-use crate::io::poses::to_isometry;
+use crate::io::poses::from_core;
 use crate::io::read::ScanIter;
 use crate::io::scan::PosedScan;
 use crate::stages::frontend::{FrontEnd, FrontEndError, check_source};
@@ -328,10 +328,7 @@ impl<'m, 'b> ScanLocalizer<'m, 'b> {
         })?;
         times.regress = clock.elapsed().as_secs_f64();
         let clock = Instant::now();
-        let prior = to_isometry(&(
-            regressed.pose.translation.map(f64::from),
-            regressed.pose.rotation,
-        ));
+        let prior = from_core(&regressed.pose);
         let refinement = self.loc.refiner().map(|r| r.refine(&s.points(), &prior));
         times.refine = clock.elapsed().as_secs_f64();
         Ok(Estimate {

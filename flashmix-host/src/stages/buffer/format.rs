@@ -143,11 +143,7 @@ impl Record {
         }
         let u32_at = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
         let f32_at = |o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
-        let p = pose_fields(b);
-        let pose = Isometry3::from_parts(
-            Translation3::new(p[0], p[1], p[2]),
-            UnitQuaternion::new_unchecked(Quaternion::new(p[3], p[4], p[5], p[6])),
-        );
+        let pose = pose_field(b);
         let xo = FIXED;
         let xyz = (0..m)
             .map(|i| {
@@ -176,6 +172,15 @@ fn time_field(b: &[u8]) -> f64 {
         b.get(8..16)
             .and_then(|x| x.try_into().ok())
             .unwrap_or([0; 8]),
+    )
+}
+
+/// The pose of a record, as stored (its quaternion was unit when written).
+fn pose_field(b: &[u8]) -> Isometry3<f64> {
+    let p = pose_fields(b);
+    Isometry3::from_parts(
+        Translation3::new(p[0], p[1], p[2]),
+        UnitQuaternion::new_unchecked(Quaternion::new(p[3], p[4], p[5], p[6])),
     )
 }
 
@@ -413,6 +418,12 @@ impl Buffer {
             [a, b, c, d, ..] => u32::from_le_bytes([*a, *b, *c, *d]),
             _ => u32::MAX,
         }
+    }
+
+    /// The recorded pose of record `i`, without decoding the rest. `i` is below
+    /// [`Buffer::len`]: past the end, every number of the pose reads as zero.
+    pub fn pose_of(&self, i: usize) -> Isometry3<f64> {
+        pose_field(self.raw(i))
     }
 
     /// Record `i`, decoded.
