@@ -17,10 +17,9 @@
 
 use crate::config::Config;
 use crate::io::dataset::{self, Format};
-use crate::io::poses::from_core;
 use crate::io::read::ScanIter;
 use crate::io::sim::settings::{Lidar, World};
-use crate::runs::evaluate::{predict_estimates, refine_poses, scan_errors};
+use crate::runs::evaluate::{poses_of, predict_estimates, refine_poses, scan_errors};
 use crate::runs::localize::Confidence;
 use crate::runs::split::{self, Inputs};
 use crate::runs::train;
@@ -242,8 +241,7 @@ impl Protocol {
         let base = Baselines::of(&train, &test, cfg.buffer.passes)?;
         let (ef, truth) = predict_estimates(&model_dir.join(Variant::F32.blob()), &test)?;
         let (eq, _) = predict_estimates(&model_dir.join(Variant::Int8.blob()), &test)?;
-        let pf: Poses = ef.iter().map(|e| from_core(&e.pose)).collect();
-        let pq: Poses = eq.iter().map(|e| from_core(&e.pose)).collect();
+        let (pf, pq) = (poses_of(&ef), poses_of(&eq));
         let refined = refine_poses(&model_dir.join(Variant::Int8Refine.blob()), &test, &pq)?;
         let pr = refined.poses.clone();
         let values = |c: Vec<Confidence>| -> Vec<f64> { c.iter().map(|c| c.value).collect() };
@@ -346,7 +344,7 @@ impl Baselines {
         }
         let mut mean = nalgebra::Vector3::zeros();
         for p in &tr {
-            (0..3).for_each(|k| mean[k] += p.translation.vector[k] / tr.len() as f64);
+            mean += p.translation.vector / tr.len() as f64;
         }
         let centre =
             nalgebra::Isometry3::from_parts(mean.into(), nalgebra::UnitQuaternion::identity());

@@ -19,10 +19,12 @@ use std::path::Path;
 /// Predicted and true poses of every scan of `buf` by the blob at `model_path`.
 pub fn predict(model_path: &Path, buf: &Buffer) -> Result<(Poses, Poses)> {
     let (estimates, truth) = predict_estimates(model_path, buf)?;
-    Ok((
-        estimates.iter().map(|e| from_core(&e.pose)).collect(),
-        truth,
-    ))
+    Ok((poses_of(&estimates), truth))
+}
+
+/// The poses of the core's estimates, as the host holds them ([`from_core`]).
+pub fn poses_of(estimates: &[PoseEstimate]) -> Poses {
+    estimates.iter().map(|e| from_core(&e.pose)).collect()
 }
 
 /// Each scan's translation error (m) and rotation error (degrees) of `pred` against
@@ -441,7 +443,7 @@ impl Predictions {
         let t0 = std::time::Instant::now();
         let (eq, _) = predict_estimates(&model_dir.join(INT8_BLOB), buf)?;
         let regress_secs = t0.elapsed().as_secs_f64();
-        let int8: Poses = eq.iter().map(|e| from_core(&e.pose)).collect();
+        let int8 = poses_of(&eq);
         let refined = if refine {
             Some(refine_poses(&model_dir.join(INT8_BLOB), buf, &int8)?)
         } else {
@@ -452,7 +454,7 @@ impl Predictions {
             confidences.push(Confidence::all(&eq, Some(&r.done)));
         }
         Ok(Predictions {
-            f32: ef.iter().map(|e| from_core(&e.pose)).collect(),
+            f32: poses_of(&ef),
             int8,
             refined,
             truth,
