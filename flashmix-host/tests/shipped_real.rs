@@ -63,18 +63,21 @@ fn trained() -> &'static Path {
             .concat(),
         );
         let model = w.join("model");
-        // Three epochs: after 20 on these five near-identical frames the exported f32
-        // blob lands 323 km off while training's loss is 0.0002, a fault of degenerate
-        // data not yet understood.
+        // Trained to a loss near zero: 1000 optimiser steps on the five records (600 left
+        // 8.8 deg; 1000 gives 0.03-1.4 deg over seeds 0-3). With
+        // batches of one scan (a quarter of five, before batches had two scans at least),
+        // this regime put the exported f32 blob 323 km off: BatchNorm learned nothing from
+        // one-scan batches and its running variance, which the blob divides by, decayed
+        // to 2.7e-5 in 100 steps.
         let train_args = [
             "--buffer",
             s(&train),
             "--out",
             s(&model),
-            "--epochs",
-            "3",
             "--batch",
             "8",
+            "--min-steps",
+            "1000",
         ];
         flashmix(&[&["train"], &c[..], &train_args[..]].concat());
         dir
@@ -431,8 +434,8 @@ fn the_step_floor_says_when_it_raises_the_epochs() {
     let raised = args("floor-100", "100");
     assert!(
         raised.lines().next().is_some_and(|l| l
-            .starts_with("train: 20 epochs, not 1: [train] min_steps = 100 raises them")
-            && l.contains("(5 an epoch over 5 records); --min-steps 0 turns the floor off")),
+            .starts_with("train: 50 epochs, not 1: [train] min_steps = 100 raises them")
+            && l.contains("(2 an epoch over 5 records); --min-steps 0 turns the floor off")),
         "{raised}"
     );
     let plain = args("floor-0", "0");

@@ -92,6 +92,14 @@ pub enum RegulariserKind {
     Siglip,
 }
 
+/// Fewest scans in a batch. The predictor's BatchNorm normalises by the batch's own
+/// statistics in training: with one scan every normalised value is 0, the predictor's
+/// output is its biases whatever the scan, and the running variance, which the exported
+/// model divides by, decays towards 0 with every step (0.9 a step), so that the exported
+/// model amplifies the smallest difference from the running mean (a model trained on five
+/// frames for 20 epochs, one scan a batch, put its poses 323 km off).
+pub const MIN_BATCH: usize = 2;
+
 /// Settings of a training run. [`Default`] holds the values of missing keys (the demo's);
 /// [`TrainConfig::reference`] the paper's shape of run (its values in brackets).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -102,8 +110,8 @@ pub struct TrainConfig {
     /// At least this many optimiser steps, however few the scans: a short recording runs
     /// more epochs (0: `epochs` alone decides). See [`TrainConfig::schedule`].
     pub min_steps: usize,
-    /// Scans per batch \[1024\]; at most a quarter of the scans (see
-    /// [`TrainConfig::schedule`]).
+    /// Scans per batch \[1024\]; at most a quarter of the scans and at least
+    /// [`MIN_BATCH`] (see [`TrainConfig::schedule`]).
     pub batch: usize,
     /// Peak learning rate of the one-cycle schedule [0.01].
     pub max_lr: f32,
@@ -252,10 +260,15 @@ impl TrainConfig {
     }
 
     /// The schedule over `n` scans: the batch is at most a quarter of the scans (so an
-    /// epoch is at least four steps of different samples), and the epochs at least those
-    /// that reach [`TrainConfig::min_steps`].
+    /// epoch is at least four steps of different samples) but never below [`MIN_BATCH`]
+    /// (nor above `n`), and the epochs at least those that reach
+    /// [`TrainConfig::min_steps`].
     pub fn schedule(&self, n: usize) -> Schedule {
-        let batch = self.batch.min((n / 4).max(1)).max(1);
+        let batch = self
+            .batch
+            .min((n / 4).max(MIN_BATCH))
+            .max(MIN_BATCH)
+            .min(n.max(1));
         let steps_per_epoch = (n * self.passes.max(1) / batch).max(1);
         let epochs = self.epochs.max(self.min_steps.div_ceil(steps_per_epoch));
         Schedule {
@@ -271,7 +284,7 @@ impl TrainConfig {
         vec![
             Check::within("epochs", self.epochs, 1..=100_000),
             Check::within("min_steps", self.min_steps, 0..=10_000_000),
-            Check::within("batch", self.batch, 1..=65_536),
+            Check::within("batch", self.batch, MIN_BATCH..=65_536),
             Check::positive("max_lr", self.max_lr),
             Check::non_negative("final_lr", self.final_lr),
             Check::fraction("warmup", self.warmup),
@@ -349,9 +362,34 @@ mod tests {
         assert_eq!(bad.len(), 2, "{bad:?}");
         assert_eq!(
             (bad[0].key, bad[0].why.as_str()),
-            ("batch", "must be 1..=65536")
+            ("batch", "must be 2..=65536")
         );
         assert_eq!(bad[1].key, "warmup");
+        let one = TrainConfig {
+            batch: 1,
+            ..TrainConfig::default()
+        };
+        assert!(one.checks().iter().any(|k| k.key == "batch" && !k.ok));
+    }
+
+    #[test]
+    fn a_batch_is_a_quarter_of_the_scans_but_never_one_scan() {
+        let c = TrainConfig {
+            batch: 32,
+            ..TrainConfig::default()
+        };
+        // Five frames once gave batches of one scan, which BatchNorm cannot learn from.
+        assert_eq!(c.schedule(5).batch, MIN_BATCH);
+        assert_eq!(c.schedule(7).batch, MIN_BATCH);
+        assert_eq!(c.schedule(2).batch, 2);
+        assert_eq!(c.schedule(1).batch, 1, "never more than the scans");
+        assert_eq!(c.schedule(100).batch, 25);
+        assert_eq!(c.schedule(10_000).batch, 32);
+        let odd = TrainConfig {
+            batch: 1,
+            ..TrainConfig::default()
+        };
+        assert_eq!(odd.schedule(10_000).batch, MIN_BATCH);
     }
 
     #[test]
