@@ -92,6 +92,8 @@ fn quick_protocol_beats_its_baselines() {
         "confidence_auroc=",
         "t_median_top90_m=",
         "misses_5m_flagged=",
+        "sigma_auroc=",
+        "error_over_sigma_median=",
     ] {
         assert!(text.contains(key), "{text}");
     }
@@ -105,7 +107,13 @@ fn quick_protocol_beats_its_baselines() {
     let refined = get("town", "int8+refine");
     if refined.failures >= 5 {
         assert!(refined.confidence_auroc > 0.9, "{refined}");
+        assert!(refined.sigma_auroc > 0.9, "{refined}");
     }
+    // The registration's covariance has the size of its errors: a median error of 1-5
+    // standard deviations (1.54 if calibrated; measured 2.2-2.8 on every set), where one
+    // a thousand times too small or too large would be far outside.
+    let ratio = refined.error_over_sigma_median;
+    assert!((1.0..5.0).contains(&ratio), "{refined}");
     for model in ["f32", "int8"] {
         let town = get("town", model);
         assert!(town.confidence_auroc > 0.55, "{town}");

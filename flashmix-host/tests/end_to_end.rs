@@ -384,7 +384,8 @@ fn localize_with_refinement_reaches_centimetres() {
     );
 }
 
-/// Each line of the confidence file beside `poses`: its timestamp and confidence.
+/// Each line of the confidence file beside `poses` (timestamp, confidence, sigma and the
+/// covariance): its timestamp and confidence.
 fn confidences(poses: &Path) -> Vec<(f64, f64)> {
     let side = localize::confidence_path(poses);
     std::fs::read_to_string(&side)
@@ -392,7 +393,7 @@ fn confidences(poses: &Path) -> Vec<(f64, f64)> {
         .lines()
         .map(|l| {
             let v: Vec<f64> = l.split(' ').map(|w| w.parse().unwrap()).collect();
-            assert_eq!(v.len(), 3, "timestamp, confidence, sigma: {l}");
+            assert_eq!(v.len(), 1 + localize::confidence::COLUMNS, "{l}");
             (v[0], v[1])
         })
         .collect()

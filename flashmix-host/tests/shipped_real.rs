@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 
 use flashmix_host::io::velodyne::DATA_PORT;
 use flashmix_host::io::velodyne::source::Capture;
+use flashmix_host::runs::localize::confidence::COLUMNS;
 use flashmix_tests::data;
 
 fn flashmix(args: &[&str]) -> Output {
@@ -295,7 +296,11 @@ fn live_mode_localises_each_revolution_of_replayed_packets() {
     assert_eq!(lines.len(), 2, "stdout: {out}\nstderr: {log}");
     for l in &lines {
         let v: Vec<&str> = l.split(' ').collect();
-        assert_eq!(v.len(), 10, "TUM, confidence and sigma columns: {l}");
+        assert_eq!(
+            v.len(),
+            8 + COLUMNS,
+            "TUM, confidence, sigma, covariance: {l}"
+        );
         assert!(
             v[..8]
                 .iter()
@@ -310,7 +315,15 @@ fn live_mode_localises_each_revolution_of_replayed_packets() {
             confidence == 0.0 || (0.5..=1.0).contains(&confidence),
             "{l}"
         );
-        assert_eq!(v[9], "nan", "no position uncertainty without regions: {l}");
+        // A refined pose has the registration's covariance, a kept regressed one of a
+        // model without regions none.
+        let known = v[9..].iter().filter(|w| **w != "nan").count();
+        let expect = if confidence == 0.0 { 0 } else { COLUMNS - 1 };
+        assert_eq!(known, expect, "{l}");
+        if confidence > 0.0 {
+            let sigma: f64 = v[9].parse().unwrap();
+            assert!(sigma > 0.0 && sigma < 0.1, "{l}");
+        }
     }
     assert!(
         log.contains("skipped: a 600-byte packet is not a Velodyne data packet"),
@@ -398,7 +411,9 @@ fn a_capture_localises_like_the_live_mode() {
         .collect();
     assert!(t[0] > 1.67e9 && (t[1] - t[0] - 0.1).abs() < 0.01, "{t:?}");
     assert!(
-        lines.iter().all(|l| l.ends_with(" nan nan")),
+        lines
+            .iter()
+            .all(|l| l.split(' ').skip(8).all(|w| w == "nan")),
         "no refinement and no regions: no confidence"
     );
     let summary = String::from_utf8_lossy(&out.stderr);

@@ -159,6 +159,36 @@ pub fn auroc(confidence: &[f64], failed: &[bool]) -> f64 {
     u / (good as f64 * bad as f64)
 }
 
+/// [`auroc`] of an uncertainty `sigma` (smaller: surer), an unknown (NaN) one counted as
+/// the largest; NaN where none is known.
+pub fn uncertainty_auroc(sigma: &[f64], failed: &[bool]) -> f64 {
+    if sigma.iter().all(|s| s.is_nan()) {
+        return f64::NAN;
+    }
+    let sureness: Vec<f64> = sigma
+        .iter()
+        .map(|s| if s.is_nan() { f64::NEG_INFINITY } else { -s })
+        .collect();
+    auroc(&sureness, failed)
+}
+
+/// The median of each error over its `sigma`, over the estimates whose `sigma` is known
+/// and positive (NaN where there are none): how far an uncertainty is calibrated. For
+/// position errors of an isotropic Gaussian with `sigma` the standard deviation of each
+/// axis it is 1.54 (the median of a chi with three degrees of freedom).
+pub fn median_error_over_sigma(errors: &[f64], sigma: &[f64]) -> f64 {
+    let mut ratios: Vec<f64> = errors
+        .iter()
+        .zip(sigma)
+        .filter(|(_, s)| s.is_finite() && **s > 0.0)
+        .map(|(e, s)| e / s)
+        .collect();
+    if ratios.is_empty() {
+        return f64::NAN;
+    }
+    median(&mut ratios)
+}
+
 /// The median of `errors` over the `share` (in (0, 1]) of the estimates with the highest
 /// `confidence` (at least one; ties broken by order); NaN if there are none, or a
 /// confidence is NaN.
@@ -225,6 +255,20 @@ mod tests {
         assert_eq!(auroc(&[0.5; 4], &failed), 0.5);
         assert!(auroc(&[0.1, 0.2], &[false, false]).is_nan());
         assert!(auroc(&[f64::NAN, 0.2], &[true, false]).is_nan());
+    }
+
+    #[test]
+    fn an_uncertainty_ranks_the_other_way_and_an_unknown_one_counts_as_the_largest() {
+        let failed = [true, true, false, false];
+        assert_eq!(uncertainty_auroc(&[5.0, 3.0, 0.1, 0.2], &failed), 1.0);
+        assert_eq!(uncertainty_auroc(&[f64::NAN, 3.0, 0.1, 0.2], &failed), 1.0);
+        assert_eq!(uncertainty_auroc(&[0.1, 0.2, 5.0, f64::NAN], &failed), 0.0);
+        assert!(uncertainty_auroc(&[f64::NAN; 4], &failed).is_nan());
+        // Errors of 1, 2, 3 m over sigmas of 1, 1, 1 m (and one unknown, one zero).
+        let ratio =
+            median_error_over_sigma(&[1.0, 2.0, 3.0, 9.0, 9.0], &[1.0, 1.0, 1.0, f64::NAN, 0.0]);
+        assert_eq!(ratio, 2.0);
+        assert!(median_error_over_sigma(&[1.0], &[f64::NAN]).is_nan());
     }
 
     #[test]

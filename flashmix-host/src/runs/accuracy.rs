@@ -27,7 +27,10 @@ use crate::stages::backbone::Choice;
 use crate::stages::buffer::Buffer;
 use crate::stages::model::Variant;
 use anyhow::{Context, Result, bail};
-use flashmix_train::eval::{Poses, auroc, evaluate, median_of_most_confident, translation_error};
+use flashmix_train::eval::{
+    Poses, auroc, evaluate, median_error_over_sigma, median_of_most_confident, translation_error,
+    uncertainty_auroc,
+};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
@@ -73,6 +76,14 @@ pub struct AccuracyLine {
     /// Scans more than 5 m off, and how many of them are among the 10 % least
     /// confident (the ones a robot would be told to distrust).
     pub misses_5m: (usize, usize),
+    /// The AUROC of the position uncertainty (`Confidence::sigma_m`, the covariance's
+    /// size; an unknown one counts as the largest) for the same failures; NaN where
+    /// [`AccuracyLine::confidence_auroc`] is, or no scan has one.
+    pub sigma_auroc: f64,
+    /// The median of each scan's position error over its `sigma_m`, over the scans with
+    /// one: 1.54 for a calibrated isotropic Gaussian (the median of a chi with three
+    /// degrees of freedom), more where the covariance is too small.
+    pub error_over_sigma_median: f64,
 }
 
 /// `v` to three decimals, `nan` where it is not a number.
@@ -110,7 +121,7 @@ impl std::fmt::Display for AccuracyLine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "accuracy set={} model={} scans={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1} failures={} confidence_auroc={} t_median_top90_m={} misses_5m_flagged={}/{}",
+            "accuracy set={} model={} scans={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1} failures={} confidence_auroc={} t_median_top90_m={} misses_5m_flagged={}/{} sigma_auroc={} error_over_sigma_median={}",
             self.set,
             self.model,
             self.scans,
@@ -127,7 +138,9 @@ impl std::fmt::Display for AccuracyLine {
             fixed(self.confidence_auroc),
             fixed(self.t_median_top90_m),
             self.misses_5m.1,
-            self.misses_5m.0
+            self.misses_5m.0,
+            fixed(self.sigma_auroc),
+            fixed(self.error_over_sigma_median)
         )
     }
 }
@@ -244,11 +257,10 @@ impl Protocol {
         let (pf, pq) = (poses_of(&ef), poses_of(&eq));
         let refined = refine_poses(&model_dir.join(Variant::Int8Refine.blob()), &test, &pq)?;
         let pr = refined.poses.clone();
-        let values = |c: Vec<Confidence>| -> Vec<f64> { c.iter().map(|c| c.value).collect() };
         let confidences = [
-            values(Confidence::all(&ef, None)),
-            values(Confidence::all(&eq, None)),
-            values(Confidence::all(&eq, Some(&refined.done))),
+            Confidence::all(&ef, None),
+            Confidence::all(&eq, None),
+            Confidence::all(&eq, Some(&refined.done)),
         ];
         let failure_m = match cfg.simulate.world {
             World::Indoor if matches!(plan.source, Source::Sim) => FAILURE_INDOOR_M,
@@ -268,6 +280,9 @@ impl Protocol {
                 .map(|(t, r)| *t > failure_m || *r > FAILURE_DEG)
                 .collect();
             let failures = failed.iter().filter(|f| **f).count();
+            let sigma: Vec<f64> = conf.iter().map(|c| c.sigma_m).collect();
+            let conf: Vec<f64> = conf.iter().map(|c| c.value).collect();
+            let conf = &conf;
             out.push(AccuracyLine {
                 set: set.to_string(),
                 model: variant,
@@ -289,6 +304,12 @@ impl Protocol {
                 },
                 t_median_top90_m: median_of_most_confident(&te, conf, 0.9),
                 misses_5m: misses_flagged(&te, conf),
+                sigma_auroc: if failures >= MIN_FAILURES {
+                    uncertainty_auroc(&sigma, &failed)
+                } else {
+                    f64::NAN
+                },
+                error_over_sigma_median: median_error_over_sigma(&te, &sigma),
             });
         }
         Ok(out)

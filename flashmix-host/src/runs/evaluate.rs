@@ -11,7 +11,10 @@ use crate::stages::model::{F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, ModelFile,
 use crate::stages::refine::{Outcome, Refinement};
 use anyhow::{Result, bail};
 use flashmix_core::PoseEstimate;
-use flashmix_train::eval::{Metrics, PoseDiff, Poses, evaluate};
+use flashmix_train::eval::{
+    Metrics, PoseDiff, Poses, auroc, evaluate, median_error_over_sigma, median_of_most_confident,
+    uncertainty_auroc,
+};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -186,6 +189,12 @@ pub struct ConfidenceReport {
     pub auroc: Option<f64>,
     /// Median translation error (m) of the 90 % most confident estimates.
     pub t_median_top90_m: Option<f64>,
+    /// The same chance for the position uncertainty (`sigma_m`, the covariance's size;
+    /// an unknown one counted as the largest).
+    pub sigma_auroc: Option<f64>,
+    /// The median of each estimate's position error over its `sigma_m`: 1.54 for a
+    /// calibrated isotropic Gaussian, more where the covariance is too small.
+    pub error_over_sigma_median: Option<f64>,
 }
 
 impl ConfidenceReport {
@@ -197,14 +206,15 @@ impl ConfidenceReport {
             .map(|(t, r)| *t >= th.0 || *r >= th.1)
             .collect();
         let value: Vec<f64> = c.iter().map(|c| c.value).collect();
+        let sigma: Vec<f64> = c.iter().map(|c| c.sigma_m).collect();
         let finite = |x: f64| x.is_finite().then_some(x);
         ConfidenceReport {
             model: v.name(),
             failures: failed.iter().filter(|f| **f).count(),
-            auroc: finite(flashmix_train::eval::auroc(&value, &failed)),
-            t_median_top90_m: finite(flashmix_train::eval::median_of_most_confident(
-                &te, &value, 0.9,
-            )),
+            auroc: finite(auroc(&value, &failed)),
+            t_median_top90_m: finite(median_of_most_confident(&te, &value, 0.9)),
+            sigma_auroc: finite(uncertainty_auroc(&sigma, &failed)),
+            error_over_sigma_median: finite(median_error_over_sigma(&te, &sigma)),
         }
     }
 }

@@ -11,7 +11,10 @@
 //! parallel and keeps their order), `flashmix eval` (regression and refinement of a test
 //! buffer's records) and a live sensor ([`live`]).
 
+pub mod confidence;
 pub mod live;
+
+pub use confidence::{Confidence, confidence_path};
 
 use crate::io::poses::from_core;
 use crate::io::read::ScanIter;
@@ -26,7 +29,7 @@ use indicatif::ProgressBar;
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 /// Scans read before a parallel pass over them.
@@ -194,81 +197,6 @@ impl Estimate {
     pub fn confidence(&self) -> Confidence {
         Confidence::of(&self.regressed, self.refinement.as_ref())
     }
-}
-
-/// How far an estimate can be trusted: a confidence in [0, 1] and, for a regressed pose,
-/// a position uncertainty.
-///
-/// - A refined pose (refinement kept the registration): `0.5 + 0.5 * fitness`, the
-///   registration's share of scan points on stored points, above every pose refinement
-///   did not keep. Its `sigma_m` is NaN (not estimated).
-/// - A regressed pose: the region head's confidence ([`flashmix_core::Certainty`],
-///   `1 / (1 + sigma_m)` with `sigma_m` the spread of the places the head hesitates
-///   between plus the regressed offset, metres), halved where refinement ran and did not
-///   keep a registration (0 for a model without regions).
-/// - A model without regions, not refined, gives NaN for both: it has nothing to say.
-///
-/// `BENCHMARKS.md` has how well each ranks the errors (the accuracy protocol's
-/// `confidence_auroc`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Confidence {
-    /// In [0, 1]; higher is surer; NaN where unknown.
-    pub value: f64,
-    /// Position uncertainty (metres), isotropic; NaN where unknown.
-    pub sigma_m: f64,
-}
-
-impl Confidence {
-    /// The confidence of `regressed`, after `refinement` where it ran.
-    pub fn of(regressed: &PoseEstimate, refinement: Option<&Refinement>) -> Confidence {
-        let (c, sigma) = regressed.certainty.map_or((f64::NAN, f64::NAN), |c| {
-            (c.confidence() as f64, c.sigma_m() as f64)
-        });
-        match refinement {
-            None => Confidence {
-                value: c,
-                sigma_m: sigma,
-            },
-            Some(r) if r.outcome == Outcome::Refined => Confidence {
-                value: 0.5 + 0.5 * r.fitness.clamp(0.0, 1.0),
-                sigma_m: f64::NAN,
-            },
-            Some(_) => Confidence {
-                value: if c.is_finite() { 0.5 * c } else { 0.0 },
-                sigma_m: sigma,
-            },
-        }
-    }
-
-    /// The confidence of each of `regressed`, after the refinement of the same index in
-    /// `refined` where refinement ran.
-    pub fn all(regressed: &[PoseEstimate], refined: Option<&[Refinement]>) -> Vec<Confidence> {
-        regressed
-            .iter()
-            .enumerate()
-            .map(|(i, e)| Confidence::of(e, refined.and_then(|r| r.get(i))))
-            .collect()
-    }
-
-    /// `confidence sigma_m` as the pose lines' extra columns (`nan` where unknown).
-    pub fn columns(&self) -> String {
-        let f = |v: f64, digits: usize| {
-            if v.is_finite() {
-                format!("{v:.digits$}")
-            } else {
-                "nan".to_string()
-            }
-        };
-        format!("{} {}", f(self.value, 4), f(self.sigma_m, 3))
-    }
-}
-
-/// The file beside a pose file `out` that holds each pose's confidence: `out` with the
-/// extension `confidence` (`poses.tum` -> `poses.confidence`), one line per pose,
-/// `timestamp confidence sigma_m`. The pose file itself stays plain TUM or KITTI, which
-/// evo and other tools read.
-pub fn confidence_path(out: &Path) -> PathBuf {
-    out.with_extension("confidence")
 }
 
 /// Why a scan could not be localised.

@@ -16,7 +16,7 @@
 
 use super::map::RefineMap;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
-use nalgebra::{Isometry3, Matrix6, Point3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix6, UnitQuaternion, Vector3, Vector6};
 
 /// The registration's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -136,6 +136,16 @@ pub struct Refinement {
     pub fitness: f64,
     /// Gauss-Newton steps taken.
     pub iterations: usize,
+    /// The registered pose's covariance where it was kept ([`Outcome::Refined`]), in the
+    /// order of ROS's `PoseWithCovariance`: position x, y, z (m) in the world frame, then
+    /// the rotation about the world's x, y, z axes through the sensor (rad). It is the
+    /// Gauss-Newton estimate at the registered pose, `s^2 H^-1`, with `H` the weighted
+    /// point-to-plane normal matrix of the last pairs and `s^2` their weighted residual
+    /// variance; a direction the pairs leave unconstrained (a corridor's length) gets a
+    /// standard deviation thousands of times the others'. It takes the residuals as independent,
+    /// which neighbouring points of one surface are not, so it is smaller than the
+    /// error: `BENCHMARKS.md` has how it ranks and scales against the errors.
+    pub covariance: Option<Matrix6<f64>>,
 }
 
 /// The stored points indexed for registration.
@@ -190,6 +200,7 @@ impl Refiner {
             fitness_prior,
             fitness,
             iterations,
+            covariance: None,
         };
         if src.len() < s.min_points.max(6) {
             return keep(Outcome::TooFewPoints, 0.0, 0.0, 0);
@@ -198,6 +209,8 @@ impl Refiner {
         let (mut steps, mut level, mut at_end) = (0, 0usize, false);
         let n = s.iterations.max(1);
         let mut fit0 = None;
+        // The reach of the last step taken: the covariance is the pairs' at that reach.
+        let mut last_reach = s.end_m;
         while steps < n {
             let reach = if at_end || n == 1 {
                 s.end_m
@@ -216,6 +229,7 @@ impl Refiner {
             };
             steps += 1;
             level += 1;
+            last_reach = reach;
             at_end |= reach <= s.end_m * 1.0001;
             let turn = UnitQuaternion::from_scaled_axis(step.fixed_rows::<3>(0).into_owned());
             pose = Isometry3::from_parts(
@@ -231,7 +245,10 @@ impl Refiner {
             }
         }
         let fit0 = fit0.unwrap_or(0.0);
-        let fit = self.fitness(&src, &pose);
+        // The pairs at the registered pose at the last step's reach: its fitness (which
+        // does not depend on the reach) and covariance.
+        let last = self.pairs(&src, &pose, last_reach);
+        let fit = last.inliers as f64 / src.len() as f64;
         let shift = (pose.translation.vector - prior.translation.vector).norm();
         let turn = pose.rotation.angle_to(&prior.rotation).to_degrees();
         let outcome = if !(shift <= s.max_shift_m && turn <= s.max_turn_deg) {
@@ -255,6 +272,11 @@ impl Refiner {
             fitness_prior: fit0,
             fitness: fit,
             iterations: steps,
+            covariance: if outcome == Outcome::Refined {
+                last.covariance()
+            } else {
+                None
+            },
         }
     }
 
@@ -267,16 +289,6 @@ impl Refiner {
             .nearest_one::<SquaredEuclidean<f32>>()
             .execute();
         (r.item as usize, r.distance as f64)
-    }
-
-    /// Share of `src` within [`IcpSettings::inlier_m`] of a stored point at `pose`.
-    fn fitness(&self, src: &[Vector3<f64>], pose: &Isometry3<f64>) -> f64 {
-        let inlier2 = self.settings.inlier_m.powi(2);
-        let near = src
-            .iter()
-            .filter(|s| self.nearest(&(pose * Point3::from(**s)).coords).1 <= inlier2)
-            .count();
-        near as f64 / src.len().max(1) as f64
     }
 
     /// Distance from `pose`'s position to the nearest training position.
@@ -297,6 +309,7 @@ impl Refiner {
         let mut out = Pairs {
             h: Matrix6::zeros(),
             g: Vector6::zeros(),
+            residual2: 0.0,
             pairs: 0,
             inliers: 0,
         };
@@ -319,6 +332,7 @@ impl Refiner {
             j.fixed_rows_mut::<3>(3).copy_from(&n);
             out.h += w * j * j.transpose();
             out.g += w * r * j;
+            out.residual2 += w * r * r;
             out.pairs += 1;
         }
         out
@@ -329,22 +343,43 @@ impl Refiner {
 struct Pairs {
     h: Matrix6<f64>,
     g: Vector6<f64>,
+    /// The weighted squared residuals' sum.
+    residual2: f64,
     pairs: usize,
     inliers: usize,
 }
 
 impl Pairs {
+    /// The normal matrix with Levenberg damping of `share` of its mean diagonal, so that
+    /// it can be inverted however few directions the pairs constrain.
+    fn damped(&self, share: f64) -> Option<nalgebra::Cholesky<f64, nalgebra::U6>> {
+        let damp = share * self.h.trace() / 6.0 + 1e-9;
+        (self.h + Matrix6::identity() * damp).cholesky()
+    }
+
     /// One damped Gauss-Newton step; `None` with fewer than `min_points` pairs (or six).
     fn solve(&self, min_points: usize) -> Option<Vector6<f64>> {
         if self.pairs < min_points.max(6) {
             return None;
         }
-        // Levenberg damping: a direction the pairs leave unconstrained does not move.
-        let damp = 1e-6 * self.h.trace() / 6.0 + 1e-9;
-        let step = (self.h + Matrix6::identity() * damp)
-            .cholesky()?
-            .solve(&-self.g);
+        // A direction the pairs leave unconstrained does not move.
+        let step = self.damped(1e-6)?.solve(&-self.g);
         step.iter().all(|v| v.is_finite()).then_some(step)
+    }
+
+    /// `s^2 H^-1` in ROS's order (position, then rotation; see
+    /// [`Refinement::covariance`]); `None` with no more pairs than unknowns.
+    fn covariance(&self) -> Option<Matrix6<f64>> {
+        if self.pairs <= 6 {
+            return None;
+        }
+        let s2 = self.residual2 / (self.pairs - 6) as f64;
+        // The unknowns are (turn, shift): swap the blocks into (position, rotation).
+        // Damped a thousand times less than a step: an unconstrained direction's variance
+        // is then thousands of times the others'.
+        let inner = self.damped(1e-9)?.inverse() * s2;
+        let c = Matrix6::from_fn(|i, j| inner[((i + 3) % 6, (j + 3) % 6)]);
+        c.iter().all(|v| v.is_finite()).then_some(c)
     }
 }
 
@@ -353,7 +388,7 @@ mod tests {
     use super::*;
     use crate::stages::refine::map::MapSettings;
     use flashmix_core::blob::InputSource;
-    use nalgebra::Translation3;
+    use nalgebra::{Point3, Translation3};
 
     /// Points every `step` metres (from `offset`) on a box room 24 x 18 x 4 m with two
     /// pillars, so that every direction of motion is constrained.
@@ -392,8 +427,12 @@ mod tests {
     }
 
     fn refiner() -> Refiner {
+        refiner_of(&scene(0.1, 0.0))
+    }
+
+    fn refiner_of(world: &[[f64; 3]]) -> Refiner {
         let map = RefineMap::from_world(
-            &scene(0.1, 0.0),
+            world,
             vec![[0.0, 0.0, 1.5], [4.0, -2.0, 1.5]],
             &MapSettings::default(),
             InputSource::default(),
@@ -405,12 +444,21 @@ mod tests {
     /// A scan at `truth`: 400 points of the scene (off the stored points' grid) in the
     /// sensor frame.
     fn scan(truth: &Isometry3<f64>) -> Vec<[f32; 3]> {
-        let pts = scene(0.37, 0.05);
-        let step = pts.len() / 400;
-        pts.iter()
+        scan_of(&scene(0.37, 0.05), truth, 0.0)
+    }
+
+    /// About 400 of `world`'s points seen from `truth`, each moved by up to `noise`
+    /// metres along every axis (a fixed pattern).
+    fn scan_of(world: &[[f64; 3]], truth: &Isometry3<f64>, noise: f64) -> Vec<[f32; 3]> {
+        let step = world.len() / 400;
+        let jitter = |i: usize, k: usize| ((i * 7919 + k * 104_729) % 101) as f64 / 50.0 - 1.0;
+        world
+            .iter()
             .step_by(step.max(1))
-            .map(|p| {
-                let s = truth.inverse() * Point3::new(p[0], p[1], p[2]);
+            .enumerate()
+            .map(|(i, p)| {
+                let p = Point3::from(std::array::from_fn(|k| p[k] + noise * jitter(i, k)));
+                let s = truth.inverse() * p;
                 [s.x as f32, s.y as f32, s.z as f32]
             })
             .collect()
@@ -449,6 +497,10 @@ mod tests {
         let done = r.refine(&points, &far);
         assert_ne!(done.outcome, Outcome::Refined);
         assert_eq!(done.pose, far);
+        assert_eq!(
+            done.covariance, None,
+            "a kept prior has no registration's covariance"
+        );
         // Too few points, or only non-finite ones, are not registered.
         for few in [&points[..5], &[[f32::NAN; 3]; 100][..]] {
             let done = r.refine(few, &truth);
@@ -467,5 +519,55 @@ mod tests {
         let done = r.refine(&points, &prior);
         assert_eq!(done.outcome, Outcome::Refined);
         assert!((done.pose.translation.vector - truth.translation.vector).norm() < 0.01);
+    }
+
+    /// The standard deviation of the position (m, root mean of the three variances) and
+    /// of each axis.
+    fn spread(c: &Matrix6<f64>) -> (f64, [f64; 6]) {
+        let t = ((c[(0, 0)] + c[(1, 1)] + c[(2, 2)]) / 3.0).sqrt();
+        (t, std::array::from_fn(|i| c[(i, i)].sqrt()))
+    }
+
+    #[test]
+    fn a_registered_pose_carries_a_covariance_that_is_small_where_the_scene_constrains_it() {
+        let r = refiner();
+        let truth = truth();
+        let noisy = scan_of(&scene(0.37, 0.05), &truth, 0.01);
+        let prior = Isometry3::translation(0.4, -0.3, 0.05) * truth;
+        let done = r.refine(&noisy, &prior);
+        assert_eq!(done.outcome, Outcome::Refined, "{done:?}");
+        let c = done.covariance.expect("a refined pose has a covariance");
+        assert!((c - c.transpose()).abs().max() <= 1e-12 * c.abs().max());
+        assert!(c.cholesky().is_some(), "positive definite: {c}");
+        let (sigma, axes) = spread(&c);
+        let dt = (done.pose.translation.vector - truth.translation.vector).norm();
+        // One-centimetre noise on ~400 points: about a millimetre each way, and the error
+        // of the same size.
+        assert!(sigma > 1e-5 && sigma < 5e-3, "{sigma} m: {axes:?}");
+        assert!(dt < 0.01, "{dt} m against sigma {sigma} m");
+        // Every direction is held by the room's walls and pillars.
+        let max = axes.iter().cloned().fold(0.0, f64::max);
+        let min = axes.iter().cloned().fold(f64::INFINITY, f64::min);
+        assert!(max < 30.0 * min, "{axes:?}");
+    }
+
+    #[test]
+    fn a_corridor_leaves_its_length_uncertain_in_the_covariance() {
+        // The room without its end walls and pillars: nothing holds motion along x.
+        let corridor = |step, offset| -> Vec<[f64; 3]> {
+            scene(step, offset)
+                .into_iter()
+                .filter(|p| p[2] == 0.0 || p[1].abs() == 9.0)
+                .collect()
+        };
+        let r = refiner_of(&corridor(0.1, 0.0));
+        let truth = truth();
+        let noisy = scan_of(&corridor(0.37, 0.05), &truth, 0.01);
+        let prior = Isometry3::translation(0.0, 0.2, 0.0) * truth;
+        let done = r.refine(&noisy, &prior);
+        assert_eq!(done.outcome, Outcome::Refined, "{done:?}");
+        let (_, axes) = spread(&done.covariance.unwrap());
+        assert!(axes[0] > 1000.0 * axes[1], "x against y: {axes:?}");
+        assert!(axes[0] > 1000.0 * axes[2], "x against z: {axes:?}");
     }
 }

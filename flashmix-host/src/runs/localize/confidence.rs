@@ -1,0 +1,173 @@
+//! How far each pose can be trusted: a confidence in [0, 1] for ranking, a position
+//! uncertainty in metres, and a covariance in the layout robot stacks fuse
+//! (ROS's `PoseWithCovariance`).
+
+use crate::stages::refine::{Outcome, Refinement};
+use flashmix_core::infer::PoseEstimate;
+use nalgebra::Matrix6;
+use std::path::{Path, PathBuf};
+
+/// How far an estimate can be trusted.
+///
+/// - A refined pose (refinement kept the registration): confidence `0.5 + 0.5 *
+///   fitness`, the registration's share of scan points on stored points, above every
+///   pose refinement did not keep; its covariance is the registration's
+///   ([`Refinement::covariance`]) and `sigma_m` the root mean of its three position
+///   variances' square.
+/// - A regressed pose: the region head's confidence ([`flashmix_core::Certainty`],
+///   `1 / (1 + sigma_m)` with `sigma_m` the spread of the places the head hesitates
+///   between plus the regressed offset, metres), halved where refinement ran and did not
+///   keep a registration (0 for a model without regions). Its covariance is `sigma_m^2`
+///   on the position's diagonal; the regressor says nothing of its rotation's
+///   uncertainty, so those rows and columns are NaN.
+/// - A model without regions, not refined, gives NaN for all: it has nothing to say.
+///
+/// `BENCHMARKS.md` has how well each ranks the errors (the accuracy protocol's
+/// `confidence_auroc` and `sigma_auroc`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Confidence {
+    /// In [0, 1]; higher is surer; NaN where unknown.
+    pub value: f64,
+    /// Position uncertainty (metres): the root mean of the covariance's three position
+    /// variances; NaN where unknown.
+    pub sigma_m: f64,
+    /// Position x, y, z (m, world frame) then rotation about the world's x, y, z axes
+    /// (rad), as ROS's `PoseWithCovariance` orders them; NaN where unknown.
+    pub covariance: Matrix6<f64>,
+}
+
+impl Confidence {
+    /// The confidence of `regressed`, after `refinement` where it ran.
+    pub fn of(regressed: &PoseEstimate, refinement: Option<&Refinement>) -> Confidence {
+        let (c, sigma) = regressed.certainty.map_or((f64::NAN, f64::NAN), |c| {
+            (c.confidence() as f64, c.sigma_m() as f64)
+        });
+        match refinement {
+            None => Confidence::regressed(c, sigma),
+            Some(r) if r.outcome == Outcome::Refined => Confidence::refined(r),
+            Some(_) => Confidence::regressed(if c.is_finite() { 0.5 * c } else { 0.0 }, sigma),
+        }
+    }
+
+    /// A kept registration's.
+    fn refined(r: &Refinement) -> Confidence {
+        let covariance = r.covariance.unwrap_or(Matrix6::from_element(f64::NAN));
+        Confidence {
+            value: 0.5 + 0.5 * r.fitness.clamp(0.0, 1.0),
+            sigma_m: (covariance.fixed_view::<3, 3>(0, 0).trace() / 3.0).sqrt(),
+            covariance,
+        }
+    }
+
+    /// A regressed pose's: `value`, and `sigma_m` on the position's diagonal.
+    fn regressed(value: f64, sigma_m: f64) -> Confidence {
+        let covariance = Matrix6::from_fn(|i, j| match (i < 3, j < 3) {
+            (true, true) if i == j => sigma_m * sigma_m,
+            (true, true) if sigma_m.is_finite() => 0.0,
+            _ => f64::NAN,
+        });
+        Confidence {
+            value,
+            sigma_m,
+            covariance,
+        }
+    }
+
+    /// The confidence of each of `regressed`, after the refinement of the same index in
+    /// `refined` where refinement ran.
+    pub fn all(regressed: &[PoseEstimate], refined: Option<&[Refinement]>) -> Vec<Confidence> {
+        regressed
+            .iter()
+            .enumerate()
+            .map(|(i, e)| Confidence::of(e, refined.and_then(|r| r.get(i))))
+            .collect()
+    }
+
+    /// `confidence sigma_m` and the covariance's 36 values row by row, as the pose lines'
+    /// extra columns ([`COLUMNS`] of them; `nan` where unknown).
+    pub fn columns(&self) -> String {
+        let words = [(self.value, 4), (self.sigma_m, 4)]
+            .into_iter()
+            .map(|(v, digits)| word(v, |v| format!("{v:.digits$}")))
+            .chain((0..36).map(|k| {
+                // Row-major, as `PoseWithCovariance` stores it.
+                word(self.covariance[(k / 6, k % 6)], |v| format!("{v:.3e}"))
+            }));
+        words.collect::<Vec<_>>().join(" ")
+    }
+}
+
+/// Columns [`Confidence::columns`] writes.
+pub const COLUMNS: usize = 2 + 36;
+
+/// `v` formatted, or `nan`.
+fn word(v: f64, format: impl Fn(f64) -> String) -> String {
+    if v.is_finite() {
+        format(v)
+    } else {
+        "nan".to_string()
+    }
+}
+
+/// The file beside a pose file `out` that holds each pose's confidence: `out` with the
+/// extension `confidence` (`poses.tum` -> `poses.confidence`), one line per pose,
+/// `timestamp` and [`Confidence::columns`]. The pose file itself stays plain TUM or
+/// KITTI, which evo and other tools read.
+pub fn confidence_path(out: &Path) -> PathBuf {
+    out.with_extension("confidence")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Isometry3;
+
+    fn words(c: &Confidence) -> Vec<String> {
+        c.columns().split(' ').map(str::to_string).collect()
+    }
+
+    #[test]
+    fn a_regressed_pose_has_its_position_variance_and_no_rotation_variance() {
+        let w = words(&Confidence::regressed(0.4, 1.5));
+        assert_eq!(w.len(), COLUMNS);
+        assert_eq!(&w[..2], ["0.4000", "1.5000"]);
+        // Row 0: x's variance, zeros beside it in the position block, NaN towards rotation.
+        assert_eq!(
+            &w[2..8],
+            ["2.250e0", "0.000e0", "0.000e0", "nan", "nan", "nan"]
+        );
+        assert_eq!(w[2 + 7], "2.250e0", "y's variance");
+        assert!(w[2 + 18..].iter().all(|w| w == "nan"), "rotation rows");
+        let none = Confidence::regressed(f64::NAN, f64::NAN);
+        assert!(words(&none).iter().all(|w| w == "nan"));
+    }
+
+    #[test]
+    fn a_refined_pose_writes_the_registrations_covariance_row_by_row() {
+        // Variances 4, 9, 16 mm^2 and one correlation of x with the turn about z.
+        let mut cov =
+            Matrix6::from_diagonal(&nalgebra::Vector6::new(4e-6, 9e-6, 16e-6, 1e-8, 1e-8, 1e-8));
+        cov[(0, 5)] = 3e-9;
+        cov[(5, 0)] = 3e-9;
+        let r = Refinement {
+            pose: Isometry3::identity(),
+            outcome: Outcome::Refined,
+            fitness_prior: 0.5,
+            fitness: 0.8,
+            iterations: 5,
+            covariance: Some(cov),
+        };
+        let c = Confidence::refined(&r);
+        assert!((c.value - 0.9).abs() < 1e-12);
+        assert!((c.sigma_m - (29e-6f64 / 3.0).sqrt()).abs() < 1e-12);
+        let w = words(&c);
+        assert_eq!(w.len(), COLUMNS);
+        assert_eq!((w[2].as_str(), w[2 + 5].as_str()), ("4.000e-6", "3.000e-9"));
+        assert_eq!(w[2 + 30], "3.000e-9", "row 5, column 0");
+        let unknown = Confidence::refined(&Refinement {
+            covariance: None,
+            ..r
+        });
+        assert!(unknown.sigma_m.is_nan() && (unknown.value - 0.9).abs() < 1e-12);
+    }
+}
