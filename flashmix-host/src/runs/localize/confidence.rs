@@ -12,8 +12,8 @@ use std::path::{Path, PathBuf};
 /// - A refined pose (refinement kept the registration): confidence `0.5 + 0.5 *
 ///   fitness`, the registration's share of scan points on stored points, above every
 ///   pose refinement did not keep; its covariance is the registration's
-///   ([`Refinement::covariance`]) and `sigma_m` the root mean of its three position
-///   variances' square.
+///   ([`Refinement::covariance`]) and `sigma_m` the square root of the mean of its three
+///   position variances.
 /// - A regressed pose: the region head's confidence ([`flashmix_core::Certainty`],
 ///   `1 / (1 + sigma_m)` with `sigma_m` the spread of the places the head hesitates
 ///   between plus the regressed offset, metres), halved where refinement ran and did not
@@ -28,8 +28,8 @@ use std::path::{Path, PathBuf};
 pub struct Confidence {
     /// In [0, 1]; higher is surer; NaN where unknown.
     pub value: f64,
-    /// Position uncertainty (metres): the root mean of the covariance's three position
-    /// variances; NaN where unknown.
+    /// Position uncertainty (metres): the square root of the mean of the covariance's
+    /// three position variances; NaN where unknown.
     pub sigma_m: f64,
     /// Position x, y, z (m, world frame) then rotation about the world's x, y, z axes
     /// (rad), as ROS's `PoseWithCovariance` orders them; NaN where unknown.
