@@ -281,8 +281,7 @@ impl Protocol {
                 .collect();
             let failures = failed.iter().filter(|f| **f).count();
             let sigma: Vec<f64> = conf.iter().map(|c| c.sigma_m).collect();
-            let conf: Vec<f64> = conf.iter().map(|c| c.value).collect();
-            let conf = &conf;
+            let value: Vec<f64> = conf.iter().map(|c| c.value).collect();
             out.push(AccuracyLine {
                 set: set.to_string(),
                 model: variant,
@@ -298,12 +297,12 @@ impl Protocol {
                 train_seconds: trained.train_seconds,
                 failures,
                 confidence_auroc: if failures >= MIN_FAILURES {
-                    auroc(conf, &failed)
+                    auroc(&value, &failed)
                 } else {
                     f64::NAN
                 },
-                t_median_top90_m: median_of_most_confident(&te, conf, 0.9),
-                misses_5m: misses_flagged(&te, conf),
+                t_median_top90_m: median_of_most_confident(&te, &value, 0.9),
+                misses_5m: misses_flagged(&te, &value),
                 sigma_auroc: if failures >= MIN_FAILURES {
                     uncertainty_auroc(&sigma, &failed)
                 } else {

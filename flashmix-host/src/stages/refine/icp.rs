@@ -142,9 +142,9 @@ pub struct Refinement {
     /// Gauss-Newton estimate at the registered pose, `s^2 H^-1`, with `H` the weighted
     /// point-to-plane normal matrix of the last pairs and `s^2` their weighted residual
     /// variance; a direction the pairs leave unconstrained (a corridor's length) gets a
-    /// standard deviation thousands of times the others'. It takes the residuals as independent,
-    /// which neighbouring points of one surface are not, so it is smaller than the
-    /// error: `BENCHMARKS.md` has how it ranks and scales against the errors.
+    /// standard deviation thousands of times the others'. It takes the residuals as
+    /// independent, which neighbouring points of one surface are not, so it is smaller
+    /// than the error: `BENCHMARKS.md` has how it ranks and scales against the errors.
     pub covariance: Option<Matrix6<f64>>,
 }
 
