@@ -145,6 +145,11 @@ pub struct Certainty {
     /// Length (metres) of the regressed offset from the anchor: how far the pose head
     /// had to move from the places the region head names.
     pub offset_m: f32,
+    /// The softmax-weighted RMS angle (radians) of the regions' orientations from the
+    /// top region's, the rotation anchor ([`crate::region::angular_spread`]).
+    pub spread_rad: f32,
+    /// Angle (radians) of the regressed rotation offset from the anchor: `2 |log q|`.
+    pub offset_rad: f32,
 }
 
 impl Certainty {
@@ -153,6 +158,13 @@ impl Certainty {
     /// `BENCHMARKS.md` for how well).
     pub fn sigma_m(&self) -> f32 {
         self.spread_m + self.offset_m
+    }
+
+    /// A rotation uncertainty (radians), built as [`Certainty::sigma_m`] is: the spread of
+    /// the hesitated-between orientations plus the regressed rotation offset. Not a
+    /// calibrated standard deviation either.
+    pub fn sigma_rad(&self) -> f32 {
+        self.spread_rad + self.offset_rad
     }
 
     /// The estimate's confidence in [0, 1]: `1 / (1 + sigma_m)`, 1 for a scan the head
@@ -571,24 +583,23 @@ impl<'a> Regressor<'a> {
             let at = |k: usize, i: usize| a.get(REGION_POSE * k + i);
             let d = region::decode(logits, |k| [at(k, 0), at(k, 1), at(k, 2)]);
             let k = d.top;
+            let orientation = |k| Quat::new(at(k, 3), at(k, 4), at(k, 5), at(k, 6));
             let certainty = Certainty {
                 p_top: d.p_top,
                 spread_m: d.spread * s.abs(),
                 offset_m: 0.0,
+                spread_rad: region::angular_spread(logits, orientation),
+                offset_rad: 0.0,
             };
-            (
-                k,
-                d.centre,
-                Quat::new(at(k, 3), at(k, 4), at(k, 5), at(k, 6)),
-                certainty,
-            )
+            (k, d.centre, orientation(k), certainty)
         });
         let centre = region.map_or([0.0; 3], |(_, c, _, _)| c);
         let translation =
             core::array::from_fn(|i| (out[i] + centre[i]) * s + self.translation_mean.get(i));
+        let norm = |v: &[f32]| libm::sqrtf(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
         let region = region.map(|(k, c, r, mut cert)| {
-            let o = libm::sqrtf(out[0] * out[0] + out[1] * out[1] + out[2] * out[2]);
-            cert.offset_m = o * s.abs();
+            cert.offset_m = norm(&out[..3]) * s.abs();
+            cert.offset_rad = 2.0 * norm(&out[3..6]);
             (k, c, r, cert)
         });
         let log_q = [out[3], out[4], out[5]];

@@ -113,13 +113,18 @@ impl Quat {
     /// `<q1, q2>`): the same angle, but without `acos`'s loss of precision near 1, so equal
     /// rotations give 0 rather than f32's 0.04 degree floor.
     pub fn angle_deg(&self, other: &Quat) -> f32 {
+        self.angle_rad(other).to_degrees()
+    }
+
+    /// [`Quat::angle_deg`] in radians, in [0, pi].
+    pub fn angle_rad(&self, other: &Quat) -> f32 {
         let (a, b) = (self.normalized(), other.normalized());
         let w = a.dot(&b);
         let x = a.w * b.x - a.x * b.w - (a.y * b.z - a.z * b.y);
         let y = a.w * b.y - a.y * b.w - (a.z * b.x - a.x * b.z);
         let z = a.w * b.z - a.z * b.w - (a.x * b.y - a.y * b.x);
         let v = libm::sqrtf(x * x + y * y + z * z);
-        2.0 * libm::atan2f(v, libm::fabsf(w)).to_degrees()
+        2.0 * libm::atan2f(v, libm::fabsf(w))
     }
 
     /// As an nalgebra unit quaternion.

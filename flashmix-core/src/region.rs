@@ -10,6 +10,8 @@
 //! The rotation anchor stays the top region's orientation: neighbouring regions can hold
 //! opposite driving directions, and a mean of those is no rotation.
 
+use crate::pose::Quat;
+
 /// Index of the largest value (the first of equal ones; 0 for an empty slice).
 pub fn top(logits: &[f32]) -> usize {
     let mut best = 0;
@@ -91,6 +93,32 @@ pub fn decode(logits: &[f32], centre: impl Fn(usize) -> [f32; 3]) -> Decoded {
     }
 }
 
+/// The softmax-weighted root-mean-square angle (radians) of the regions' orientations
+/// `orientation(k)` from the top region's, the rotation anchor: how far apart the
+/// orientations of the places the head hesitates between lie. 0 when the top region
+/// takes all the weight, and where the weights cannot be summed (as in [`decode`]).
+///
+/// A second pass over the logits, apart from [`decode`], so that the trainer's anchor
+/// (which needs no angles) costs no more than before.
+pub fn angular_spread(logits: &[f32], orientation: impl Fn(usize) -> Quat) -> f32 {
+    if logits.is_empty() {
+        return 0.0;
+    }
+    let best = top(logits);
+    let (max, q0) = (logits[best], orientation(best));
+    let (mut sum, mut a2) = (0.0f32, 0.0f32);
+    for (k, &z) in logits.iter().enumerate() {
+        let w = libm::expf(z - max);
+        let a = q0.angle_rad(&orientation(k));
+        sum += w;
+        a2 += w * a * a;
+    }
+    if !(sum.is_finite() && sum >= 1.0 && a2.is_finite()) {
+        return 0.0;
+    }
+    libm::sqrtf(a2 / sum)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -155,5 +183,34 @@ mod tests {
         assert_eq!(two.centre, soft_centre(&[8.0, 8.0, -80.0], at));
         let bad = decode(&[0.0, f32::NAN, 1.0], at);
         assert_eq!((bad.p_top, bad.spread), (1.0, 0.0));
+    }
+
+    /// Region 0 faces along x, region 1 the same turned 90 degrees about z, region 2
+    /// the opposite of region 0's quaternion (the same rotation).
+    fn facing(k: usize) -> Quat {
+        let h = core::f32::consts::FRAC_1_SQRT_2;
+        [
+            Quat::IDENTITY,
+            Quat::new(h, 0.0, 0.0, h),
+            Quat::new(-1.0, 0.0, 0.0, 0.0),
+        ][k]
+    }
+
+    #[test]
+    fn the_angular_spread_is_the_rms_angle_from_the_top_orientation() {
+        let quarter = core::f32::consts::FRAC_PI_2;
+        // Sure of one region: no spread.
+        assert!(angular_spread(&[40.0, 0.0, 0.0], facing) < 1e-6);
+        // Half on a region turned 90 degrees: sqrt(0.5 * (pi/2)^2).
+        let half = angular_spread(&[8.0, 8.0, -80.0], facing);
+        assert!(
+            (half - quarter * core::f32::consts::FRAC_1_SQRT_2).abs() < 1e-4,
+            "{half}"
+        );
+        // q and -q are one rotation: hesitating between them is no spread.
+        assert!(angular_spread(&[8.0, -80.0, 8.0], facing) < 1e-6);
+        // Weights that cannot be summed, and no regions, say nothing.
+        assert_eq!(angular_spread(&[0.0, f32::NAN, 1.0], facing), 0.0);
+        assert_eq!(angular_spread(&[], facing), 0.0);
     }
 }

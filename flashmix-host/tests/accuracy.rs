@@ -95,16 +95,17 @@ fn quick_protocol_beats_its_baselines() {
         "sigma_auroc=",
         "error_over_sigma_median=",
         "sigma_ause=",
+        "sigma_rot_ause=",
     ] {
         assert!(text.contains(key), "{text}");
     }
-    // The confidence: refinement's fitness tells a refined pose from a kept regressed
-    // one (measured on the quick town: AUROC 0.992); the region head's certainty ranks
-    // the regressed poses better than chance (0.602-0.613, 357 failures: chance is 0.5
-    // within 0.02) and puts the scans it put more than 5 m off among its 10 % least
-    // confident far more often than chance would (31 of 83, chance 8; asserted: a
-    // fifth, twice chance). A constant confidence scores 0.5; a random one flags a
-    // tenth.
+    // The confidence: refinement's fitness and covariance tell a refined pose from a
+    // kept regressed one (measured on the quick town: AUROC 0.993); the region head's
+    // certainty ranks the regressed poses better than chance (0.602-0.613, 357
+    // failures: chance is 0.5 within 0.02) and puts the scans it put more than 5 m off
+    // among its 10 % least confident far more often than chance would (31 of 83,
+    // chance 8; asserted: a fifth, twice chance). A constant confidence scores 0.5; a
+    // random one flags a tenth.
     let refined = get("town", "int8+refine");
     if refined.failures >= 5 {
         assert!(refined.confidence_auroc > 0.9, "{refined}");
@@ -126,9 +127,15 @@ fn quick_protocol_beats_its_baselines() {
         let r = get("nuscenes-39", "int8+refine");
         assert!(ause(r), "{r}");
     }
+    // The regressed rotation's uncertainty (the spread of the hesitated-between regions'
+    // orientations plus the regressed turn) orders the rotation errors in the same way
+    // (measured on the quick town: 0.139 against 0.717 for f32, 0.142 against 0.731
+    // for int8).
+    let rot_ause = |l: &AccuracyLine| l.sigma_rot_ause.ause < 0.5 * l.sigma_rot_ause.random;
     for model in ["f32", "int8"] {
         let town = get("town", model);
         assert!(ause(town), "{town}");
+        assert!(rot_ause(town), "{town}");
         assert!(town.confidence_auroc > 0.55, "{town}");
         assert!(town.t_median_top90_m < town.t_median_m, "{town}");
         let (misses, flagged) = town.misses_5m;

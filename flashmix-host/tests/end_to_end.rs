@@ -431,8 +431,8 @@ impl Demo {
 #[test]
 fn the_confidence_beside_each_pose_tells_a_miss_from_a_fix() {
     // A constant or random confidence scores 0.5 (within 0.02 for some 300 failures);
-    // refinement's fitness separates the refined poses (centimetres) from the kept
-    // regressed ones (metres): measured 0.987; the region head's certainty ranks the
+    // refinement's fitness and covariance separate the refined poses (centimetres) from
+    // the kept regressed ones (metres): measured 0.988; the region head's certainty ranks the
     // regressed poses less well: measured 0.594.
     let d = quick_demo();
     let scratch = tempfile::tempdir().unwrap();

@@ -85,6 +85,9 @@ pub struct AccuracyLine {
     /// random order's beside it; [`Sparsification`]); NaN where no scan has a
     /// `sigma_m` or every error is 0.
     pub sigma_ause: Sparsification,
+    /// How well the rotation uncertainty (`Confidence::sigma_rad`) orders the rotation
+    /// errors, in the same way.
+    pub sigma_rot_ause: Sparsification,
 }
 
 /// `v` to three decimals, `nan` where it is not a number.
@@ -122,7 +125,7 @@ impl std::fmt::Display for AccuracyLine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "accuracy set={} model={} scans={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1} failures={} confidence_auroc={} t_median_top90_m={} misses_5m_flagged={}/{} sigma_auroc={} error_over_sigma_median={} sigma_ause={}/{}",
+            "accuracy set={} model={} scans={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1} failures={} confidence_auroc={} t_median_top90_m={} misses_5m_flagged={}/{} sigma_auroc={} error_over_sigma_median={} sigma_ause={}/{} sigma_rot_ause={}/{}",
             self.set,
             self.model,
             self.scans,
@@ -143,7 +146,9 @@ impl std::fmt::Display for AccuracyLine {
             fixed(self.sigma_auroc),
             fixed(self.error_over_sigma_median),
             fixed(self.sigma_ause.ause),
-            fixed(self.sigma_ause.random)
+            fixed(self.sigma_ause.random),
+            fixed(self.sigma_rot_ause.ause),
+            fixed(self.sigma_rot_ause.random)
         )
     }
 }
@@ -283,6 +288,7 @@ impl Protocol {
                 .map(|(t, r)| *t > failure_m || *r > FAILURE_DEG)
                 .collect();
             let sigma: Vec<f64> = conf.iter().map(|c| c.sigma_m).collect();
+            let sigma_rad: Vec<f64> = conf.iter().map(Confidence::sigma_rad).collect();
             let value: Vec<f64> = conf.iter().map(|c| c.value).collect();
             let rank = Ranking::of(&te, &failed, &value, &sigma);
             // The AUROCs only where there are failures enough to rank.
@@ -313,6 +319,7 @@ impl Protocol {
                 sigma_auroc: counted(rank.sigma_auroc),
                 error_over_sigma_median: rank.error_over_sigma_median,
                 sigma_ause: rank.sparsification,
+                sigma_rot_ause: Sparsification::of(&re, &sigma_rad),
             });
         }
         Ok(out)

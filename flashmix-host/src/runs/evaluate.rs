@@ -11,7 +11,7 @@ use crate::stages::model::{F32_BLOB, INT8_BLOB, INT8_CALIBRATED_BLOB, ModelFile,
 use crate::stages::refine::{Outcome, Refinement};
 use anyhow::{Result, bail};
 use flashmix_core::PoseEstimate;
-use flashmix_train::eval::{Metrics, PoseDiff, Poses, Ranking, evaluate};
+use flashmix_train::eval::{Metrics, PoseDiff, Poses, Ranking, Sparsification, evaluate};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -197,6 +197,11 @@ pub struct ConfidenceReport {
     pub sigma_ause: Option<f64>,
     /// The same area for an order that knows nothing, to read `sigma_ause` against.
     pub random_ause: Option<f64>,
+    /// How well the rotation uncertainty (`sigma_rad`) orders the rotation errors, in
+    /// the same way.
+    pub sigma_rot_ause: Option<f64>,
+    /// The random order's area for the rotation errors.
+    pub random_rot_ause: Option<f64>,
 }
 
 impl ConfidenceReport {
@@ -210,6 +215,8 @@ impl ConfidenceReport {
         let value: Vec<f64> = c.iter().map(|c| c.value).collect();
         let sigma: Vec<f64> = c.iter().map(|c| c.sigma_m).collect();
         let rank = Ranking::of(&te, &failed, &value, &sigma);
+        let sigma_rad: Vec<f64> = c.iter().map(Confidence::sigma_rad).collect();
+        let rot = Sparsification::of(&re, &sigma_rad);
         let finite = |x: f64| x.is_finite().then_some(x);
         ConfidenceReport {
             model: v.name(),
@@ -220,6 +227,8 @@ impl ConfidenceReport {
             error_over_sigma_median: finite(rank.error_over_sigma_median),
             sigma_ause: finite(rank.sparsification.ause),
             random_ause: finite(rank.sparsification.random),
+            sigma_rot_ause: finite(rot.ause),
+            random_rot_ause: finite(rot.random),
         }
     }
 }

@@ -9,17 +9,22 @@ use std::path::{Path, PathBuf};
 
 /// How far an estimate can be trusted.
 ///
-/// - A refined pose (refinement kept the registration): confidence `0.5 + 0.5 *
-///   fitness`, the registration's share of scan points on stored points, above every
-///   pose refinement did not keep; its covariance is the registration's
-///   ([`Refinement::covariance`]) and `sigma_m` the square root of the mean of its three
-///   position variances.
+/// - A refined pose (refinement kept the registration): its covariance is the
+///   registration's ([`Refinement::covariance`]), `sigma_m` the square root of the mean
+///   of its three position variances, and its confidence `0.5 + 0.5 * fitness / (1 +
+///   sigma_m / SIGMA_SCALE_M)`, above every pose refinement did not keep: the
+///   registration's share of scan points on stored points tells a registration that
+///   locked on from one that did not, and among those that did, the smaller
+///   covariance is the better pose ([`SIGMA_SCALE_M`]). Without a covariance (no more
+///   pairs than unknowns) `sigma_m` is unknown and the confidence 0.5, as if it were
+///   infinite.
 /// - A regressed pose: the region head's confidence ([`flashmix_core::Certainty`],
 ///   `1 / (1 + sigma_m)` with `sigma_m` the spread of the places the head hesitates
 ///   between plus the regressed offset, metres), halved where refinement ran and did not
-///   keep a registration (0 for a model without regions). Its covariance is `sigma_m^2`
-///   on the position's diagonal; the regressor says nothing of its rotation's
-///   uncertainty, so those rows and columns are NaN.
+///   keep a registration (0 for a model without regions). Its covariance is diagonal:
+///   `sigma_m^2` for each position axis and the head's `sigma_rad^2` (the spread of the
+///   hesitated-between orientations plus the regressed rotation offset, radians) for
+///   each rotation axis. Neither is a calibrated variance; both rank.
 /// - A model without regions, not refined, gives NaN for all: it has nothing to say.
 ///
 /// `BENCHMARKS.md` has how well each ranks the errors (the accuracy protocol's
@@ -39,38 +44,64 @@ pub struct Confidence {
 impl Confidence {
     /// The confidence of `regressed`, after `refinement` where it ran.
     pub fn of(regressed: &PoseEstimate, refinement: Option<&Refinement>) -> Confidence {
-        let (c, sigma) = regressed.certainty.map_or((f64::NAN, f64::NAN), |c| {
-            (c.confidence() as f64, c.sigma_m() as f64)
-        });
+        let (c, sigma, sigma_rad) =
+            regressed
+                .certainty
+                .map_or((f64::NAN, f64::NAN, f64::NAN), |c| {
+                    (
+                        c.confidence() as f64,
+                        c.sigma_m() as f64,
+                        c.sigma_rad() as f64,
+                    )
+                });
         match refinement {
-            None => Confidence::regressed(c, sigma),
+            None => Confidence::regressed(c, sigma, sigma_rad),
             Some(r) if r.outcome == Outcome::Refined => Confidence::refined(r),
-            Some(_) => Confidence::regressed(if c.is_finite() { 0.5 * c } else { 0.0 }, sigma),
+            Some(_) => {
+                let halved = if c.is_finite() { 0.5 * c } else { 0.0 };
+                Confidence::regressed(halved, sigma, sigma_rad)
+            }
         }
     }
 
     /// A kept registration's.
     fn refined(r: &Refinement) -> Confidence {
         let covariance = r.covariance.unwrap_or(Matrix6::from_element(f64::NAN));
+        let sigma_m = (covariance.fixed_view::<3, 3>(0, 0).trace() / 3.0).sqrt();
+        let tightness = if sigma_m.is_finite() {
+            1.0 / (1.0 + sigma_m.max(0.0) / SIGMA_SCALE_M)
+        } else {
+            0.0
+        };
         Confidence {
-            value: 0.5 + 0.5 * r.fitness.clamp(0.0, 1.0),
-            sigma_m: (covariance.fixed_view::<3, 3>(0, 0).trace() / 3.0).sqrt(),
+            value: 0.5 + 0.5 * r.fitness.clamp(0.0, 1.0) * tightness,
+            sigma_m,
             covariance,
         }
     }
 
-    /// A regressed pose's: `value`, and `sigma_m` on the position's diagonal.
-    fn regressed(value: f64, sigma_m: f64) -> Confidence {
-        let covariance = Matrix6::from_fn(|i, j| match (i < 3, j < 3) {
-            (true, true) if i == j => sigma_m * sigma_m,
-            (true, true) if sigma_m.is_finite() => 0.0,
-            _ => f64::NAN,
+    /// A regressed pose's: `value`, `sigma_m` on the position's diagonal and `sigma_rad`
+    /// on the rotation's; zeros off the diagonal, NaN where unknown.
+    fn regressed(value: f64, sigma_m: f64, sigma_rad: f64) -> Confidence {
+        let covariance = Matrix6::from_fn(|i, j| {
+            let sigma = if i < 3 { sigma_m } else { sigma_rad };
+            match () {
+                _ if !sigma.is_finite() => f64::NAN,
+                _ if i == j => sigma * sigma,
+                _ => 0.0,
+            }
         });
         Confidence {
             value,
             sigma_m,
             covariance,
         }
+    }
+
+    /// Rotation uncertainty (radians): the square root of the mean of the covariance's
+    /// three rotation variances; NaN where unknown.
+    pub fn sigma_rad(&self) -> f64 {
+        (self.covariance.fixed_view::<3, 3>(3, 3).trace() / 3.0).sqrt()
     }
 
     /// The confidence of each of `regressed`, after the refinement of the same index in
@@ -96,6 +127,14 @@ impl Confidence {
         words.collect::<Vec<_>>().join(" ")
     }
 }
+
+/// The position uncertainty (metres) at which a kept registration's confidence is half
+/// what its fitness alone would give. Chosen on the accuracy protocol's sets among 3 mm,
+/// 1 cm, 3 cm, 10 cm and 30 cm (`BENCHMARKS.md`). The registrations' own `sigma_m` have
+/// medians of 3-4 mm on the simulated sets, 13 mm on hilti-30 and 5 cm on nuscenes-39:
+/// at 1 cm the covariance orders the good poses, while the fitness still marks the
+/// registrations that did not lock on.
+pub const SIGMA_SCALE_M: f64 = 0.01;
 
 /// Columns [`Confidence::columns`] writes.
 pub const COLUMNS: usize = 2 + 36;
@@ -127,18 +166,27 @@ mod tests {
     }
 
     #[test]
-    fn a_regressed_pose_has_its_position_variance_and_no_rotation_variance() {
-        let w = words(&Confidence::regressed(0.4, 1.5));
+    fn a_regressed_pose_has_a_diagonal_covariance_of_its_two_sigmas() {
+        let c = Confidence::regressed(0.4, 1.5, 0.1);
+        let w = words(&c);
         assert_eq!(w.len(), COLUMNS);
         assert_eq!(&w[..2], ["0.4000", "1.5000"]);
-        // Row 0: x's variance, zeros beside it in the position block, NaN towards rotation.
+        // Row 0: x's variance, zeros beside it.
         assert_eq!(
             &w[2..8],
-            ["2.250e0", "0.000e0", "0.000e0", "nan", "nan", "nan"]
+            [
+                "2.250e0", "0.000e0", "0.000e0", "0.000e0", "0.000e0", "0.000e0"
+            ]
         );
         assert_eq!(w[2 + 7], "2.250e0", "y's variance");
+        assert_eq!(w[2 + 21], "1.000e-2", "the variance about x");
+        assert_eq!(w[2 + 35], "1.000e-2", "the variance about z");
+        assert!((c.sigma_rad() - 0.1).abs() < 1e-12);
+        // A rotation of which nothing is known leaves its rows NaN, the position's not.
+        let w = words(&Confidence::regressed(0.4, 1.5, f64::NAN));
+        assert_eq!(&w[2..5], ["2.250e0", "0.000e0", "0.000e0"]);
         assert!(w[2 + 18..].iter().all(|w| w == "nan"), "rotation rows");
-        let none = Confidence::regressed(f64::NAN, f64::NAN);
+        let none = Confidence::regressed(f64::NAN, f64::NAN, f64::NAN);
         assert!(words(&none).iter().all(|w| w == "nan"));
     }
 
@@ -158,8 +206,11 @@ mod tests {
             covariance: Some(cov),
         };
         let c = Confidence::refined(&r);
-        assert!((c.value - 0.9).abs() < 1e-12);
-        assert!((c.sigma_m - (29e-6f64 / 3.0).sqrt()).abs() < 1e-12);
+        let sigma = (29e-6f64 / 3.0).sqrt();
+        assert!((c.sigma_m - sigma).abs() < 1e-12);
+        let value = 0.5 + 0.5 * 0.8 / (1.0 + sigma / SIGMA_SCALE_M);
+        assert!((c.value - value).abs() < 1e-12);
+        assert!((c.sigma_rad() - 1e-4).abs() < 1e-12);
         let w = words(&c);
         assert_eq!(w.len(), COLUMNS);
         assert_eq!((w[2].as_str(), w[2 + 5].as_str()), ("4.000e-6", "3.000e-9"));
@@ -168,6 +219,24 @@ mod tests {
             covariance: None,
             ..r
         });
-        assert!(unknown.sigma_m.is_nan() && (unknown.value - 0.9).abs() < 1e-12);
+        assert!(unknown.sigma_m.is_nan() && unknown.value == 0.5);
+    }
+
+    #[test]
+    fn a_refined_pose_is_surer_the_smaller_its_covariance_and_the_more_it_fits() {
+        let at = |fitness: f64, variance: f64| {
+            Confidence::refined(&Refinement {
+                pose: Isometry3::identity(),
+                outcome: Outcome::Refined,
+                fitness_prior: 0.5,
+                fitness,
+                iterations: 5,
+                covariance: Some(Matrix6::identity() * variance),
+            })
+            .value
+        };
+        let (tight, loose, corridor) = (at(0.9, 1e-6), at(0.9, 1e-4), at(0.9, 4.0));
+        assert!(1.0 > tight && tight > loose && loose > corridor && corridor > 0.5);
+        assert!(at(0.3, 1e-6) < tight, "a registration that fits less");
     }
 }
