@@ -153,6 +153,15 @@ pub struct Certainty {
 }
 
 impl Certainty {
+    /// The lever arm (metres) at which [`Certainty::confidence`] weighs a turn against a
+    /// shift: a turn of `a` radians moves a point this far away by `a` times it. A
+    /// LiDAR scan's points lie a few metres (indoors) to some tens of metres (outdoors)
+    /// away. Among 1, 3, 10, 30 and 100 m, 10 m brought the accuracy protocol's regressed
+    /// poses within 0.01 of the best failure AUROC on each of its simulated sets, with
+    /// the lowest median error of the most confident 90 % among those that did
+    /// (`BENCHMARKS.md`, "Confidence").
+    pub const TURN_LEVER_M: f32 = 10.0;
+
     /// A position uncertainty (metres): the spread of the hesitated-between places plus
     /// the regressed offset. Not a calibrated standard deviation; it ranks errors (see
     /// `BENCHMARKS.md` for how well).
@@ -167,10 +176,12 @@ impl Certainty {
         self.spread_rad + self.offset_rad
     }
 
-    /// The estimate's confidence in [0, 1]: `1 / (1 + sigma_m)`, 1 for a scan the head
-    /// places at one region centre with no offset.
+    /// The estimate's confidence in [0, 1]: `1 / (1 + sigma_m + TURN_LEVER_M *
+    /// sigma_rad)`, 1 for a scan the head places at one region centre with no offset. A
+    /// pose fails by its position or by its rotation, so both count: the rotation's as
+    /// far as a turn of `sigma_rad` moves a point [`Certainty::TURN_LEVER_M`] away.
     pub fn confidence(&self) -> f32 {
-        let c = 1.0 / (1.0 + self.sigma_m());
+        let c = 1.0 / (1.0 + self.sigma_m() + Self::TURN_LEVER_M * self.sigma_rad());
         if c.is_finite() {
             c.clamp(0.0, 1.0)
         } else {

@@ -101,10 +101,10 @@ fn quick_protocol_beats_its_baselines() {
     }
     // The confidence: refinement's fitness and covariance tell a refined pose from a
     // kept regressed one (measured on the quick town: AUROC 0.993); the region head's
-    // certainty ranks the regressed poses better than chance (0.602-0.613, 357
-    // failures: chance is 0.5 within 0.02) and puts the scans it put more than 5 m off
-    // among its 10 % least confident far more often than chance would (31 of 83,
-    // chance 8; asserted: a fifth, twice chance). A constant confidence scores 0.5; a
+    // certainty (position and rotation) ranks the regressed poses better than chance
+    // (0.615-0.621, 357 failures: chance is 0.5 within 0.02) and puts the scans it put
+    // more than 5 m off among its 10 % least confident far more often than chance would
+    // (33 of 83, chance 8; asserted: a fifth, twice chance). A constant confidence scores 0.5; a
     // random one flags a tenth.
     let refined = get("town", "int8+refine");
     if refined.failures >= 5 {

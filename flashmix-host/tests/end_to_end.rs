@@ -433,7 +433,8 @@ fn the_confidence_beside_each_pose_tells_a_miss_from_a_fix() {
     // A constant or random confidence scores 0.5 (within 0.02 for some 300 failures);
     // refinement's fitness and covariance separate the refined poses (centimetres) from
     // the kept regressed ones (metres): measured 0.988; the region head's certainty ranks the
-    // regressed poses less well: measured 0.594.
+    // regressed poses less well: measured 0.588 (a failure here is the position's alone,
+    // while the confidence also counts the rotation; 0.594 with the position alone).
     let d = quick_demo();
     let scratch = tempfile::tempdir().unwrap();
     for (refine, at_least) in [(true, 0.9), (false, 0.55)] {

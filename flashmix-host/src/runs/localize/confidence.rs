@@ -19,8 +19,9 @@ use std::path::{Path, PathBuf};
 ///   pairs than unknowns) `sigma_m` is unknown and the confidence 0.5, as if it were
 ///   infinite.
 /// - A regressed pose: the region head's confidence ([`flashmix_core::Certainty`],
-///   `1 / (1 + sigma_m)` with `sigma_m` the spread of the places the head hesitates
-///   between plus the regressed offset, metres), halved where refinement ran and did not
+///   `1 / (1 + sigma_m + 10 m * sigma_rad)` with `sigma_m` the spread of the places the
+///   head hesitates between plus the regressed offset, metres, and `sigma_rad` the same
+///   for the rotation, radians), halved where refinement ran and did not
 ///   keep a registration (0 for a model without regions). Its covariance is diagonal:
 ///   `sigma_m^2` for each position axis and the head's `sigma_rad^2` (the spread of the
 ///   hesitated-between orientations plus the regressed rotation offset, radians) for
