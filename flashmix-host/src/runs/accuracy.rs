@@ -203,10 +203,13 @@ impl Protocol {
             _ => bail!("unknown accuracy set '{set}' ({})", SETS.join(", ")),
         };
         if quick {
+            // Sparser scans of whole laps. Not the first scans of each traversal: the
+            // traversals start at random points of the route, so a cap on their scans
+            // would test on a stretch no training scan saw.
             let s = &mut cfg.simulate;
             match s.world {
                 World::Outdoor => s.spacing = Some(s.spacing.unwrap_or(0.9).max(1.5)),
-                World::Indoor => s.max_scans = Some(150),
+                World::Indoor => s.spacing = Some(s.spacing.unwrap_or(0.02).max(0.07)),
             }
             cfg.train.epochs = (cfg.train.epochs * 2 / 3).max(1);
         }
