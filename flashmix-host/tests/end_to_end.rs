@@ -225,6 +225,20 @@ fn the_report_holds_what_the_readme_promises() {
         report["float"]["reloc_rate_0.25m_5deg"].as_f64().unwrap(),
     );
     assert!(fine <= coarse && coarse == report["float"]["reloc_rate"].as_f64().unwrap());
+    // How well each variant's uncertainties order its errors, the rotation's beside the
+    // position's: both well under a random order's area for the regressed poses (a
+    // constant uncertainty would sit near it; measured: position 0.225 against 0.752,
+    // rotation 0.139 against 0.717, f32).
+    let confidence = report["confidence"].as_array().unwrap();
+    for c in confidence.iter().filter(|c| c["model"] != "int8+refine") {
+        for (ause, random) in [
+            ("sigma_ause", "random_ause"),
+            ("sigma_rot_ause", "random_rot_ause"),
+        ] {
+            let (a, r) = (c[ause].as_f64().unwrap(), c[random].as_f64().unwrap());
+            assert!(a < 0.75 * r, "{ause} {a} against {r}: {c}");
+        }
+    }
     let written: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.dir.join("report.json")).unwrap()).unwrap();
     assert_eq!(&written, report);
