@@ -84,12 +84,15 @@ impl Confidence {
     /// A regressed pose's: `value`, `sigma_m` on the position's diagonal and `sigma_rad`
     /// on the rotation's; zeros off the diagonal, NaN where unknown.
     fn regressed(value: f64, sigma_m: f64, sigma_rad: f64) -> Confidence {
+        let sigma = |k: usize| if k < 3 { sigma_m } else { sigma_rad };
         let covariance = Matrix6::from_fn(|i, j| {
-            let sigma = if i < 3 { sigma_m } else { sigma_rad };
-            match () {
-                _ if !sigma.is_finite() => f64::NAN,
-                _ if i == j => sigma * sigma,
-                _ => 0.0,
+            let (a, b) = (sigma(i), sigma(j));
+            if !(a.is_finite() && b.is_finite()) {
+                f64::NAN
+            } else if i == j {
+                a * a
+            } else {
+                0.0
             }
         });
         Confidence {
@@ -183,9 +186,13 @@ mod tests {
         assert_eq!(w[2 + 21], "1.000e-2", "the variance about x");
         assert_eq!(w[2 + 35], "1.000e-2", "the variance about z");
         assert!((c.sigma_rad() - 0.1).abs() < 1e-12);
-        // A rotation of which nothing is known leaves its rows NaN, the position's not.
+        // A rotation of which nothing is known leaves its rows and columns NaN, the
+        // position's block not: the matrix stays symmetric.
         let w = words(&Confidence::regressed(0.4, 1.5, f64::NAN));
-        assert_eq!(&w[2..5], ["2.250e0", "0.000e0", "0.000e0"]);
+        assert_eq!(
+            &w[2..8],
+            ["2.250e0", "0.000e0", "0.000e0", "nan", "nan", "nan"]
+        );
         assert!(w[2 + 18..].iter().all(|w| w == "nan"), "rotation rows");
         let none = Confidence::regressed(f64::NAN, f64::NAN, f64::NAN);
         assert!(words(&none).iter().all(|w| w == "nan"));
