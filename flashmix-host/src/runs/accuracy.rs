@@ -19,7 +19,9 @@ use crate::config::Config;
 use crate::io::dataset::{self, Format};
 use crate::io::read::ScanIter;
 use crate::io::sim::settings::{Lidar, World};
-use crate::runs::evaluate::{poses_of, predict_estimates, refine_poses, scan_errors};
+use crate::runs::evaluate::{
+    poses_of, predict_estimates, rank_confidences, refine_poses, scan_errors,
+};
 use crate::runs::localize::Confidence;
 use crate::runs::split::{self, Inputs};
 use crate::runs::train;
@@ -27,7 +29,7 @@ use crate::stages::backbone::Choice;
 use crate::stages::buffer::Buffer;
 use crate::stages::model::Variant;
 use anyhow::{Context, Result, bail};
-use flashmix_train::eval::{Poses, Ranking, Sparsification, evaluate, translation_error};
+use flashmix_train::eval::{Poses, Sparsification, evaluate, translation_error};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
@@ -290,10 +292,8 @@ impl Protocol {
                 .zip(&re)
                 .map(|(t, r)| *t > failure_m || *r > FAILURE_DEG)
                 .collect();
-            let sigma: Vec<f64> = conf.iter().map(|c| c.sigma_m).collect();
-            let sigma_rad: Vec<f64> = conf.iter().map(Confidence::sigma_rad).collect();
+            let (rank, rot) = rank_confidences(&te, &re, &failed, conf);
             let value: Vec<f64> = conf.iter().map(|c| c.value).collect();
-            let rank = Ranking::of(&te, &failed, &value, &sigma);
             // The AUROCs only where there are failures enough to rank.
             let counted = |v: f64| {
                 if rank.failures >= MIN_FAILURES {
@@ -322,7 +322,7 @@ impl Protocol {
                 sigma_auroc: counted(rank.sigma_auroc),
                 error_over_sigma_median: rank.error_over_sigma_median,
                 sigma_ause: rank.sparsification,
-                sigma_rot_ause: Sparsification::of(&re, &sigma_rad),
+                sigma_rot_ause: rot,
             });
         }
         Ok(out)

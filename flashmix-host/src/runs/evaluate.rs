@@ -204,6 +204,25 @@ pub struct ConfidenceReport {
     pub random_rot_ause: Option<f64>,
 }
 
+/// How well the confidences `c` rank the translation errors `te` (m) and rotation errors
+/// `re` of estimates of which `failed` failed: the confidence's and the position
+/// uncertainty's measures ([`Ranking`]), and the rotation errors' sparsification by the
+/// rotation uncertainty. What the accuracy protocol and the report both give.
+pub fn rank_confidences(
+    te: &[f64],
+    re: &[f64],
+    failed: &[bool],
+    c: &[Confidence],
+) -> (Ranking, Sparsification) {
+    let value: Vec<f64> = c.iter().map(|c| c.value).collect();
+    let sigma: Vec<f64> = c.iter().map(|c| c.sigma_m).collect();
+    let sigma_rad: Vec<f64> = c.iter().map(Confidence::sigma_rad).collect();
+    (
+        Ranking::of(te, failed, &value, &sigma),
+        Sparsification::of(re, &sigma_rad),
+    )
+}
+
 impl ConfidenceReport {
     fn of(v: Variant, pred: &Poses, truth: &Poses, c: &[Confidence], th: (f64, f64)) -> Self {
         let (te, re) = scan_errors(pred, truth);
@@ -212,11 +231,7 @@ impl ConfidenceReport {
             .zip(&re)
             .map(|(t, r)| *t >= th.0 || *r >= th.1)
             .collect();
-        let value: Vec<f64> = c.iter().map(|c| c.value).collect();
-        let sigma: Vec<f64> = c.iter().map(|c| c.sigma_m).collect();
-        let rank = Ranking::of(&te, &failed, &value, &sigma);
-        let sigma_rad: Vec<f64> = c.iter().map(Confidence::sigma_rad).collect();
-        let rot = Sparsification::of(&re, &sigma_rad);
+        let (rank, rot) = rank_confidences(&te, &re, &failed, c);
         let finite = |x: f64| x.is_finite().then_some(x);
         ConfidenceReport {
             model: v.name(),

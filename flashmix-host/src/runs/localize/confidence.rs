@@ -70,7 +70,7 @@ impl Confidence {
         let covariance = r.covariance.unwrap_or(Matrix6::from_element(f64::NAN));
         let sigma_m = (covariance.fixed_view::<3, 3>(0, 0).trace() / 3.0).sqrt();
         let tightness = if sigma_m.is_finite() {
-            1.0 / (1.0 + sigma_m.max(0.0) / SIGMA_SCALE_M)
+            1.0 / (1.0 + sigma_m / SIGMA_SCALE_M)
         } else {
             0.0
         };
