@@ -14,6 +14,7 @@ use crate::model::{
 };
 use crate::pose::{Pose, Quat};
 use crate::region;
+use crate::starts::Agreement;
 use heapless::Vec;
 
 /// Added to the standard deviation before standardising descriptors (the reference's).
@@ -130,6 +131,9 @@ pub struct PoseEstimate {
     pub region: Option<u16>,
     /// How sure the region head is of the scan's place, for a model with regions.
     pub certainty: Option<Certainty>,
+    /// How far the answers of several sampling starts lie apart, for an estimate that
+    /// is their medoid ([`crate::starts::combine`]).
+    pub agreement: Option<Agreement>,
 }
 
 /// How sure a model with regions is of a scan's place, from its region logits (see
@@ -181,7 +185,13 @@ impl Certainty {
     /// pose fails by its position or by its rotation, so both count: the rotation's as
     /// far as a turn of `sigma_rad` moves a point [`Certainty::TURN_LEVER_M`] away.
     pub fn confidence(&self) -> f32 {
-        let c = 1.0 / (1.0 + self.sigma_m() + Self::TURN_LEVER_M * self.sigma_rad());
+        Self::confidence_of(self.sigma_m(), self.sigma_rad())
+    }
+
+    /// `1 / (1 + sigma_m + TURN_LEVER_M * sigma_rad)` in [0, 1]; 0 where it is not a
+    /// number.
+    pub fn confidence_of(sigma_m: f32, sigma_rad: f32) -> f32 {
+        let c = 1.0 / (1.0 + sigma_m + Self::TURN_LEVER_M * sigma_rad);
         if c.is_finite() {
             c.clamp(0.0, 1.0)
         } else {
@@ -191,6 +201,41 @@ impl Certainty {
 }
 
 impl PoseEstimate {
+    /// A position uncertainty (metres): the region head's [`Certainty::sigma_m`] plus
+    /// [`Agreement::WEIGHT`] times the starts' spread, each where the estimate has it;
+    /// `None` where it has neither. It ranks errors; it is not a calibrated standard
+    /// deviation.
+    pub fn sigma_m(&self) -> Option<f32> {
+        self.uncertainty(Certainty::sigma_m, |a| a.spread_m)
+    }
+
+    /// The rotation's uncertainty (radians), as [`PoseEstimate::sigma_m`] is built.
+    pub fn sigma_rad(&self) -> Option<f32> {
+        self.uncertainty(Certainty::sigma_rad, |a| a.spread_rad)
+    }
+
+    fn uncertainty(
+        &self,
+        head: fn(&Certainty) -> f32,
+        start: fn(&Agreement) -> f32,
+    ) -> Option<f32> {
+        match (&self.certainty, &self.agreement) {
+            (None, None) => None,
+            (c, a) => Some(
+                c.as_ref().map_or(0.0, head)
+                    + a.as_ref().map_or(0.0, |a| Agreement::WEIGHT * start(a)),
+            ),
+        }
+    }
+
+    /// The estimate's confidence in [0, 1] where it has an uncertainty: `1 / (1 + sigma_m +
+    /// TURN_LEVER_M * sigma_rad)` ([`Certainty::confidence`] with the starts' spread
+    /// added); 0 where that is not a number.
+    pub fn confidence(&self) -> Option<f32> {
+        let (m, r) = (self.sigma_m()?, self.sigma_rad()?);
+        Some(Certainty::confidence_of(m, r))
+    }
+
     /// The pose's seven f32s (translation x, y, z, then rotation w, x, y, z) as bit
     /// patterns: what a board reports so that its poses can be compared with the host's
     /// bit for bit.
@@ -624,6 +669,7 @@ impl<'a> Regressor<'a> {
             log_q,
             region: region.map(|(k, _, _, _)| k as u16),
             certainty: region.map(|(_, _, _, c)| c),
+            agreement: None,
         }
     }
 }

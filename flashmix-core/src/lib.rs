@@ -9,7 +9,9 @@
 //! 2. standardises their descriptors and runs the MLP-Mixer scene regressor ([`infer`]),
 //!    in f32, f16 or int8 weights through one layer structure ([`linear`], [`quant`]),
 //! 3. decodes the head: the region anchor for a model with regions ([`region`]), and the
-//!    predicted log-quaternion as a rotation ([`pose`]).
+//!    predicted log-quaternion as a rotation ([`pose`]),
+//! 4. where asked, keeps the most central of the estimates of several sampling starts of
+//!    the scan, and says how far they disagree ([`starts`]).
 //!
 //! Every multiply-add of an int8 model is an exact integer dot product, which a target
 //! may compute with its own machine code ([`kernel`]: the boards' `SMLAD` assembly)
@@ -48,6 +50,7 @@ pub mod pose;
 pub mod quant;
 pub mod region;
 pub mod scans;
+pub mod starts;
 
 pub use blob::{Blob, BlobError};
 pub use fps::FpsError;
@@ -55,3 +58,4 @@ pub use infer::{Certainty, InferError, PoseBits, PoseEstimate, Regressor};
 pub use kernel::DotKernel;
 pub use model::{ModelConfig, Precision};
 pub use pose::{Pose, Quat};
+pub use starts::Agreement;

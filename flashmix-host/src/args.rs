@@ -216,9 +216,14 @@ pub struct BufferArgs {
     /// [buffer.passes].
     #[arg(long, conflicts_with = "test")]
     pub passes: Option<usize>,
-    /// A test buffer: one record per scan, as recorded.
+    /// A test buffer: one record per sampling start of each scan, as recorded
+    /// ([buffer.starts]).
     #[arg(long)]
     pub test: bool,
+    /// Sampling starts of each scan of a test buffer, averaged at evaluation
+    /// [buffer.starts].
+    #[arg(long, requires = "test")]
+    pub starts: Option<usize>,
 }
 
 /// `flashmix train`.
@@ -389,6 +394,11 @@ pub struct LocalizeArgs {
     /// Refine each regressed pose against the refine.fmr beside the model.
     #[arg(long)]
     pub refine: bool,
+    /// Sampling starts of each scan, the most central pose kept: more is steadier and
+    /// says how sure it is, at that many times the sampling, description and regression
+    /// [buffer.starts].
+    #[arg(long)]
+    pub starts: Option<usize>,
 }
 
 /// `flashmix board-data`.

@@ -186,6 +186,7 @@ pub fn buffer(a: BufferArgs) -> Result<()> {
     cfg.buffer.points = a.points.unwrap_or(cfg.buffer.points);
     cfg.buffer.seed = a.seed.unwrap_or(cfg.buffer.seed);
     cfg.buffer.passes = a.passes.unwrap_or(cfg.buffer.passes);
+    cfg.buffer.starts = a.starts.unwrap_or(cfg.buffer.starts);
     cfg.validate("the command line")?;
     let inputs = a.source.open(&a.input)?;
     let backbone = a.backbone.load()?;
@@ -341,7 +342,9 @@ impl ModelOnScans {
 }
 
 pub fn localize(a: LocalizeArgs) -> Result<()> {
-    let cfg = a.config.resolve()?;
+    let mut cfg = a.config.resolve()?;
+    cfg.buffer.starts = a.starts.unwrap_or(cfg.buffer.starts);
+    cfg.validate("the command line")?;
     let backbone = a.backbone.load()?;
     let front = cfg.front_end(backbone.as_ref());
     let Some(input) = &a.input else {

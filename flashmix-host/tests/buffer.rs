@@ -477,12 +477,13 @@ fn cli_buffer_and_inspect() {
         "--test",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("buffer scans=6 records_per_scan=1"));
+    // The demo's eight sampling starts of each scan.
+    assert!(String::from_utf8_lossy(&o.stdout).contains("buffer scans=6 records_per_scan=8"));
     let o = run(&["inspect", out.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success()
-            && text.contains("6 scans, M=128 d=32")
+            && text.contains("6 scans (48 records: sampling starts of each), M=128 d=32")
             && text.contains("sequence outdoor-1: 3 scans"),
         "{text}"
     );
@@ -492,6 +493,47 @@ fn cli_buffer_and_inspect() {
     ]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("not a file FlashMix writes"));
+}
+
+#[test]
+fn a_test_buffer_keeps_each_scan_from_several_starts_unchanged() {
+    let d = tempfile::tempdir().unwrap();
+    let world = sim_world(d.path(), 4);
+    let settings = buffer::settings::BufferSettings {
+        points: 64,
+        starts: 3,
+        // A test buffer's records are never turned or shifted.
+        augment_yaw_deg: 30.0,
+        augment_shift_m: 0.5,
+        ..Default::default()
+    };
+    let test = |starts| BuildConfig {
+        batch: 3,
+        ..buffer::settings::BufferSettings {
+            starts,
+            ..settings.clone()
+        }
+        .build_config(Default::default(), false)
+    };
+    let (one, three) = (d.path().join("one.fmb"), d.path().join("three.fmb"));
+    build(&world, &one, &test(1)).unwrap();
+    build(&world, &three, &test(3)).unwrap();
+    let (a, b) = (Buffer::open(&one).unwrap(), Buffer::open(&three).unwrap());
+    assert_eq!((a.len(), b.len()), (8, 24));
+    let scans = b.scans();
+    assert_eq!(scans, (0..8).map(|i| 3 * i..3 * i + 3).collect::<Vec<_>>());
+    assert_eq!(a.scans().len(), 8);
+    for (i, scan) in scans.into_iter().enumerate() {
+        // The first start is a one-start build's; the others sample other points of the
+        // same scan, at the same pose.
+        let first = b.record(scan.start).unwrap();
+        assert_eq!(first, a.record(i).unwrap());
+        for k in scan.skip(1) {
+            let r = b.record(k).unwrap();
+            assert_eq!((r.pose, r.timestamp), (first.pose, first.timestamp));
+            assert_ne!(r.xyz, first.xyz, "scan {i} record {k}");
+        }
+    }
 }
 
 #[test]
@@ -514,6 +556,8 @@ fn extra_passes_turn_the_scan_and_its_pose_together_and_resume() {
     assert_eq!(s.scans, 24);
     let (a, b) = (Buffer::open(&one).unwrap(), Buffer::open(&three).unwrap());
     assert_eq!((a.len(), b.len()), (8, 24));
+    // A turned or shifted pass is a scan of its own.
+    assert_eq!(b.scans().len(), 24);
     for i in 0..a.len() {
         // Pass 0 is the scan as recorded.
         let (r1, r3) = (a.record(i).unwrap(), b.record(3 * i).unwrap());

@@ -2,8 +2,9 @@
 //! f32 and int8 blobs, and localise the held-out third through the core, far better than
 //! predicting the mean pose.
 //!
-//! Measured (deterministic): held-out median 2.1 m / 0.97 deg in f32, 2.1 m / 0.96 deg in
-//! int8, against about 120 m / 90 deg for the mean pose. The tests assert a fifth of the
+//! Measured (deterministic; each scan the medoid of 8 sampling starts): held-out median
+//! 1.80 m / 1.00 deg in f32, 1.83 m / 1.00 deg in int8, against about 120 m / 90 deg for
+//! the mean pose. The tests assert a fifth of the
 //! baseline, which an untrained or broken model cannot reach, and int8 within 20 % (plus
 //! 1 m or 1 degree) of f32.
 //!
@@ -17,6 +18,7 @@ use flashmix_host::runs::evaluate::ModelMetrics;
 use flashmix_host::runs::{demo, evaluate, localize};
 use flashmix_host::stages::backbone::{Geometric, GeometricConfig};
 use flashmix_host::stages::buffer::{Buffer, BuildConfig};
+use flashmix_host::stages::frontend::FrontEnd;
 use flashmix_host::stages::model::{self, Variant};
 use flashmix_host::stages::refine::{self, REFINE_FILE};
 use flashmix_train::eval::{Metrics, Poses, evaluate};
@@ -55,7 +57,8 @@ fn quick_demo() -> &'static Demo {
         for i in 0..train.len() {
             mean += train.pose_of(i).translation.vector / train.len() as f64;
         }
-        let truth: Poses = (0..test.len()).map(|i| test.pose_of(i)).collect();
+        // One pose per scan, whose records are its sampling starts.
+        let truth: Poses = test.scans().iter().map(|r| test.pose_of(r.start)).collect();
         let centre =
             nalgebra::Isometry3::from_parts(mean.into(), nalgebra::UnitQuaternion::identity());
         let baseline = evaluate(&vec![centre; truth.len()], &truth, 5.0, 5.0);
@@ -107,7 +110,8 @@ impl Demo {
         }
     }
 
-    /// `localize` of the raw test scans with the int8 blob of `model_dir` into `poses`.
+    /// `localize` of the raw test scans with the int8 blob of `model_dir` into `poses`,
+    /// through `build`'s front end with the demo's sampling starts.
     fn localize(
         &self,
         model_dir: &Path,
@@ -119,7 +123,10 @@ impl Demo {
         localize::localize(
             &model_dir.join(model::INT8_BLOB),
             self.test_scans(),
-            &build.front_end(backbone),
+            &FrontEnd {
+                starts: self.cfg.buffer.starts,
+                ..build.front_end(backbone)
+            },
             poses,
             localize::PoseFormat::Tum,
             refine,
@@ -350,8 +357,11 @@ fn int8_moves_the_f32_poses_by_a_fraction_of_the_error() {
 
 #[test]
 fn localize_on_the_raw_scans_is_as_accurate_as_the_buffer_evaluation() {
-    // Its own FPS start and the int8 blob: TUM lines, one per scan, in time order.
+    // The int8 blob from the same sampling starts as the test buffer's records (whose
+    // descriptors are f16, so the poses differ a little): TUM lines, one per scan, in
+    // time order, as far off as the evaluation's.
     let d = quick_demo();
+    assert!(d.cfg.buffer.starts > 1, "the demo combines several starts");
     let scratch = tempfile::tempdir().unwrap();
     let poses = scratch.path().join("poses.tum");
     let n = d
@@ -372,6 +382,11 @@ fn localize_on_the_raw_scans_is_as_accurate_as_the_buffer_evaluation() {
     );
     let read = flashmix_host::io::poses::read_sequence(&poses).unwrap();
     assert!(read.windows(2).all(|w| w[1].timestamp > w[0].timestamp));
+    let evaluated = d.int8m.t_median_m;
+    assert!(
+        (median - evaluated).abs() < 0.1 * evaluated + 0.05,
+        "localize median {median} m, eval {evaluated} m"
+    );
 }
 
 #[test]
@@ -446,9 +461,10 @@ impl Demo {
 fn the_confidence_beside_each_pose_tells_a_miss_from_a_fix() {
     // A constant or random confidence scores 0.5 (within 0.02 for some 300 failures);
     // refinement's fitness and covariance separate the refined poses (centimetres) from
-    // the kept regressed ones (metres): measured 0.988; the region head's certainty ranks the
-    // regressed poses less well: measured 0.588 (a failure here is the position's alone,
-    // while the confidence also counts the rotation; 0.594 with the position alone).
+    // the kept regressed ones (metres): measured 0.990; the region head's certainty and
+    // the scatter of the 8 sampling starts rank the regressed poses less well: measured
+    // 0.605 (a failure here is the position's alone, while the confidence also counts
+    // the rotation).
     let d = quick_demo();
     let scratch = tempfile::tempdir().unwrap();
     for (refine, at_least) in [(true, 0.9), (false, 0.55)] {

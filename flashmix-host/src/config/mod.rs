@@ -186,14 +186,18 @@ impl Config {
     }
 
     /// The front end of the configured preprocessing and sampling: what `localize` and
-    /// `board-data` run on each scan, as the buffers were built.
+    /// `board-data` run on each scan, as the buffers were built, with the configured
+    /// starts ([`crate::stages::buffer::settings::BufferSettings::starts`]).
     pub fn front_end<'b>(&self, backbone: &'b dyn Backbone) -> FrontEnd<'b> {
-        FrontEnd::seeded(
-            self.preprocess,
-            self.buffer.points,
-            self.buffer.seed,
-            backbone,
-        )
+        FrontEnd {
+            starts: self.buffer.starts,
+            ..FrontEnd::seeded(
+                self.preprocess,
+                self.buffer.points,
+                self.buffer.seed,
+                backbone,
+            )
+        }
     }
 
     /// The simulator's settings.

@@ -100,6 +100,8 @@ fn every_bad_value_names_its_own_key() {
         ),
         ("[buffer]\npoints = 0", "buffer.points"),
         ("[buffer]\npasses = 0", "buffer.passes"),
+        ("[buffer]\nstarts = 0", "buffer.starts"),
+        ("[buffer]\nstarts = 65", "buffer.starts"),
         ("[buffer]\naugment_yaw_deg = nan", "buffer.augment_yaw_deg"),
         ("[buffer]\naugment_shift_m = -1.0", "buffer.augment_shift_m"),
         ("[buffer]\nmin_spacing_m = nan", "buffer.min_spacing_m"),

@@ -365,11 +365,12 @@ pub struct Baselines {
 }
 
 impl Baselines {
-    /// The baselines of `test` against the recorded scans of `train`, whose scans each
-    /// have `passes` records (the first as recorded).
+    /// The baselines of `test` (each scan's first record: [`Buffer::scans`]) against the
+    /// recorded scans of `train`, whose scans each have `passes` records (the first as
+    /// recorded).
     pub fn of(train: &Buffer, test: &Buffer, passes: usize) -> Result<Baselines> {
-        let recorded = |b: &Buffer, k: usize| (0..b.len()).step_by(k.max(1)).collect::<Vec<_>>();
-        let (rtr, rte) = (recorded(train, passes), recorded(test, 1));
+        let rtr: Vec<usize> = (0..train.len()).step_by(passes.max(1)).collect();
+        let rte: Vec<usize> = test.scans().into_iter().map(|r| r.start).collect();
         let poses =
             |b: &Buffer, rows: &[usize]| -> Poses { rows.iter().map(|&i| b.pose_of(i)).collect() };
         let (tr, te) = (poses(train, &rtr), poses(test, &rte));

@@ -41,7 +41,9 @@ pub fn scan_errors(pred: &Poses, truth: &Poses) -> (Vec<f64>, Vec<f64>) {
         .unzip()
 }
 
-/// [`predict`] with the core's whole estimates (region certainty included).
+/// [`predict`] with the core's whole estimates (region certainty included): one per
+/// scan ([`Buffer::scans`]), the medoid of its records' where it has several
+/// ([`flashmix_core::starts::combine`]).
 pub fn predict_estimates(model_path: &Path, buf: &Buffer) -> Result<(Vec<PoseEstimate>, Poses)> {
     let file = ModelFile::open(model_path)?;
     file.require_buffer(buf)?;
@@ -51,42 +53,51 @@ pub fn predict_estimates(model_path: &Path, buf: &Buffer) -> Result<(Vec<PoseEst
     }
     let mut scratch = loc.scratch();
     let (mut pred, mut truth) = (Vec::new(), Vec::new());
-    for i in 0..buf.len() {
-        let raw = buf.descriptors(i)?;
-        let e = loc.regress(&raw, &mut scratch).map_err(|e| {
-            anyhow::anyhow!(
-                "{}: scan {i} of {}: {e}",
-                model_path.display(),
-                buf.path().display()
-            )
-        })?;
-        pred.push(e);
-        truth.push(buf.pose_of(i));
+    let mut starts = Vec::new();
+    for scan in buf.scans() {
+        starts.clear();
+        for i in scan.clone() {
+            let raw = buf.descriptors(i)?;
+            starts.push(loc.regress(&raw, &mut scratch).map_err(|e| {
+                anyhow::anyhow!(
+                    "{}: record {i} of {}: {e}",
+                    model_path.display(),
+                    buf.path().display()
+                )
+            })?);
+        }
+        pred.extend(flashmix_core::starts::combine(&starts));
+        truth.push(buf.pose_of(scan.start));
     }
     Ok((pred, truth))
 }
 
 /// `prior` (one pose per scan of `buf`, as [`predict`] gives them) refined against the
-/// refine file beside the blob at `model_path`, with each scan's sampled points; the
-/// refined poses, each scan's refinement, the seconds refinement took (one thread) and
-/// the stored points it registered against.
+/// refine file beside the blob at `model_path`, with the sampled points of each scan's
+/// first record; the refined poses, each scan's refinement, the seconds refinement took
+/// (one thread) and the stored points it registered against.
 pub fn refine_poses(model_path: &Path, buf: &Buffer, prior: &Poses) -> Result<Refined> {
-    if prior.len() != buf.len() {
+    let scans = buf.scans();
+    if prior.len() != scans.len() {
         bail!(
             "{}: {} poses to refine for {} scans",
             buf.path().display(),
             prior.len(),
-            buf.len()
+            scans.len()
         );
     }
     let file = ModelFile::open(model_path)?;
     file.require_buffer(buf)?;
     let loc = Localizer::new(&file, true)?;
     let t0 = std::time::Instant::now();
-    let mut done = Vec::with_capacity(buf.len());
-    for (i, p) in prior.iter().enumerate() {
-        let r = buf.record(i)?;
-        done.extend(loc.refine(&r.xyz, p));
+    let mut done = Vec::with_capacity(scans.len());
+    for (scan, p) in scans.iter().zip(prior) {
+        let mut points = Vec::new();
+        for i in scan.clone() {
+            points.extend(buf.record(i)?.xyz);
+        }
+        let points = crate::stages::frontend::distinct(points);
+        done.extend(loc.refine(&points, p));
     }
     let secs = t0.elapsed().as_secs_f64();
     let poses = done.iter().map(|r| r.pose).collect();
@@ -396,11 +407,16 @@ pub fn evaluate_dir(model_dir: &Path, test: &Path, th: (f64, f64), refine: bool)
     let p = Predictions::of(model_dir, &buf, refine)?;
     let mut pngs = Vec::new();
     let mut per_sequence = BTreeMap::new();
+    // Each scan's sequence and timestamp, from its first record.
+    let mut heads = Vec::new();
+    for scan in buf.scans() {
+        let r = buf.record(scan.start)?;
+        heads.push((r.sequence as usize, r.timestamp));
+    }
     for (s, name) in buf.footer().sequences.iter().enumerate() {
-        let rows: Vec<usize> = (0..buf.len())
-            .filter(|&i| buf.record(i).is_ok_and(|r| r.sequence as usize == s))
-            .collect();
-        let metrics = p.write_sequence(model_dir, &buf, name, &rows, th, &mut pngs)?;
+        let rows: Vec<usize> = (0..heads.len()).filter(|&j| heads[j].0 == s).collect();
+        let times: Vec<f64> = rows.iter().map(|&j| heads[j].1).collect();
+        let metrics = p.write_sequence(model_dir, name, &rows, &times, th, &mut pngs)?;
         per_sequence.insert(
             name.clone(),
             PairMetrics {
@@ -475,7 +491,7 @@ struct Predictions {
 }
 
 impl Predictions {
-    /// The f32 and int8 blobs of `model_dir` on every record of `buf`, and the int8
+    /// The f32 and int8 blobs of `model_dir` on every scan of `buf`, and the int8
     /// poses refined where `refine` asks for it.
     fn of(model_dir: &Path, buf: &Buffer, refine: bool) -> Result<Predictions> {
         let (ef, truth) = predict_estimates(&model_dir.join(F32_BLOB), buf)?;
@@ -507,15 +523,15 @@ impl Predictions {
         models_of(&self.f32, &self.int8, self.refined.as_ref())
     }
 
-    /// The metrics of each variant on the records `rows` (one sequence, `name`), and
-    /// beside the model: each variant's trajectory picture (its path pushed to `pngs`),
-    /// its poses as TUM lines and their confidences, and the recorded poses.
+    /// The metrics of each variant on the scans `rows` (one sequence, `name`, recorded at
+    /// `times`), and beside the model: each variant's trajectory picture (its path pushed
+    /// to `pngs`), its poses as TUM lines and their confidences, and the recorded poses.
     fn write_sequence(
         &self,
         model_dir: &Path,
-        buf: &Buffer,
         name: &str,
         rows: &[usize],
+        times: &[f64],
         th: (f64, f64),
         pngs: &mut Vec<String>,
     ) -> Result<Vec<ModelMetrics>> {
@@ -532,16 +548,12 @@ impl Predictions {
             .iter()
             .map(|(_, pred)| ModelMetrics::of(&pick(pred), &t, th).0)
             .collect();
-        let times: Vec<f64> = rows
-            .iter()
-            .map(|&i| buf.record(i).map_or(0.0, |r| r.timestamp))
-            .collect();
         // The poses as TUM lines, the recorded ones too, for evo and Foxglove.
         let write_tum = |tag: &str, pred: &Poses| -> Result<()> {
             let tum = model_dir.join(format!("poses-{name}-{tag}.tum"));
             let text: String = rows
                 .iter()
-                .zip(&times)
+                .zip(times)
                 .map(|(&i, &t)| crate::io::poses::write_tum_line(t, &pred[i]) + "\n")
                 .collect();
             crate::io::atomic::write(&tum, text.as_bytes())
@@ -552,7 +564,7 @@ impl Predictions {
             let path = model_dir.join(format!("poses-{name}-{tag}.confidence"));
             let text: String = rows
                 .iter()
-                .zip(&times)
+                .zip(times)
                 .map(|(&i, &t)| format!("{t:.6} {}\n", c[i].columns()))
                 .collect();
             crate::io::atomic::write(&path, text.as_bytes())

@@ -239,11 +239,17 @@ fn buffer_file(out: &mut String, file: &Path) -> Result<()> {
     let b = Buffer::open(file)?;
     let f = b.footer();
     say!(out, "buffer {}", file.display());
+    let scans = b.scans();
+    let records = if scans.len() as u64 == f.count {
+        String::new()
+    } else {
+        format!(" ({} records: sampling starts of each)", f.count)
+    };
     say!(
         out,
-        "  format version {}, {} scans, M={} d={}, all record checksums ok",
+        "  format version {}, {} scans{records}, M={} d={}, all record checksums ok",
         buffer::format::FORMAT.version,
-        f.count,
+        scans.len(),
         f.points,
         f.channels
     );
@@ -257,13 +263,13 @@ fn buffer_file(out: &mut String, file: &Path) -> Result<()> {
     let size = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
     say!(
         out,
-        "  {} bytes, {} per scan",
+        "  {} bytes, {} per record",
         size,
         buffer::format::record_size(f.points as usize, f.channels as usize)
     );
     let mut per_seq = vec![0usize; f.sequences.len()];
-    for i in 0..b.len() {
-        per_seq[b.record(i)?.sequence as usize] += 1;
+    for scan in &scans {
+        per_seq[b.record(scan.start)?.sequence as usize] += 1;
     }
     for (name, n) in f.sequences.iter().zip(per_seq) {
         say!(out, "  sequence {name}: {n} scans");

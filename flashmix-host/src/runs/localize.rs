@@ -19,7 +19,7 @@ pub use confidence::{Confidence, confidence_path};
 use crate::io::poses::from_core;
 use crate::io::read::ScanIter;
 use crate::io::scan::PosedScan;
-use crate::stages::frontend::{FrontEnd, FrontEndError, check_source};
+use crate::stages::frontend::{FrontEnd, FrontEndError, check_source, distinct};
 use crate::stages::model::ModelFile;
 use crate::stages::refine::{Outcome, Refinement, Refiner};
 use anyhow::{Context, Result};
@@ -232,32 +232,49 @@ impl<'m, 'b> ScanLocalizer<'m, 'b> {
         &self.front
     }
 
-    /// Localises `scan`, the `index`-th of its stream (which picks the sampling start,
-    /// as in the buffer build), with `scratch` from [`Localizer::scratch`].
+    /// Localises `scan`, the `index`-th of its stream (which picks the sampling starts,
+    /// as in a test buffer's build), with `scratch` from [`Localizer::scratch`]: the
+    /// medoid of the regressor's answers from the front end's [`FrontEnd::starts`] starts.
     pub fn localize(
         &self,
         scan: &PosedScan,
         index: u64,
         scratch: &mut [f32],
     ) -> Result<Estimate, LocalizeError> {
-        let (s, front) = self.front.process_timed(scan, index)?;
+        let (s, mut front) = self.front.process_timed(scan, index)?;
+        let mut regress = 0.0;
+        let mut run = |descriptors: &[f32]| {
+            let clock = Instant::now();
+            let e = self.loc.regress(descriptors, scratch);
+            regress += clock.elapsed().as_secs_f64();
+            e.map_err(|error| LocalizeError::Regressor {
+                source_name: scan.source.clone(),
+                error,
+            })
+        };
+        let first = run(&s.descriptors)?;
+        let mut starts = vec![first];
+        let mut sampled = s.idx.clone();
+        for k in 1..self.front.starts.max(1) as u64 {
+            let (idx, d) = self.front.restart(&s, index, k, &scan.source, &mut front)?;
+            starts.push(run(&d)?);
+            sampled.extend(idx);
+        }
+        let regressed = flashmix_core::starts::combine(&starts).unwrap_or(first);
         let mut times = StageTimes {
             preprocess: front.preprocess,
             sample: front.sample,
             describe: front.describe,
+            regress,
             ..StageTimes::default()
         };
         let clock = Instant::now();
-        let regressed = self.loc.regress(&s.descriptors, scratch).map_err(|error| {
-            LocalizeError::Regressor {
-                source_name: scan.source.clone(),
-                error,
-            }
-        })?;
-        times.regress = clock.elapsed().as_secs_f64();
-        let clock = Instant::now();
         let prior = from_core(&regressed.pose);
-        let refinement = self.loc.refiner().map(|r| r.refine(&s.points(), &prior));
+        let refinement = self.loc.refiner().map(|r| {
+            // Every start's points: the more the registration has, the surer it is.
+            let points = sampled.iter().map(|&i| s.voxels[i as usize]).collect();
+            r.refine(&distinct(points), &prior)
+        });
         times.refine = clock.elapsed().as_secs_f64();
         Ok(Estimate {
             pose: refinement.as_ref().map_or(prior, |r| r.pose),
@@ -292,7 +309,7 @@ impl Localized {
 
 /// Localises every scan of `inputs` with the blob at `model_path` through `front`
 /// (sampling the model's M, whatever `front.points` says), with `refine` each pose
-/// refined from the scan's sampled points. Writes one pose line per scan to `out`
+/// refined from the points of all the scan's sampling starts. Writes one pose line per scan to `out`
 /// (atomically). A model trained on another backbone or preprocessing, or a missing or
 /// mismatched refine file, is refused before any scan is read.
 pub fn localize(

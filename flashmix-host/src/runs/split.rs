@@ -62,7 +62,7 @@ pub fn sim_split(cfg: &Config, dir: &Path, bar: &impl Fn(&str) -> ProgressBar) -
 pub struct SplitBuffers {
     /// The training buffer (with the configured extra passes).
     pub train: PathBuf,
-    /// The test buffer (one record per scan).
+    /// The test buffer (a record per sampling start of each scan).
     pub test: PathBuf,
     /// d, the backbone's descriptor channels.
     pub channels: usize,

@@ -35,6 +35,12 @@ impl StartRule {
     }
 }
 
+/// The index whose start is start `k` of scan `index` (`k = 0`: the scan's own): what
+/// a buffer's extra records and a localiser's extra starts sample from.
+pub fn restart_index(index: u64, k: u64) -> u64 {
+    index ^ (k << 40)
+}
+
 /// SplitMix64, for per-scan sampling starts.
 fn mix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -161,13 +167,18 @@ pub struct FrontEnd<'b> {
     pub points: usize,
     /// Where sampling starts.
     pub start: StartRule,
+    /// Sampling starts a localiser runs on each scan and averages
+    /// ([`crate::stages::buffer::settings::BufferSettings::starts`]); a buffer build keeps its own
+    /// count of records per scan.
+    pub starts: usize,
     /// The per-point descriptor.
     pub backbone: &'b dyn Backbone,
 }
 
 impl<'b> FrontEnd<'b> {
     /// The front end of a buffer build, a test or a localiser: `points` samples per
-    /// scan, each scan's sampling start seeded by `seed` and its index in its stream.
+    /// scan, each scan's sampling start seeded by `seed` and its index in its stream; one
+    /// start ([`FrontEnd::starts`]).
     pub fn seeded(
         preprocess: PreprocessConfig,
         points: usize,
@@ -178,6 +189,7 @@ impl<'b> FrontEnd<'b> {
             preprocess,
             points,
             start: StartRule::Seeded(seed),
+            starts: 1,
             backbone,
         }
     }
@@ -189,6 +201,7 @@ impl std::fmt::Debug for FrontEnd<'_> {
             .field("preprocess", &self.preprocess)
             .field("points", &self.points)
             .field("start", &self.start)
+            .field("starts", &self.starts)
             .field("backbone", &self.backbone.id())
             .finish()
     }
@@ -250,11 +263,7 @@ impl FrontEnd<'_> {
         };
         let (voxels, stats) = self.voxels_counted(scan)?;
         lap(&mut times.preprocess);
-        let start = self.start.start(index, voxels.len());
-        let idx = sample(&voxels, start, self.points).map_err(|error| FrontEndError::Sampling {
-            source_name: scan.source.clone(),
-            error,
-        })?;
+        let idx = self.sample_from(&voxels, index, &scan.source)?;
         lap(&mut times.sample);
         let descriptors = self.describe(&voxels, &idx);
         lap(&mut times.describe);
@@ -265,6 +274,42 @@ impl FrontEnd<'_> {
             stats,
         };
         Ok((sampled, times))
+    }
+
+    /// The M voxel indices FPS picks from scan `index`'s start.
+    fn sample_from(
+        &self,
+        voxels: &[[f32; 3]],
+        index: u64,
+        source: &str,
+    ) -> Result<Vec<u32>, FrontEndError> {
+        let start = self.start.start(index, voxels.len());
+        sample(voxels, start, self.points).map_err(|error| FrontEndError::Sampling {
+            source_name: source.to_string(),
+            error,
+        })
+    }
+
+    /// Start `k` of scan `index` (already through [`FrontEnd::process`] as `first`, its
+    /// start 0): the M indices and descriptors FPS and the backbone give from the start
+    /// the buffer build gives its pass `k` ([`restart_index`]), without preprocessing
+    /// the scan again.
+    /// Adds the seconds sampling and describing took to `times`.
+    pub fn restart(
+        &self,
+        first: &Sampled,
+        index: u64,
+        k: u64,
+        source: &str,
+        times: &mut FrontTimes,
+    ) -> Result<(Vec<u32>, Vec<f32>), FrontEndError> {
+        let clock = std::time::Instant::now();
+        let idx = self.sample_from(&first.voxels, restart_index(index, k), source)?;
+        let sampled = clock.elapsed().as_secs_f64();
+        let descriptors = self.describe(&first.voxels, &idx);
+        times.sample += sampled;
+        times.describe += clock.elapsed().as_secs_f64() - sampled;
+        Ok((idx, descriptors))
     }
 
     /// The backbone's descriptors of `points[q]` for each `q` in `queries`.
@@ -282,6 +327,14 @@ impl FrontEnd<'_> {
             preprocess_hash(&self.preprocess),
         )
     }
+}
+
+/// `points` without repeats (the starts of one scan share many), in a fixed order.
+pub fn distinct(mut points: Vec<[f32; 3]>) -> Vec<[f32; 3]> {
+    let key = |p: &[f32; 3]| p.map(f32::to_bits);
+    points.sort_unstable_by_key(key);
+    points.dedup_by_key(|p| key(p));
+    points
 }
 
 /// Farthest point sampling of `m` of `points` from `start`: the core's bucketed sampler

@@ -18,15 +18,18 @@ use std::path::{Path, PathBuf};
 ///   covariance is the better pose ([`SIGMA_SCALE_M`]). Without a covariance (no more
 ///   pairs than unknowns) `sigma_m` is unknown and the confidence 0.5, as if it were
 ///   infinite.
-/// - A regressed pose: the region head's confidence ([`flashmix_core::Certainty`],
-///   `1 / (1 + sigma_m + 10 m * sigma_rad)` with `sigma_m` the spread of the places the
-///   head hesitates between plus the regressed offset, metres, and `sigma_rad` the same
-///   for the rotation, radians), halved where refinement ran and did not
-///   keep a registration (0 for a model without regions). Its covariance is diagonal:
-///   `sigma_m^2` for each position axis and the head's `sigma_rad^2` (the spread of the
-///   hesitated-between orientations plus the regressed rotation offset, radians) for
-///   each rotation axis. Neither is a calibrated variance; both rank.
-/// - A model without regions, not refined, gives NaN for all: it has nothing to say.
+/// - A regressed pose: `1 / (1 + sigma_m + 10 m * sigma_rad)`
+///   ([`PoseEstimate::confidence`]), halved where refinement ran and did not keep a
+///   registration. `sigma_m` is the region head's ([`flashmix_core::Certainty`]: the
+///   spread of the places the head hesitates between plus the regressed offset, metres)
+///   plus 8 times the scatter of the sampling starts' answers where the pose is the
+///   medoid of several ([`flashmix_core::Agreement`]); `sigma_rad` is built the same way for the
+///   rotation (radians). Its covariance is diagonal: `sigma_m^2` for each position axis
+///   and `sigma_rad^2` for each rotation axis. Neither is a calibrated variance; both
+///   rank.
+/// - A pose of one start by a model without regions, not refined, gives NaN for all
+///   (0 for the confidence where refinement ran and kept nothing): it has nothing to
+///   say.
 ///
 /// `BENCHMARKS.md` has how well each ranks the errors (the accuracy protocol's
 /// `confidence_auroc` and `sigma_auroc`).
@@ -45,16 +48,12 @@ pub struct Confidence {
 impl Confidence {
     /// The confidence of `regressed`, after `refinement` where it ran.
     pub fn of(regressed: &PoseEstimate, refinement: Option<&Refinement>) -> Confidence {
-        let (c, sigma, sigma_rad) =
-            regressed
-                .certainty
-                .map_or((f64::NAN, f64::NAN, f64::NAN), |c| {
-                    (
-                        c.confidence() as f64,
-                        c.sigma_m() as f64,
-                        c.sigma_rad() as f64,
-                    )
-                });
+        let known = |v: Option<f32>| v.map_or(f64::NAN, f64::from);
+        let (c, sigma, sigma_rad) = (
+            known(regressed.confidence()),
+            known(regressed.sigma_m()),
+            known(regressed.sigma_rad()),
+        );
         match refinement {
             None => Confidence::regressed(c, sigma, sigma_rad),
             Some(r) if r.outcome == Outcome::Refined => Confidence::refined(r),

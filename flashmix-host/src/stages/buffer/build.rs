@@ -17,7 +17,7 @@ use crate::io::error::ReadError;
 use crate::io::read::ScanIter;
 use crate::io::scan::PosedScan;
 use crate::stages::backbone::Backbone;
-use crate::stages::frontend::{FrontEnd, PointAugment, preprocess_hash};
+use crate::stages::frontend::{FrontEnd, PointAugment, preprocess_hash, restart_index};
 use crate::stages::preprocess::PreprocessConfig;
 use half::vec::HalfFloatVecExt;
 use indicatif::ProgressBar;
@@ -225,7 +225,7 @@ fn process(
             &changed
         };
         // Pass 0 samples as a one-pass build does; the others from starts of their own.
-        let s = front.process(scan, index ^ (pass << 40))?;
+        let s = front.process(scan, restart_index(index, pass))?;
         if pass == 0 {
             counts = ScanCounts {
                 scans: 1,

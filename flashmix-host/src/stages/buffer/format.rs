@@ -413,6 +413,26 @@ impl Buffer {
             .unwrap_or(&[])
     }
 
+    /// The records of each scan, in order: a run of consecutive records of one sequence
+    /// with the same timestamp and pose is one scan sampled from several starts (a test
+    /// buffer's [`crate::stages::buffer::settings::BufferSettings::starts`], a training buffer's
+    /// extra passes where they change nothing). Every other record is a scan of its own.
+    pub fn scans(&self) -> Vec<std::ops::Range<usize>> {
+        // Sequence, then timestamp and pose; the voxel count between them.
+        let key = |i: usize| {
+            let r = self.raw(i);
+            (r.get(..4), r.get(8..FIXED))
+        };
+        let mut out: Vec<std::ops::Range<usize>> = Vec::new();
+        for i in 0..self.len() {
+            match out.last_mut() {
+                Some(last) if key(last.start) == key(i) => last.end = i + 1,
+                _ => out.push(i..i + 1),
+            }
+        }
+        out
+    }
+
     fn sequence_of(&self, i: usize) -> u32 {
         match self.raw(i) {
             [a, b, c, d, ..] => u32::from_le_bytes([*a, *b, *c, *d]),

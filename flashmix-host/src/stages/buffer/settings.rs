@@ -17,8 +17,15 @@ pub struct BufferSettings {
     /// Seed of the sampling start points.
     pub seed: u64,
     /// Records per scan of a training buffer: the first as recorded, the others with
-    /// their own sampling start and a pose-consistent turn and shift (test buffers: 1).
+    /// their own sampling start and a pose-consistent turn and shift (a test buffer
+    /// keeps one a start: [`BufferSettings::starts`]).
     pub passes: usize,
+    /// Sampling starts of each scan at test time: a test buffer keeps this many records
+    /// of each scan (the first as a one-start build samples it, the others each from its
+    /// own start, unchanged), `localize` samples each scan this many times, and the pose
+    /// is the medoid of their answers, their scatter part of its confidence
+    /// ([`flashmix_core::starts`]). 1: one start, as before.
+    pub starts: usize,
     /// Largest yaw turn of an extra pass (degrees).
     pub augment_yaw_deg: f32,
     /// Largest horizontal shift of an extra pass (metres).
@@ -34,6 +41,7 @@ impl Default for BufferSettings {
             points: 128,
             seed: 0,
             passes: 4,
+            starts: 8,
             augment_yaw_deg: 0.0,
             augment_shift_m: 0.0,
             min_spacing_m: 0.0,
@@ -47,6 +55,7 @@ impl BufferSettings {
         vec![
             Check::within("points", self.points, 1..=MAX_DIM as usize),
             Check::within("passes", self.passes, 1..=64),
+            Check::within("starts", self.starts, 1..=64),
             Check::new(
                 "augment_yaw_deg",
                 self.augment_yaw_deg,
@@ -69,17 +78,22 @@ impl BufferSettings {
     }
 
     /// The build's settings over scans cleaned by `preprocess`: a training buffer's with
-    /// the extra passes, a test buffer's with one.
+    /// the extra passes, a test buffer's with a record per start, none of them changed.
     pub fn build_config(&self, preprocess: PreprocessConfig, training: bool) -> BuildConfig {
+        let augment = PointAugment {
+            yaw_deg: self.augment_yaw_deg,
+            shift_m: self.augment_shift_m,
+        };
         BuildConfig {
             preprocess,
             points: self.points,
             seed: self.seed,
-            passes: if training { self.passes } else { 1 },
+            passes: if training { self.passes } else { self.starts },
             min_spacing_m: if training { self.min_spacing_m } else { 0.0 },
-            augment: PointAugment {
-                yaw_deg: self.augment_yaw_deg,
-                shift_m: self.augment_shift_m,
+            augment: if training {
+                augment
+            } else {
+                PointAugment::default()
             },
             ..BuildConfig::default()
         }
