@@ -220,8 +220,8 @@ pub struct BufferArgs {
     /// ([buffer.starts]).
     #[arg(long)]
     pub test: bool,
-    /// Sampling starts of each scan of a test buffer, averaged at evaluation
-    /// [buffer.starts].
+    /// Sampling starts of each scan of a test buffer, whose most central answer
+    /// evaluation keeps [buffer.starts].
     #[arg(long, requires = "test")]
     pub starts: Option<usize>,
 }

@@ -73,9 +73,10 @@ pub fn predict_estimates(model_path: &Path, buf: &Buffer) -> Result<(Vec<PoseEst
 }
 
 /// `prior` (one pose per scan of `buf`, as [`predict`] gives them) refined against the
-/// refine file beside the blob at `model_path`, with the sampled points of each scan's
-/// first record; the refined poses, each scan's refinement, the seconds refinement took
-/// (one thread) and the stored points it registered against.
+/// refine file beside the blob at `model_path`, with the sampled points of all of each
+/// scan's records (its sampling starts; [`crate::stages::frontend::distinct`]), as
+/// `localize` registers them; the refined poses, each scan's refinement, the seconds
+/// refinement took (one thread) and the stored points it registered against.
 pub fn refine_poses(model_path: &Path, buf: &Buffer, prior: &Poses) -> Result<Refined> {
     let scans = buf.scans();
     if prior.len() != scans.len() {

@@ -329,12 +329,14 @@ impl FrontEnd<'_> {
     }
 }
 
-/// `points` without repeats (the starts of one scan share many), in a fixed order.
-pub fn distinct(mut points: Vec<[f32; 3]>) -> Vec<[f32; 3]> {
-    let key = |p: &[f32; 3]| p.map(f32::to_bits);
-    points.sort_unstable_by_key(key);
-    points.dedup_by_key(|p| key(p));
+/// `points` without repeats (the starts of one scan share many, and a scan with fewer
+/// voxel points than M repeats some), each where it first comes.
+pub fn distinct(points: Vec<[f32; 3]>) -> Vec<[f32; 3]> {
+    let mut seen = std::collections::HashSet::with_capacity(points.len());
     points
+        .into_iter()
+        .filter(|p| seen.insert(p.map(f32::to_bits)))
+        .collect()
 }
 
 /// Farthest point sampling of `m` of `points` from `start`: the core's bucketed sampler
@@ -389,6 +391,14 @@ pub fn check_source(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn distinct_points_keep_their_first_place() {
+        let (a, b, c) = ([1.0, 2.0, 3.0], [0.0, 0.0, 0.0], [-1.0, 5.0, 0.5]);
+        assert_eq!(distinct(vec![a, b, a, c, b, b]), vec![a, b, c]);
+        assert_eq!(distinct(vec![c, a]), vec![c, a], "no repeats: unchanged");
+        assert!(distinct(Vec::new()).is_empty());
+    }
     use crate::io::scan::Scan;
     use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 
