@@ -167,9 +167,9 @@ pub struct FrontEnd<'b> {
     pub points: usize,
     /// Where sampling starts.
     pub start: StartRule,
-    /// Sampling starts a localiser runs on each scan and averages
-    /// ([`crate::stages::buffer::settings::BufferSettings::starts`]); a buffer build keeps its own
-    /// count of records per scan.
+    /// Sampling starts a localiser runs on each scan, keeping the medoid of their answers
+    /// ([`crate::stages::buffer::settings::BufferSettings::starts`]); a buffer build
+    /// keeps its own count of records per scan.
     pub starts: usize,
     /// The per-point descriptor.
     pub backbone: &'b dyn Backbone,
@@ -293,8 +293,7 @@ impl FrontEnd<'_> {
     /// Start `k` of scan `index` (already through [`FrontEnd::process`] as `first`, its
     /// start 0): the M indices and descriptors FPS and the backbone give from the start
     /// the buffer build gives its pass `k` ([`restart_index`]), without preprocessing
-    /// the scan again.
-    /// Adds the seconds sampling and describing took to `times`.
+    /// the scan again. Adds the seconds sampling and describing took to `times`.
     pub fn restart(
         &self,
         first: &Sampled,
@@ -391,6 +390,8 @@ pub fn check_source(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::scan::Scan;
+    use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 
     #[test]
     fn distinct_points_keep_their_first_place() {
@@ -399,8 +400,6 @@ mod tests {
         assert_eq!(distinct(vec![c, a]), vec![c, a], "no repeats: unchanged");
         assert!(distinct(Vec::new()).is_empty());
     }
-    use crate::io::scan::Scan;
-    use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 
     #[test]
     fn an_augmented_pass_keeps_every_point_where_it_is_in_the_world() {

@@ -23,10 +23,10 @@ use std::path::{Path, PathBuf};
 ///   registration. `sigma_m` is the region head's ([`flashmix_core::Certainty`]: the
 ///   spread of the places the head hesitates between plus the regressed offset, metres)
 ///   plus 8 times the scatter of the sampling starts' answers where the pose is the
-///   medoid of several ([`flashmix_core::Agreement`]); `sigma_rad` is built the same way for the
-///   rotation (radians). Its covariance is diagonal: `sigma_m^2` for each position axis
-///   and `sigma_rad^2` for each rotation axis. Neither is a calibrated variance; both
-///   rank.
+///   medoid of several ([`flashmix_core::Agreement`]); `sigma_rad` is built the same
+///   way for the rotation (radians). Its covariance is diagonal: `sigma_m^2` for each
+///   position axis and `sigma_rad^2` for each rotation axis. Neither is a calibrated
+///   variance; both rank.
 /// - A pose of one start by a model without regions, not refined, gives NaN for all
 ///   (0 for the confidence where refinement ran and kept nothing): it has nothing to
 ///   say.

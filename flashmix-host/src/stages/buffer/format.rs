@@ -415,8 +415,9 @@ impl Buffer {
 
     /// The records of each scan, in order: a run of consecutive records of one sequence
     /// with the same timestamp and pose is one scan sampled from several starts (a test
-    /// buffer's [`crate::stages::buffer::settings::BufferSettings::starts`], a training buffer's
-    /// extra passes where they change nothing). Every other record is a scan of its own.
+    /// buffer's [`crate::stages::buffer::settings::BufferSettings::starts`], a training
+    /// buffer's extra passes where they change nothing). Every other record is a scan of
+    /// its own.
     pub fn scans(&self) -> Vec<std::ops::Range<usize>> {
         // Sequence, then timestamp and pose; the voxel count between them.
         let key = |i: usize| {
