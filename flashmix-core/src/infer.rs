@@ -243,6 +243,12 @@ impl PoseEstimate {
         let (t, q) = (self.pose.translation, self.pose.rotation);
         PoseBits([t[0], t[1], t[2], q.w, q.x, q.y, q.z].map(f32::to_bits))
     }
+
+    /// [`PoseEstimate::confidence`] as an f32 bit pattern, a NaN's where the estimate has
+    /// none: what a board reports beside [`PoseEstimate::bits`].
+    pub fn confidence_bits(&self) -> u32 {
+        self.confidence().unwrap_or(f32::NAN).to_bits()
+    }
 }
 
 /// Bit patterns of a pose's seven f32s; shown as seven 8-digit hex numbers.

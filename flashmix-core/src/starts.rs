@@ -11,6 +11,10 @@
 //! M of its points, one it does not gives poses that scatter. It costs K samplings and
 //! forward passes, K^2 / 2 distances, and no memory beyond the K estimates the caller
 //! holds.
+//!
+//! Where the starts lie is the caller's: the host draws them from a seed and the scan's
+//! index; a board, which has no index of its own to draw from, spaces them evenly
+//! through the scan's points ([`spaced_start`]), the first at point 0 as one start is.
 
 use crate::infer::PoseEstimate;
 
@@ -34,6 +38,22 @@ impl Agreement {
     /// accuracy protocol's simulated sets, f32 and int8, a failure AUROC within 0.01 of
     /// its best (`BENCHMARKS.md`, "Several sampling starts").
     pub const WEIGHT: f32 = 8.0;
+}
+
+/// The most starts a board's firmware combines: the estimates it holds at once.
+pub const MAX: usize = 16;
+
+/// Start `k` of `starts` on a scan of `n` points, spaced evenly through the points'
+/// order: `k * n / starts`, so start 0 is point 0 (a board's one start) and every start
+/// is a point of the scan. 0 where `starts` or `n` is 0; `k` is taken modulo `starts`.
+pub fn spaced_start(k: usize, starts: usize, n: usize) -> usize {
+    if starts == 0 || n == 0 {
+        return 0;
+    }
+    let k = k % starts;
+    // k * n / starts without overflow: k * (n / starts) <= n, and the remainder's part
+    // k * (n % starts) / starts < k.
+    k * (n / starts) + (k as u128 * (n % starts) as u128 / starts as u128) as usize
 }
 
 /// The medoid of `estimates`, several starts of one scan (see the module docs), with
@@ -172,6 +192,22 @@ mod tests {
             ..plain
         };
         assert_eq!(head_only.confidence(), Some(head.confidence()));
+    }
+
+    #[test]
+    fn spaced_starts_cover_the_scan_from_its_first_point() {
+        assert_eq!(
+            [0, 1, 2, 3].map(|k| spaced_start(k, 4, 2048)),
+            [0, 512, 1024, 1536]
+        );
+        assert_eq!(spaced_start(0, 1, 7), 0, "one start is point 0");
+        // Fewer points than starts: every start still a point of the scan.
+        assert!((0..8).all(|k| spaced_start(k, 8, 3) < 3));
+        assert_eq!(spaced_start(5, 4, 100), spaced_start(1, 4, 100));
+        assert_eq!((spaced_start(1, 0, 10), spaced_start(1, 4, 0)), (0, 0));
+        // No overflow on the largest scans.
+        assert_eq!(spaced_start(1, 2, usize::MAX), usize::MAX / 2);
+        assert_eq!(spaced_start(15, 16, usize::MAX), usize::MAX / 16 * 15 + 14);
     }
 
     #[test]

@@ -139,6 +139,10 @@ pub enum BenchCommand {
         /// Work folder: worlds, buffers and models.
         #[arg(long, default_value = "flashmix-accuracy")]
         work: PathBuf,
+        /// Draws of each real set pooled in its lines, each built and trained with its
+        /// own seeds (the simulated sets run one).
+        #[arg(long, default_value_t = 5)]
+        draws: usize,
         #[command(flatten)]
         config: ConfigArg,
         #[command(flatten)]
@@ -415,6 +419,12 @@ pub struct BoardDataArgs {
     /// At most this many voxel points per scan (evenly spaced), to fit the board's flash.
     #[arg(long, default_value_t = 2048)]
     pub max_points: usize,
+    /// Sampling starts the board runs on each scan, spaced through its points, the most
+    /// central pose kept and the scatter in its confidence: steadier poses at that many
+    /// times the board's time (1 to 16; one, unlike the host's localize, since a
+    /// microcontroller pays for each).
+    #[arg(long, default_value_t = 1)]
+    pub starts: usize,
 }
 
 #[derive(Subcommand)]

@@ -438,9 +438,10 @@ pub fn board_data(a: BoardDataArgs) -> Result<()> {
     let (cfg, inputs, backbone) = a.run.open()?;
     let front: FrontEnd<'_> = cfg.front_end(backbone.as_ref());
     let prepared = flashmix_host::runs::board::prepare(inputs, &front, a.scans, a.max_points)?;
-    let b = flashmix_host::runs::board::write(&a.out, &a.run.model, &front, &prepared)?;
+    let starts = a.starts;
+    let b = flashmix_host::runs::board::write(&a.out, &a.run.model, &front, &prepared, starts)?;
     println!(
-        "board-data scans={} model_bytes={} scan_bytes={} dir={}",
+        "board-data scans={} starts={starts} model_bytes={} scan_bytes={} dir={}",
         b.expected.len(),
         b.model_bytes,
         b.scan_bytes,
@@ -469,9 +470,13 @@ pub fn bench(what: BenchCommand) -> Result<()> {
             quick,
             data,
             work,
+            draws,
             config,
             backbone,
         } => {
+            if draws == 0 {
+                bail!("--draws must be at least 1");
+            }
             let protocol = flashmix_host::runs::accuracy::Protocol {
                 base: config.resolve()?,
                 quick,
@@ -483,6 +488,7 @@ pub fn bench(what: BenchCommand) -> Result<()> {
                     }
                     backbone.choice()?
                 },
+                draws,
             };
             let sets = if sets.is_empty() {
                 flashmix_host::runs::accuracy::SETS

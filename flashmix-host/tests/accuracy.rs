@@ -21,6 +21,7 @@ fn quick_protocol_beats_its_baselines() {
         data,
         work: work.path().to_path_buf(),
         backbone: flashmix_host::stages::backbone::Choice::Geometric,
+        draws: 2,
     };
     let mut sets = vec!["town".to_string()];
     if real.is_some() {
@@ -46,8 +47,8 @@ fn quick_protocol_beats_its_baselines() {
         assert!(town.reloc_5m5deg > 0.75, "{town}");
         if real.is_some() {
             let real = get("nuscenes-39", model);
-            // Its 39 scans split even / odd: 19 test scans.
-            assert_eq!(real.scans, 19, "{real}");
+            // Its 39 scans split even / odd: 19 test scans, in two draws.
+            assert_eq!((real.scans, real.draws), (19, 2), "{real}");
             assert!(real.t_median_m < real.retrieval_t_median_m, "{real}");
             assert!(real.t_median_m < 0.2 * real.mean_pose_t_median_m, "{real}");
         }
@@ -79,6 +80,7 @@ fn quick_protocol_beats_its_baselines() {
         "set=town",
         "model=f32",
         "scans=",
+        "draws=",
         "t_median_m=",
         "r_median_deg=",
         "t_mean_m=",

@@ -561,6 +561,7 @@ fn a_front_end_or_buffer_of_other_settings_is_refused_naming_both_sides() {
         &d.model_dir().join(model::INT8_BLOB),
         &build.front_end(&other),
         &[],
+        1,
     )
     .unwrap_err()
     .to_string();

@@ -10,7 +10,8 @@
 //! pub const TREE_LEN: usize;      // the sampler's kd-tree nodes: fps::tree_len(MAX_POINTS)
 //! pub const SAMPLES: usize;       // M, the points sampled per scan
 //! pub const SCANS: usize;         // scans in the set
-//! pub const MULTIPLY_ADDS: u64;   // of the regressor, per scan
+//! pub const STARTS: usize;        // sampling starts of each scan (the folder's starts.txt; 1 without)
+//! pub const MULTIPLY_ADDS: u64;   // of the regressor, per start
 //! ```
 
 use flashmix_core::scans::ScanSet;
@@ -19,6 +20,10 @@ use std::path::{Path, PathBuf};
 
 /// The environment variable naming the board data folder.
 pub const ENV: &str = "FLASHMIX_BOARD_DATA";
+
+/// The board data file holding the sampling starts of each scan, one number (written by
+/// `flashmix board-data --starts`); a folder without it asks for one start.
+pub const STARTS_FILE: &str = "starts.txt";
 
 /// Embeds the board data for a build script; every problem is an `Err` naming the file.
 pub fn embed() -> Result<(), String> {
@@ -57,6 +62,7 @@ pub fn embed() -> Result<(), String> {
             blob.config.d()
         ));
     }
+    let starts = read_starts(&dir)?;
     let largest = set.iter().map(|s| s.points.len()).max().unwrap_or(0);
     let sizes = format!(
         "/// f32s of the regressor's working memory.\npub const SCRATCH_LEN: usize = {};\n\
@@ -64,17 +70,43 @@ pub fn embed() -> Result<(), String> {
          /// Nodes of the sampler's kd-tree.\npub const TREE_LEN: usize = {};\n\
          /// Points sampled per scan (M).\npub const SAMPLES: usize = {};\n\
          /// Scans in the set.\npub const SCANS: usize = {};\n\
-         /// Multiply-adds of the regressor per scan.\npub const MULTIPLY_ADDS: u64 = {};\n",
+         /// Sampling starts of each scan.\npub const STARTS: usize = {};\n\
+         /// Multiply-adds of the regressor per start.\npub const MULTIPLY_ADDS: u64 = {};\n",
         blob.config.forward_scratch_len(),
         largest,
         flashmix_core::fps::tree_len(largest),
         blob.config.m(),
         set.count,
+        starts,
         blob.config.multiply_adds()
     );
     write(&out.join("model.fmx"), &model)?;
     write(&out.join("scans.fms"), &scans)?;
     write(&out.join("sizes.rs"), sizes.as_bytes())
+}
+
+/// The starts of `dir`'s [`STARTS_FILE`], 1 where there is none; a number out of
+/// 1 to `flashmix_core::starts::MAX` is refused, naming the file.
+pub fn read_starts(dir: &Path) -> Result<usize, String> {
+    let p = dir.join(STARTS_FILE);
+    println!("cargo:rerun-if-changed={}", p.display());
+    let text = match std::fs::read_to_string(&p) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(1),
+        Err(e) => return Err(format!("{}: {e}", p.display())),
+    };
+    let max = flashmix_core::starts::MAX;
+    text.trim()
+        .parse::<usize>()
+        .ok()
+        .filter(|k| (1..=max).contains(k))
+        .ok_or_else(|| {
+            format!(
+                "{}: \"{}\" is not a number of sampling starts from 1 to {max}",
+                p.display(),
+                text.trim()
+            )
+        })
 }
 
 fn write(path: &Path, bytes: &[u8]) -> Result<(), String> {
@@ -104,4 +136,30 @@ pub fn memory_x(manifest_dir: &Path) -> Result<(), String> {
     write(&out.join("memory.x"), &bytes)?;
     println!("cargo:rustc-link-search={}", out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_starts_file_is_read_checked_and_optional() {
+        let dir = std::env::temp_dir().join(format!("board-build-starts-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let _ = std::fs::remove_file(dir.join(STARTS_FILE));
+        assert_eq!(read_starts(&dir), Ok(1), "no file: one start");
+        for (text, want) in [("4\n", Some(4)), (" 16 ", Some(16)), ("1", Some(1))] {
+            std::fs::write(dir.join(STARTS_FILE), text).unwrap();
+            assert_eq!(read_starts(&dir).ok(), want, "{text:?}");
+        }
+        for text in ["0\n", "17\n", "four", ""] {
+            std::fs::write(dir.join(STARTS_FILE), text).unwrap();
+            let e = read_starts(&dir).unwrap_err();
+            assert!(
+                e.contains("starts.txt") && e.contains("from 1 to 16"),
+                "{e}"
+            );
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -2,9 +2,12 @@
 //!
 //! What every board's firmware does, written once: check the model blob and the scan set
 //! that were linked into flash (both read in place, nothing is copied into RAM), then
-//! localise each scan with `flashmix-core`, farthest point sampling from point 0 as the
-//! host's `flashmix board-data` does, and hand each pose to the board's reporter with
-//! the clock reading around it.
+//! localise each scan with `flashmix-core` and hand each pose to the board's reporter
+//! with the clock reading around it. A scan is sampled from `starts` start points
+//! spaced through its points (`flashmix_core::starts::spaced_start`: one start is point
+//! 0), each sampling regressed, and the medoid of the answers kept, with their scatter
+//! in its confidence (`flashmix_core::starts::combine`), as the host's
+//! `flashmix board-data --starts` does.
 //!
 //! A board supplies the bytes (embedded with [`Aligned`] so that the scan set can be
 //! borrowed as `f32`s), the regressor's scratch and the sampler's [`FpsBuffers`], both
@@ -22,7 +25,9 @@ use flashmix_core::fps::{self, BucketScratch, Node};
 use flashmix_core::infer::{Observer, Stage};
 use flashmix_core::kernel::{self, KernelMismatch};
 use flashmix_core::scans::{ScanSet, ScanSetError};
+use flashmix_core::starts::{self, spaced_start};
 use flashmix_core::{Blob, BlobError, InferError, PoseEstimate, Regressor};
+use heapless::Vec;
 
 /// Bytes aligned to 16, for `include_bytes!` data that must be read as `f32`s in place:
 /// `static SCANS: &Aligned<[u8]> = &Aligned(*include_bytes!(...));`
@@ -32,7 +37,8 @@ pub struct Aligned<B: ?Sized>(pub B);
 /// Declares, in a board crate whose build script runs `board_build::build_script`, the
 /// embedded data: `MODEL` and `SCANS` (the blob and the scan set, aligned, in flash) and
 /// the module `sizes` (`SCRATCH_LEN`, `MAX_POINTS`, `TREE_LEN`, `SAMPLES`, `SCANS`,
-/// `MULTIPLY_ADDS`), and the type `Sampler`, the [`FpsBuffers`] those sizes need.
+/// `STARTS`, `MULTIPLY_ADDS`), and the type `Sampler`, the [`FpsBuffers`] those sizes
+/// need.
 #[macro_export]
 macro_rules! embed_board_data {
     () => {
@@ -95,6 +101,11 @@ pub enum FirmwareError {
         /// The scan set's d.
         scans: usize,
     },
+    /// The board data asks for no sampling starts, or more than the firmware holds.
+    Starts {
+        /// Starts asked for.
+        starts: usize,
+    },
     /// Localising a scan failed (too little scratch, non-finite input).
     Infer {
         /// Scan index.
@@ -114,6 +125,11 @@ impl core::fmt::Display for FirmwareError {
                 f,
                 "the scan set's descriptors have {scans} channels, the model reads {model}"
             ),
+            FirmwareError::Starts { starts } => write!(
+                f,
+                "the board data asks for {starts} sampling starts a scan, the firmware combines 1 to {}",
+                starts::MAX
+            ),
             FirmwareError::Infer { scan, error } => write!(f, "scan {scan}: {error}"),
         }
     }
@@ -126,13 +142,16 @@ pub struct Localized {
     pub scan: usize,
     /// Its voxel points.
     pub points: usize,
-    /// The pose.
+    /// Sampling starts combined.
+    pub starts: usize,
+    /// The pose: the medoid of the starts' (`estimate.confidence()` has their scatter).
     pub estimate: PoseEstimate,
-    /// Clock ticks the localisation took (FPS, gather, regressor).
+    /// Clock ticks the localisation took (every start's FPS, gather and regressor, and
+    /// their combination).
     pub ticks: u64,
-    /// Clock ticks of the farthest point sampling.
+    /// Clock ticks of the farthest point sampling, every start's.
     pub fps_ticks: u64,
-    /// Clock ticks of each stage of the localisation, in its order.
+    /// Clock ticks of each stage of the localisation, every start's, in its order.
     pub stages: StageTicks,
 }
 
@@ -186,11 +205,13 @@ impl<C: FnMut() -> u64> Observer for StageClock<'_, C> {
     }
 }
 
-/// Checks `model` and `scans`, then localises every scan; `clock` is read before and
-/// after each stage, `report` gets each result. Returns the number of scans.
+/// Checks `model` and `scans`, then localises every scan from `starts` sampling starts
+/// (1 to [`starts::MAX`]); `clock` is read before and after each stage, `report` gets
+/// each result. Returns the number of scans.
 pub fn run<const N: usize, const T: usize, const M: usize>(
     model: &[u8],
     scans: &[u8],
+    starts: usize,
     scratch: &mut [f32],
     fps_buffers: &mut FpsBuffers<N, T, M>,
     mut clock: impl FnMut() -> u64,
@@ -208,8 +229,12 @@ pub fn run<const N: usize, const T: usize, const M: usize>(
             scans: set.channels,
         });
     }
+    if !(1..=starts::MAX).contains(&starts) {
+        return Err(FirmwareError::Starts { starts });
+    }
     let m = blob.config.m();
     let b = fps_buffers;
+    let mut estimates: Vec<PoseEstimate, { starts::MAX }> = Vec::new();
     for (i, s) in set.iter().enumerate() {
         let infer = |error| FirmwareError::Infer { scan: i, error };
         let picks = b
@@ -220,31 +245,41 @@ pub fn run<const N: usize, const T: usize, const M: usize>(
                 given: M,
             }))?;
         let t0 = clock();
-        let sampler = BucketScratch {
-            points: &mut b.points,
-            order: &mut b.order,
-            min_dist: &mut b.min_dist,
-            nodes: &mut b.nodes,
-        };
-        fps::bucketed_sample(s.points, 0, picks, sampler)
-            .map_err(|e| infer(InferError::from(e)))?;
-        let t1 = clock();
         let mut obs = StageClock {
             clock: &mut clock,
-            last: t1,
+            last: t0,
             ticks: StageTicks::default(),
         };
-        let estimate = reg
-            .localize_sampled(s.points, s.descriptors, picks, scratch, &mut obs)
-            .map_err(infer)?;
-        let tail = obs.lap();
+        let mut fps_ticks = 0;
+        estimates.clear();
+        for k in 0..starts {
+            let sampler = BucketScratch {
+                points: &mut b.points,
+                order: &mut b.order,
+                min_dist: &mut b.min_dist,
+                nodes: &mut b.nodes,
+            };
+            let start = spaced_start(k, starts, s.points.len());
+            fps::bucketed_sample(s.points, start, picks, sampler)
+                .map_err(|e| infer(InferError::from(e)))?;
+            fps_ticks += obs.lap();
+            let estimate = reg
+                .localize_sampled(s.points, s.descriptors, picks, &mut *scratch, &mut obs)
+                .map_err(infer)?;
+            // The decoding after the head's stage, with the head.
+            obs.ticks.head += obs.lap();
+            estimates
+                .push(estimate)
+                .map_err(|_| FirmwareError::Starts { starts })?;
+        }
+        let estimate = starts::combine(&estimates).ok_or(FirmwareError::Starts { starts })?;
         let mut stages = obs.ticks;
-        stages.head += tail;
-        let fps_ticks = t1.wrapping_sub(t0);
+        stages.head += obs.lap();
         stages.sample += fps_ticks;
         report(&Localized {
             scan: i,
             points: s.points.len(),
+            starts,
             estimate,
             ticks: obs.last.wrapping_sub(t0),
             fps_ticks,

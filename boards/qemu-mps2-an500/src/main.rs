@@ -4,11 +4,12 @@
 //! in place from the image) and prints, over semihosting, one line per scan:
 //!
 //! ```text
-//! pose <i> <7 x 8-digit hex: f32 bits of t x y z, q w x y z> points=<n> instructions=<k> fps_instructions=<f>
+//! pose <i> <7 x 8-digit hex: f32 bits of t x y z, q w x y z> <8-digit hex: f32 bits of the confidence> starts=<s> points=<n> instructions=<k> fps_instructions=<f>
 //! stages <i> sample=<a> token_mixing=<b> channel_mixing=<c> aggregation=<d> predictor=<e> head=<f>
 //! ```
 //!
-//! (the second line in instructions, where the first line's count went).
+//! (the second line in instructions, where the first line's count went, summed over the
+//! scan's sampling starts).
 //!
 //! then a `done` line, and exits with status 0 (1 on any error). Under
 //! `-icount shift=0` QEMU's virtual time advances one nanosecond per instruction, so
@@ -113,13 +114,15 @@ fn run() -> Result<(), ()> {
         core::mem::size_of::<Sampler>(),
         per_tick
     );
-    let result = flashmix_firmware::run(&MODEL.0, &SCANS.0, scratch, fps_buffers, ticks, |l| {
+    let report = |l: &flashmix_firmware::Localized| {
         let instructions = (l.ticks as f64 * per_tick) as u64;
         let fps = (l.fps_ticks as f64 * per_tick) as u64;
         hprintln!(
-            "pose {} {} points={} instructions={} fps_instructions={}",
+            "pose {} {} {:08x} starts={} points={} instructions={} fps_instructions={}",
             l.scan,
             l.estimate.bits(),
+            l.estimate.confidence_bits(),
+            l.starts,
             l.points,
             instructions,
             fps
@@ -136,7 +139,16 @@ fn run() -> Result<(), ()> {
             ins(st.predictor),
             ins(st.head)
         );
-    });
+    };
+    let result = flashmix_firmware::run(
+        &MODEL.0,
+        &SCANS.0,
+        sizes::STARTS,
+        scratch,
+        fps_buffers,
+        ticks,
+        report,
+    );
     match result {
         Ok(n) => {
             hprintln!("done scans={} multiply_adds={}", n, sizes::MULTIPLY_ADDS);

@@ -1,9 +1,9 @@
 //! FlashMix on an STM32H743 (Cortex-M7 at up to 480 MHz).
 //!
 //! Localises every scan of the embedded scan set with the embedded model blob (both read
-//! in place from flash) and logs one defmt line per scan over RTT: the pose's f32 bit
-//! patterns (as `flashmix board-data` writes them in `expected.txt`), the point count and
-//! the DWT cycle count. Runs on the reset clock (64 MHz HSI); flash and run it with
+//! in place from flash) and logs one defmt line per scan over RTT: the pose's and the
+//! confidence's f32 bit patterns (as `flashmix board-data` writes them in
+//! `expected.txt`), the sampling starts, the point count and the DWT cycle count. Runs on the reset clock (64 MHz HSI); flash and run it with
 //! `probe-rs run --chip STM32H743ZITx` (see boards/README.md).
 #![no_std]
 #![no_main]
@@ -46,10 +46,10 @@ fn main() -> ! {
         last = now;
         high | now as u64
     };
-    match flashmix_firmware::run(&MODEL.0, &SCANS.0, scratch, fps_buffers, clock, |l| {
+    let report = |l: &flashmix_firmware::Localized| {
         let b = l.estimate.bits().0;
         defmt::info!(
-            "pose {=usize} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} points={=usize} cycles={=u64} fps_cycles={=u64}",
+            "pose {=usize} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} {=u32:08x} starts={=usize} points={=usize} cycles={=u64} fps_cycles={=u64}",
             l.scan,
             b[0],
             b[1],
@@ -58,6 +58,8 @@ fn main() -> ! {
             b[4],
             b[5],
             b[6],
+            l.estimate.confidence_bits(),
+            l.starts,
             l.points,
             l.ticks,
             l.fps_ticks
@@ -73,7 +75,16 @@ fn main() -> ! {
             st.predictor,
             st.head
         );
-    }) {
+    };
+    match flashmix_firmware::run(
+        &MODEL.0,
+        &SCANS.0,
+        sizes::STARTS,
+        scratch,
+        fps_buffers,
+        clock,
+        report,
+    ) {
         Ok(n) => defmt::info!(
             "done scans={=usize} multiply_adds={=u64}",
             n,

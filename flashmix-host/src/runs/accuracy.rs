@@ -13,7 +13,11 @@
 //!
 //! Sets: `town` (the demo's world: train on all traversals but the last, test on the
 //! last), `town-b` (another seed and sensor), `room` (the indoor world), and the two real
-//! samples `nuscenes-39` and `hilti-30` (train on even scans, test on odd ones).
+//! samples `nuscenes-39` and `hilti-30` (train on even scans, test on odd ones). A real
+//! set's 15-19 test scans are too few for one model's median to tell a change from luck,
+//! so its lines pool several draws ([`Protocol::draws`], 5 on the command line): each
+//! builds both buffers and trains with seeds of its own, and every figure is over all
+//! the draws' estimates.
 
 use crate::config::Config;
 use crate::io::dataset::{self, Format};
@@ -43,8 +47,13 @@ pub struct AccuracyLine {
     pub set: String,
     /// The variant measured.
     pub model: Variant,
-    /// Test scans measured (the real sets are small: a median of 19 scans moves with one).
+    /// Test scans of the set (the real sets are small: a median of 19 scans moves with
+    /// one).
     pub scans: usize,
+    /// Draws pooled in the line's figures: each draw builds the buffers and trains with
+    /// its own seeds (draw j adds j to `[buffer] seed` and `[train] seed`), so a real
+    /// set's figures are over `scans x draws` estimates ([`Protocol::draws`]).
+    pub draws: usize,
     /// Median translation error (m).
     pub t_median_m: f64,
     /// Median rotation error (deg).
@@ -127,10 +136,11 @@ impl std::fmt::Display for AccuracyLine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "accuracy set={} model={} scans={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1} failures={} confidence_auroc={} t_median_top90_m={} misses_5m_flagged={}/{} sigma_auroc={} error_over_sigma_median={} sigma_ause={}/{} sigma_rot_ause={}/{}",
+            "accuracy set={} model={} scans={} draws={} t_median_m={:.3} r_median_deg={:.2} t_mean_m={:.3} reloc_5m5deg={:.3} reloc_025m5deg={:.3} oracle_t_median_m={:.3} retrieval_t_median_m={:.3} mean_pose_t_median_m={:.3} train_seconds={:.1} failures={} confidence_auroc={} t_median_top90_m={} misses_5m_flagged={}/{} sigma_auroc={} error_over_sigma_median={} sigma_ause={}/{} sigma_rot_ause={}/{}",
             self.set,
             self.model,
             self.scans,
+            self.draws,
             self.t_median_m,
             self.r_median_deg,
             self.t_mean_m,
@@ -169,6 +179,10 @@ pub struct Protocol {
     pub work: PathBuf,
     /// The backbone every set's buffers are built with.
     pub backbone: Choice,
+    /// Draws of each real set, pooled: each with its own sampling and training seeds
+    /// ([`AccuracyLine::draws`]). The simulated sets test on hundreds of scans and run
+    /// one.
+    pub draws: usize,
 }
 
 /// A set's settings and where its scans come from.
@@ -237,20 +251,59 @@ impl Protocol {
 
     fn run_set(&self, set: &str, bar: &impl Fn(&str) -> ProgressBar) -> Result<Vec<AccuracyLine>> {
         let plan = self.plan(set)?;
-        let cfg = &plan.cfg;
-        cfg.validate(&format!("accuracy set {set}"))?;
+        plan.cfg.validate(&format!("accuracy set {set}"))?;
         let dir = self.work.join(if self.quick {
             format!("{set}-quick")
         } else {
             set.to_string()
         });
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let split = match &plan.source {
-            Source::Sim => split::sim_split(cfg, &dir, bar)?,
+        let draws = match plan.source {
+            Source::Sim => 1,
+            Source::Real(_) => self.draws.max(1),
+        };
+        let mut pooled: Option<Draw> = None;
+        for j in 0..draws {
+            // Draw 0 is the configured seeds in the set's folder; draw j adds j to both.
+            let mut cfg = plan.cfg.clone();
+            cfg.buffer.seed = cfg.buffer.seed.wrapping_add(j as u64);
+            cfg.train.seed = cfg.train.seed.wrapping_add(j as u64);
+            let at = if j == 0 {
+                dir.clone()
+            } else {
+                dir.join(format!("draw-{j}"))
+            };
+            let draw = self.draw(&cfg, &plan.source, &at, bar)?;
+            match &mut pooled {
+                None => pooled = Some(draw),
+                Some(p) => p.append(draw),
+            }
+        }
+        let Some(pooled) = pooled else {
+            bail!("accuracy set {set}: no draw ran");
+        };
+        let failure_m = match plan.cfg.simulate.world {
+            World::Indoor if matches!(plan.source, Source::Sim) => FAILURE_INDOOR_M,
+            _ => FAILURE_M,
+        };
+        Ok(pooled.lines(set, draws, failure_m))
+    }
+
+    /// One draw of a set: its split built in `dir` with `cfg`, the regressor trained,
+    /// and the test scans localised by each variant.
+    fn draw(
+        &self,
+        cfg: &Config,
+        source: &Source,
+        dir: &Path,
+        bar: &impl Fn(&str) -> ProgressBar,
+    ) -> Result<Draw> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let split = match source {
+            Source::Sim => split::sim_split(cfg, dir, bar)?,
             Source::Real(folder) => real_split(folder)?,
         };
         let backbone = self.backbone.load()?;
-        let bufs = split::build_split(cfg, split, &dir, backbone.as_ref(), bar)?;
+        let bufs = split::build_split(cfg, split, dir, backbone.as_ref(), bar)?;
         let train_buf = Buffer::open(&bufs.train)?;
         let model_cfg = cfg.model_for(&train_buf);
         let model_dir = dir.join("model");
@@ -264,29 +317,70 @@ impl Protocol {
             &bar("train"),
         )?;
         let (train, test) = (train_buf, Buffer::open(&bufs.test)?);
-        let base = Baselines::of(&train, &test, cfg.buffer.passes)?;
+        let baselines = BaselineErrors::of(&train, &test, cfg.buffer.passes)?;
         let (ef, truth) = predict_estimates(&model_dir.join(Variant::F32.blob()), &test)?;
         let (eq, _) = predict_estimates(&model_dir.join(Variant::Int8.blob()), &test)?;
         let (pf, pq) = (poses_of(&ef), poses_of(&eq));
         let refined = refine_poses(&model_dir.join(Variant::Int8Refine.blob()), &test, &pq)?;
-        let pr = refined.poses.clone();
         let confidences = [
             Confidence::all(&ef, None),
             Confidence::all(&eq, None),
             Confidence::all(&eq, Some(&refined.done)),
         ];
-        let failure_m = match cfg.simulate.world {
-            World::Indoor if matches!(plan.source, Source::Sim) => FAILURE_INDOOR_M,
-            _ => FAILURE_M,
-        };
+        Ok(Draw {
+            scans: truth.len(),
+            truth,
+            poses: [pf, pq, refined.poses],
+            confidences,
+            baselines,
+            train_seconds: trained.train_seconds,
+        })
+    }
+}
+
+/// What one draw of a set measured, or several draws' pooled ([`Draw::append`]).
+struct Draw {
+    /// Test scans of one draw.
+    scans: usize,
+    /// The true poses of every estimate.
+    truth: Poses,
+    /// Each variant's poses ([`Variant::ALL`]'s order).
+    poses: [Poses; 3],
+    /// Each variant's confidences.
+    confidences: [Vec<Confidence>; 3],
+    /// The baselines' errors.
+    baselines: BaselineErrors,
+    /// Training seconds, summed over the draws.
+    train_seconds: f64,
+}
+
+impl Draw {
+    /// Adds `other`'s estimates to this one's.
+    fn append(&mut self, other: Draw) {
+        self.truth.extend(other.truth);
+        for (mine, theirs) in self.poses.iter_mut().zip(other.poses) {
+            mine.extend(theirs);
+        }
+        for (mine, theirs) in self.confidences.iter_mut().zip(other.confidences) {
+            mine.extend(theirs);
+        }
+        self.baselines.append(other.baselines);
+        self.train_seconds += other.train_seconds;
+    }
+
+    /// The protocol's line of each variant over every estimate of `draws` draws, a
+    /// failure beyond `failure_m` or [`FAILURE_DEG`].
+    fn lines(&self, set: &str, draws: usize, failure_m: f64) -> Vec<AccuracyLine> {
+        let truth = &self.truth;
+        let base = self.baselines.medians();
         let mut out = Vec::new();
         for ((variant, pred), conf) in Variant::ALL
             .into_iter()
-            .zip([&pf, &pq, &pr])
-            .zip(&confidences)
+            .zip(&self.poses)
+            .zip(&self.confidences)
         {
-            let m = evaluate(pred, &truth, 5.0, 5.0);
-            let (te, re) = scan_errors(pred, &truth);
+            let m = evaluate(pred, truth, 5.0, 5.0);
+            let (te, re) = scan_errors(pred, truth);
             let failed: Vec<bool> = te
                 .iter()
                 .zip(&re)
@@ -305,16 +399,17 @@ impl Protocol {
             out.push(AccuracyLine {
                 set: set.to_string(),
                 model: variant,
-                scans: m.count,
+                scans: self.scans,
+                draws,
                 t_median_m: m.t_median_m,
                 r_median_deg: m.r_median_deg,
                 t_mean_m: m.t_mean_m,
                 reloc_5m5deg: m.reloc_rate,
-                reloc_025m5deg: evaluate(pred, &truth, 0.25, 5.0).reloc_rate,
+                reloc_025m5deg: evaluate(pred, truth, 0.25, 5.0).reloc_rate,
                 oracle_t_median_m: base.oracle,
                 retrieval_t_median_m: base.retrieval,
                 mean_pose_t_median_m: base.mean_pose,
-                train_seconds: trained.train_seconds,
+                train_seconds: self.train_seconds / draws.max(1) as f64,
                 failures: rank.failures,
                 confidence_auroc: counted(rank.auroc),
                 t_median_top90_m: rank.t_median_top90_m,
@@ -325,7 +420,7 @@ impl Protocol {
                 sigma_rot_ause: rot,
             });
         }
-        Ok(out)
+        out
     }
 }
 
@@ -353,7 +448,7 @@ fn real_split(folder: &Path) -> Result<split::Split> {
     })
 }
 
-/// The baselines' median translation errors on one split.
+/// The baselines' median translation errors.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Baselines {
     /// Nearest training pose to the true pose.
@@ -364,11 +459,23 @@ pub struct Baselines {
     pub mean_pose: f64,
 }
 
-impl Baselines {
+/// The baselines' translation error of every test scan of one split, or of several
+/// draws' ([`BaselineErrors::append`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct BaselineErrors {
+    /// Nearest training pose to the true pose.
+    pub oracle: Vec<f64>,
+    /// Nearest training scan by global descriptor.
+    pub retrieval: Vec<f64>,
+    /// The mean training position.
+    pub mean_pose: Vec<f64>,
+}
+
+impl BaselineErrors {
     /// The baselines of `test` (each scan's first record: [`Buffer::scans`]) against the
     /// recorded scans of `train`, whose scans each have `passes` records (the first as
     /// recorded).
-    pub fn of(train: &Buffer, test: &Buffer, passes: usize) -> Result<Baselines> {
+    pub fn of(train: &Buffer, test: &Buffer, passes: usize) -> Result<BaselineErrors> {
         let rtr: Vec<usize> = (0..train.len()).step_by(passes.max(1)).collect();
         let rte: Vec<usize> = test.scans().into_iter().map(|r| r.start).collect();
         let poses =
@@ -383,16 +490,15 @@ impl Baselines {
         }
         let centre =
             nalgebra::Isometry3::from_parts(mean.into(), nalgebra::UnitQuaternion::identity());
-        let mean_pose = median(te.iter().map(|p| translation_error(&centre, p)).collect());
-        let oracle = median(
-            te.iter()
-                .map(|p| {
-                    tr.iter()
-                        .map(|q| translation_error(q, p))
-                        .fold(f64::INFINITY, f64::min)
-                })
-                .collect(),
-        );
+        let mean_pose = te.iter().map(|p| translation_error(&centre, p)).collect();
+        let oracle = te
+            .iter()
+            .map(|p| {
+                tr.iter()
+                    .map(|q| translation_error(q, p))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
         let (gtr, gte) = (
             global_descriptors(train, &rtr)?,
             global_descriptors(test, &rte)?,
@@ -406,31 +512,46 @@ impl Baselines {
                 .collect()
         };
         let ztr: Vec<Vec<f64>> = gtr.iter().map(|g| z(g)).collect();
-        let retrieval = median(
-            gte.iter()
-                .zip(&te)
-                .map(|(g, p)| {
-                    let q = z(g);
-                    let best = ztr
-                        .iter()
-                        .enumerate()
-                        .map(|(i, r)| {
-                            (
-                                i,
-                                r.iter().zip(&q).map(|(a, b)| (a - b).powi(2)).sum::<f64>(),
-                            )
-                        })
-                        .min_by(|a, b| a.1.total_cmp(&b.1))
-                        .map_or(0, |(i, _)| i);
-                    translation_error(&tr[best], p)
-                })
-                .collect(),
-        );
-        Ok(Baselines {
+        let retrieval = gte
+            .iter()
+            .zip(&te)
+            .map(|(g, p)| {
+                let q = z(g);
+                let best = ztr
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| {
+                        (
+                            i,
+                            r.iter().zip(&q).map(|(a, b)| (a - b).powi(2)).sum::<f64>(),
+                        )
+                    })
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map_or(0, |(i, _)| i);
+                translation_error(&tr[best], p)
+            })
+            .collect();
+        Ok(BaselineErrors {
             oracle,
             retrieval,
             mean_pose,
         })
+    }
+
+    /// Adds `other`'s errors to these.
+    pub fn append(&mut self, other: BaselineErrors) {
+        self.oracle.extend(other.oracle);
+        self.retrieval.extend(other.retrieval);
+        self.mean_pose.extend(other.mean_pose);
+    }
+
+    /// The median of each baseline's errors.
+    pub fn medians(&self) -> Baselines {
+        Baselines {
+            oracle: median(self.oracle.clone()),
+            retrieval: median(self.retrieval.clone()),
+            mean_pose: median(self.mean_pose.clone()),
+        }
     }
 }
 
@@ -479,4 +600,63 @@ fn column_stats(rows: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
 
 fn median(mut v: Vec<f64>) -> f64 {
     flashmix_train::eval::median(&mut v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Isometry3, Matrix6};
+
+    /// A draw of `n` scans at the origin, every variant `off` metres away along x, each
+    /// estimate with confidence `value`, and the baselines' errors all `base`.
+    fn draw(n: usize, off: f64, value: f64, base: f64) -> Draw {
+        let at = |x: f64| Isometry3::translation(x, 0.0, 0.0);
+        let c = Confidence {
+            value,
+            sigma_m: 1.0,
+            covariance: Matrix6::identity(),
+        };
+        Draw {
+            scans: n,
+            truth: vec![at(0.0); n],
+            poses: std::array::from_fn(|_| vec![at(off); n]),
+            confidences: std::array::from_fn(|_| vec![c; n]),
+            baselines: BaselineErrors {
+                oracle: vec![base; n],
+                retrieval: vec![2.0 * base; n],
+                mean_pose: vec![3.0 * base; n],
+            },
+            train_seconds: 4.0,
+        }
+    }
+
+    #[test]
+    fn draws_pool_their_estimates_in_one_line() {
+        // Two draws of three scans: one 0.5 m off and sure of it, one 3 m off and
+        // doubtful.
+        let mut pooled = draw(3, 0.5, 0.9, 1.0);
+        pooled.append(draw(3, 3.0, 0.1, 2.0));
+        let lines = pooled.lines("real", 2, FAILURE_M);
+        assert_eq!(lines.len(), 3);
+        let l = &lines[0];
+        assert_eq!((l.scans, l.draws), (3, 2));
+        assert!((l.t_mean_m - 1.75).abs() < 1e-9, "{l}");
+        assert!((l.reloc_5m5deg - 1.0).abs() < 1e-12, "{l}");
+        // Every estimate of the second draw failed (> 2 m), and only those.
+        assert_eq!(l.failures, 3);
+        assert!(l.confidence_auroc.is_nan(), "fewer than 5 failures: {l}");
+        // The baselines' medians are over both draws' errors: 1, 1, 1, 2, 2, 2.
+        assert!((l.oracle_t_median_m - 1.5).abs() < 1e-9, "{l}");
+        assert!((l.retrieval_t_median_m - 3.0).abs() < 1e-9, "{l}");
+        assert!(
+            (l.train_seconds - 4.0).abs() < 1e-12,
+            "the mean per draw: {l}"
+        );
+        // With enough failures, the doubtful draw's estimates rank below the sure one's.
+        let mut many = draw(5, 0.5, 0.9, 1.0);
+        many.append(draw(5, 3.0, 0.1, 1.0));
+        let l = &many.lines("real", 2, FAILURE_M)[0];
+        assert_eq!(l.failures, 5);
+        assert!((l.confidence_auroc - 1.0).abs() < 1e-12, "{l}");
+    }
 }

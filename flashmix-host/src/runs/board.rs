@@ -6,6 +6,8 @@
 //! A board runs farthest point sampling and the regressor itself, so a scan set holds
 //! every voxel point of a scan (or an even subsample of at most `max_points`, to fit a
 //! microcontroller's flash); descriptors are computed on the host from the whole scan.
+//! It samples each scan from [`STARTS`]' number of start points spaced through the scan
+//! (`flashmix_core::starts::spaced_start`) and keeps the medoid of the answers.
 
 use crate::io::read::ScanIter;
 use crate::stages::frontend::{FrontEnd, check_source};
@@ -18,8 +20,12 @@ use std::path::{Path, PathBuf};
 pub const MODEL: &str = "model.fmx";
 /// The scan set.
 pub const SCANS: &str = "scans.fms";
-/// The host's poses, one line per scan: `pose <i> <seven 8-digit hex f32 bit patterns>`.
+/// The host's poses, one line per scan: `pose <i> <seven 8-digit hex f32 bit patterns>
+/// <the confidence's>` ([`pose_line`]).
 pub const EXPECTED: &str = "expected.txt";
+/// The sampling starts of each scan, one number (the boards' build reads it; see
+/// `boards/board-build`).
+pub const STARTS: &str = "starts.txt";
 
 /// One scan as a board receives it.
 #[derive(Clone, Debug, PartialEq)]
@@ -77,21 +83,30 @@ pub struct BoardData {
     pub expected: Vec<String>,
 }
 
-/// The line a board prints for scan `i` (and [`EXPECTED`] holds).
+/// The line a board prints for scan `i` (and [`EXPECTED`] holds): the pose's seven f32
+/// bit patterns and the confidence's.
 pub fn pose_line(i: usize, e: &flashmix_core::PoseEstimate) -> String {
-    format!("pose {i} {}", e.bits())
+    format!("pose {i} {} {:08x}", e.bits(), e.confidence_bits())
 }
 
-/// Writes `dir/model.fmx` (a copy of the blob at `model`), `dir/scans.fms` and
-/// `dir/expected.txt`: the host's poses of the scans with that blob, FPS started at
-/// point 0 as the firmware does. A model trained on another backbone or preprocessing
-/// than `front`'s is refused. Files are written atomically.
+/// Writes `dir/model.fmx` (a copy of the blob at `model`), `dir/scans.fms`,
+/// `dir/starts.txt` and `dir/expected.txt`: the host's poses of the scans with that
+/// blob, each the medoid of `starts` samplings from the start points the firmware takes
+/// (1 to `flashmix_core::starts::MAX`). A model trained on another backbone or
+/// preprocessing than `front`'s is refused. Files are written atomically.
 pub fn write(
     dir: &Path,
     model: &Path,
     front: &FrontEnd<'_>,
     scans_in: &[BoardScan],
+    starts: usize,
 ) -> Result<BoardData> {
+    if !(1..=flashmix_core::starts::MAX).contains(&starts) {
+        bail!(
+            "--starts {starts}: a board combines 1 to {} sampling starts a scan",
+            flashmix_core::starts::MAX
+        );
+    }
     let file = ModelFile::open(model)?;
     check_source(model, file.source(), &front.source(), "this front end")?;
     let cfg = *file.config();
@@ -109,9 +124,14 @@ pub fn write(
             );
         }
         let mut scratch = vec![0f32; cfg.scratch_len(s.points.len())];
-        let e = reg
-            .localize(&s.points, &s.descriptors, 0, &mut scratch, &mut ())
-            .map_err(|e| anyhow::anyhow!("{}: {e}", s.source))?;
+        let each = (0..starts)
+            .map(|k| {
+                let start = flashmix_core::starts::spaced_start(k, starts, s.points.len());
+                reg.localize(&s.points, &s.descriptors, start, &mut scratch, &mut ())
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", s.source))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let e = flashmix_core::starts::combine(&each).context("no sampling start")?;
         expected.push(pose_line(i, &e));
     }
     let views = scans_in.iter().map(|s| ScanView {
@@ -127,9 +147,11 @@ pub fn write(
     let blob = file.bytes();
     let mut text = expected.join("\n");
     text.push('\n');
+    let starts_text = format!("{starts}\n");
     for (name, content) in [
         (MODEL, blob),
         (SCANS, &bytes[..]),
+        (STARTS, starts_text.as_bytes()),
         (EXPECTED, text.as_bytes()),
     ] {
         let path = dir.join(name);
