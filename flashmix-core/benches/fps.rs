@@ -1,13 +1,15 @@
 //! Farthest point sampling: 1024 of 30 k points, 4096 of 50 k points and a voxelised
-//! scan's 1024 of 4 186, f32 and fixed point, the plain loop and the bucketed sampler.
+//! scan's 1024 of 4 186, f32 and fixed point, the plain loop and the bucketed sampler;
+//! and eight starts of 128 of a scan's 4 700 voxels (the localiser's default), a tree a
+//! start against one tree for all ([`BucketTree`]).
 //! `cargo bench -p flashmix-core --bench fps`; `bench/fps_vs_fpsample.py` runs the same
 //! sizes against the `fpsample` Python package in one go.
 
 use criterion::measurement::WallTime;
 use criterion::{BenchmarkGroup, Criterion, criterion_group, criterion_main};
 use flashmix_core::fps::{
-    Bounded, BucketScratch, Fixed3, Node, bucketed_sample, farthest_point_sample, quantize_points,
-    tree_len,
+    Bounded, BucketScratch, BucketTree, Fixed3, Node, bucketed_sample, farthest_point_sample,
+    quantize_points, tree_len,
 };
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -70,6 +72,48 @@ fn bench(c: &mut Criterion) {
         bench_bucketed(&mut g, &format!("f32-bucketed/{m}_of_{n}"), &pts, m);
         bench_bucketed(&mut g, &format!("fixed-bucketed/{m}_of_{n}"), &q, m);
     }
+    g.finish();
+    bench_starts(c);
+}
+
+/// Eight starts spread over one scan: a tree built for each, and one tree sampled eight
+/// times (the same picks).
+fn bench_starts(c: &mut Criterion) {
+    let mut g = c.benchmark_group("fps-starts");
+    g.sample_size(20);
+    let (n, m, k) = (4_700usize, 128usize, 8usize);
+    let pts = cloud(n);
+    let starts: Vec<usize> = (0..k).map(|j| j * n / k).collect();
+    let (mut sorted, mut order) = (vec![[0f32; 3]; n], vec![0u64; n]);
+    let (mut md, mut nodes) = (vec![0f32; n], vec![Node::default(); tree_len(n)]);
+    let mut out = vec![0u32; m];
+    g.bench_function(format!("tree-a-start/{k}x{m}_of_{n}"), |b| {
+        b.iter(|| {
+            for &start in &starts {
+                let scratch = BucketScratch {
+                    points: &mut sorted,
+                    order: &mut order,
+                    min_dist: &mut md,
+                    nodes: &mut nodes,
+                };
+                bucketed_sample(black_box(&pts), start, &mut out, scratch).unwrap();
+            }
+        })
+    });
+    g.bench_function(format!("one-tree/{k}x{m}_of_{n}"), |b| {
+        b.iter(|| {
+            let scratch = BucketScratch {
+                points: &mut sorted,
+                order: &mut order,
+                min_dist: &mut md,
+                nodes: &mut nodes,
+            };
+            let mut tree = BucketTree::build(black_box(&pts), scratch).unwrap();
+            for &start in &starts {
+                tree.sample(start, &mut out).unwrap();
+            }
+        })
+    });
     g.finish();
 }
 

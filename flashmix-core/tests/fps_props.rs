@@ -1,8 +1,8 @@
 //! Farthest point sampling against its brute-force definition.
 
 use flashmix_core::fps::{
-    Bounded, BucketScratch, Fixed3, Node, SamplePoint, bucketed_sample, farthest_point_sample,
-    quantize_points, scalar_step, two_pass_step,
+    Bounded, BucketScratch, BucketTree, Fixed3, Node, SamplePoint, bucketed_sample,
+    farthest_point_sample, quantize_points, scalar_step, two_pass_step,
 };
 use proptest::prelude::*;
 
@@ -139,6 +139,34 @@ proptest! {
         let mut mdq = vec![0i32; q.len()];
         farthest_point_sample(&q, start, &mut out, &mut mdq).unwrap();
         prop_assert_eq!(bucketed(&q, start, m, buckets), out);
+    }
+
+    #[test]
+    fn one_tree_samples_every_start_as_a_fresh_sampling_does(
+        pts in prop_oneof![scene(), cloud()],
+        m in 1usize..160,
+        seeds in prop::collection::vec(any::<usize>(), 1..6),
+        buckets in 1usize..40,
+    ) {
+        // Each sampling leaves the scratch's distances and bests behind: the next start
+        // must not see them.
+        let n = pts.len();
+        let (mut sorted, mut order) = (vec![<[f32; 3]>::default(); n], vec![0u64; n]);
+        let (mut md, mut b) = (vec![0f32; n], vec![Node::default(); buckets]);
+        let scratch = BucketScratch {
+            points: &mut sorted,
+            order: &mut order,
+            min_dist: &mut md,
+            nodes: &mut b,
+        };
+        let mut tree = BucketTree::build(&pts, scratch).unwrap();
+        for seed in seeds {
+            let start = seed % n;
+            let mut out = vec![0u32; m];
+            prop_assert_eq!(tree.sample(start, &mut out), Ok(m.min(n)));
+            prop_assert_eq!(out, bucketed(&pts, start, m, buckets), "start {}", start);
+        }
+        prop_assert!(tree.sample(n, &mut [0u32; 4]).is_err(), "a start past the points");
     }
 
     #[test]

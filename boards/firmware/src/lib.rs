@@ -21,7 +21,7 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
-use flashmix_core::fps::{self, BucketScratch, Node};
+use flashmix_core::fps::{BucketScratch, BucketTree, Node};
 use flashmix_core::infer::{Observer, Stage};
 use flashmix_core::kernel::{self, KernelMismatch};
 use flashmix_core::scans::{ScanSet, ScanSetError};
@@ -250,17 +250,20 @@ pub fn run<const N: usize, const T: usize, const M: usize>(
             last: t0,
             ticks: StageTicks::default(),
         };
+        // The sampler's kd-tree is the scan's, not a start's: built once, sampled K times.
+        let sampler = BucketScratch {
+            points: &mut b.points,
+            order: &mut b.order,
+            min_dist: &mut b.min_dist,
+            nodes: &mut b.nodes,
+        };
+        let mut tree =
+            BucketTree::build(s.points, sampler).map_err(|e| infer(InferError::from(e)))?;
         let mut fps_ticks = 0;
         estimates.clear();
         for k in 0..starts {
-            let sampler = BucketScratch {
-                points: &mut b.points,
-                order: &mut b.order,
-                min_dist: &mut b.min_dist,
-                nodes: &mut b.nodes,
-            };
             let start = spaced_start(k, starts, s.points.len());
-            fps::bucketed_sample(s.points, start, picks, sampler)
+            tree.sample(start, picks)
                 .map_err(|e| infer(InferError::from(e)))?;
             fps_ticks += obs.lap();
             let estimate = reg

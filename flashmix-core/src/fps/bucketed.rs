@@ -125,7 +125,7 @@ impl<P: Bounded> Default for Node<P> {
     }
 }
 
-/// The working memory of [`bucketed_sample`]. `points`, `order` and `min_dist` need one
+/// The working memory of [`bucketed_sample`] and [`BucketTree`]. `points`, `order` and `min_dist` need one
 /// entry per input point; `nodes` at least one entry. On return `order[k]` is the input
 /// index of bucket position `k` and `min_dist[k]` its squared distance to the picked set
 /// (`P::PICKED` for picked points).
@@ -295,93 +295,177 @@ impl<P: Bounded> Tree<'_, P> {
 /// Farthest point sampling of `out.len()` indices from `points`, starting at `start`, with
 /// the same picks as [`farthest_point_sample`](super::farthest_point_sample) and the same
 /// padding when `points.len() < out.len()`. Returns the number of distinct points picked.
+/// Several starts of one scan build the tree once with [`BucketTree`].
 pub fn bucketed_sample<P: Bounded>(
     points: &[P],
     start: usize,
     out: &mut [u32],
     scratch: BucketScratch<'_, P>,
 ) -> Result<usize, FpsError> {
-    let n = points.len();
-    let shortest = scratch
-        .points
-        .len()
-        .min(scratch.order.len())
-        .min(scratch.min_dist.len());
-    check(n, start, shortest)?;
+    check(points.len(), start, scratch.shortest())?;
     if scratch.nodes.is_empty() {
         return Err(FpsError::ScratchTooSmall {
             needed: 1,
             given: 0,
         });
     }
-    if let Some(all) = keep_all(n, start, out) {
+    if let Some(all) = keep_all(points.len(), start, out) {
         return Ok(all);
     }
-    let Some((first, rest)) = out.split_first_mut() else {
-        return Ok(0);
-    };
-    let cap = scratch.nodes.len().div_ceil(2).min(n);
-    let leaves = 1usize << (usize::BITS - 1 - cap.leading_zeros());
-    let (sorted, order) = (&mut scratch.points[..n], &mut scratch.order[..n]);
-    for (k, o) in order.iter_mut().enumerate() {
-        *o = k as u64;
+    BucketTree::build(points, scratch)?.sample(start, out)
+}
+
+impl<P: Bounded> BucketScratch<'_, P> {
+    /// Points the scratch holds: the shortest of its per-point slices.
+    fn shortest(&self) -> usize {
+        self.points
+            .len()
+            .min(self.order.len())
+            .min(self.min_dist.len())
     }
-    split(points, order, leaves);
-    for (s, &i) in sorted.iter_mut().zip(order.iter()) {
-        *s = points[i as usize];
+}
+
+/// The kd-tree of one point set over a [`BucketScratch`], built once and sampled from any
+/// number of starts: the tree does not depend on the start, so a scan sampled from K
+/// starts pays for one build and K pick loops. Each [`BucketTree::sample`] gives what
+/// [`bucketed_sample`] gives from the same start.
+///
+/// ```
+/// use flashmix_core::fps::{BucketScratch, BucketTree, Node, bucketed_sample, tree_len};
+/// let points: Vec<[f32; 3]> = (0..500).map(|i| [i as f32, (i * i % 17) as f32, 0.0]).collect();
+/// let n = points.len();
+/// let (mut sorted, mut order, mut md) = (vec![[0f32; 3]; n], vec![0u64; n], vec![0f32; n]);
+/// let mut nodes = vec![Node::default(); tree_len(n)];
+/// let scratch = BucketScratch {
+///     points: &mut sorted,
+///     order: &mut order,
+///     min_dist: &mut md,
+///     nodes: &mut nodes,
+/// };
+/// let mut tree = BucketTree::build(&points, scratch).unwrap();
+/// let (mut from_0, mut from_250) = ([0u32; 8], [0u32; 8]);
+/// tree.sample(0, &mut from_0).unwrap();
+/// tree.sample(250, &mut from_250).unwrap();
+/// assert_eq!((from_0[1], from_250[0]), (499, 250));
+/// ```
+pub struct BucketTree<'a, P: Bounded> {
+    /// The points in bucket order.
+    points: &'a mut [P],
+    /// The input index of each bucket position.
+    order: &'a mut [u64],
+    /// Each bucket position's distance to the picked set of the last sampling.
+    min_dist: &'a mut [P::Dist],
+    /// `2 leaves - 1` nodes; their boxes and runs are the tree, their bests a sampling's.
+    nodes: &'a mut [Node<P>],
+    leaves: usize,
+}
+
+impl<'a, P: Bounded> BucketTree<'a, P> {
+    /// Builds the tree of `points` in `scratch` (sized as for [`bucketed_sample`]).
+    pub fn build(points: &[P], scratch: BucketScratch<'a, P>) -> Result<Self, FpsError> {
+        let n = points.len();
+        check(n, 0, scratch.shortest())?;
+        if scratch.nodes.is_empty() {
+            return Err(FpsError::ScratchTooSmall {
+                needed: 1,
+                given: 0,
+            });
+        }
+        let cap = scratch.nodes.len().div_ceil(2).min(n);
+        let leaves = 1usize << (usize::BITS - 1 - cap.leading_zeros());
+        let BucketScratch {
+            points: sorted,
+            order,
+            min_dist,
+            nodes,
+        } = scratch;
+        let (sorted, order) = (&mut sorted[..n], &mut order[..n]);
+        for (k, o) in order.iter_mut().enumerate() {
+            *o = k as u64;
+        }
+        split(points, order, leaves);
+        for (s, &i) in sorted.iter_mut().zip(order.iter()) {
+            *s = points[i as usize];
+        }
+        let nodes = &mut nodes[..2 * leaves - 1];
+        for (k, node) in nodes[leaves - 1..].iter_mut().enumerate() {
+            let (s, e) = (boundary(n, k, leaves), boundary(n, k + 1, leaves));
+            let (lo, hi) = bounds(sorted[s..e].iter().copied());
+            *node = Node {
+                lo,
+                hi,
+                start: s as u32,
+                end: e as u32,
+                best: P::FAR,
+                best_at: s as u32,
+            };
+        }
+        for i in (0..leaves - 1).rev() {
+            let (l, r) = (nodes[2 * i + 1], nodes[2 * i + 2]);
+            nodes[i] = Node {
+                lo: l.lo.lower(&r.lo),
+                hi: l.hi.upper(&r.hi),
+                start: l.start,
+                end: r.end,
+                ..l
+            };
+        }
+        Ok(BucketTree {
+            points: sorted,
+            order,
+            min_dist: &mut min_dist[..n],
+            nodes,
+            leaves,
+        })
     }
-    let nodes = &mut scratch.nodes[..2 * leaves - 1];
-    for (k, node) in nodes[leaves - 1..].iter_mut().enumerate() {
-        let (s, e) = (boundary(n, k, leaves), boundary(n, k + 1, leaves));
-        let (lo, hi) = bounds(sorted[s..e].iter().copied());
-        *node = Node {
-            lo,
-            hi,
-            start: s as u32,
-            end: e as u32,
-            best: P::FAR,
-            best_at: s as u32,
+
+    /// Farthest point sampling of `out.len()` indices from input point `start`: the picks
+    /// and padding of [`bucketed_sample`] from that start. Returns the number of
+    /// distinct points picked.
+    pub fn sample(&mut self, start: usize, out: &mut [u32]) -> Result<usize, FpsError> {
+        let n = self.points.len();
+        check(n, start, n)?;
+        if let Some(all) = keep_all(n, start, out) {
+            return Ok(all);
+        }
+        let Some((first, rest)) = out.split_first_mut() else {
+            return Ok(0);
         };
-    }
-    for i in (0..leaves - 1).rev() {
-        let (l, r) = (nodes[2 * i + 1], nodes[2 * i + 2]);
-        nodes[i] = Node {
-            lo: l.lo.lower(&r.lo),
-            hi: l.hi.upper(&r.hi),
-            start: l.start,
-            end: r.end,
-            ..l
+        let leaves = self.leaves;
+        // A fresh sampling: every distance unknown, each bucket's best its first position.
+        self.min_dist.fill(P::FAR);
+        for node in &mut self.nodes[leaves - 1..] {
+            node.best = P::FAR;
+            node.best_at = node.start;
+        }
+        let mut tree = Tree {
+            points: self.points,
+            order: self.order,
+            md: self.min_dist,
+            nodes: self.nodes,
+            leaves,
         };
-    }
-    let md = &mut scratch.min_dist[..n];
-    md.fill(P::FAR);
-    let mut tree = Tree {
-        points: sorted,
-        order,
-        md,
-        nodes,
-        leaves,
-    };
-    for i in (0..leaves - 1).rev() {
-        tree.combine(i);
-    }
-    let at = tree
-        .order
-        .iter()
-        .position(|&i| i == start as u64)
-        .unwrap_or(0);
-    tree.pick(at);
-    *first = start as u32;
-    let picked = rest.len() + 1;
-    let mut last = points[start];
-    for slot in rest.iter_mut() {
-        tree.update(0, &last);
-        let at = tree.nodes[0].best_at as usize;
+        for i in (0..leaves - 1).rev() {
+            tree.combine(i);
+        }
+        let at = tree
+            .order
+            .iter()
+            .position(|&i| i == start as u64)
+            .unwrap_or(0);
         tree.pick(at);
-        last = tree.points[at];
-        *slot = tree.order[at] as u32;
+        *first = start as u32;
+        let picked = rest.len() + 1;
+        let mut last = tree.points[at];
+        for slot in rest.iter_mut() {
+            tree.update(0, &last);
+            let at = tree.nodes[0].best_at as usize;
+            tree.pick(at);
+            last = tree.points[at];
+            *slot = tree.order[at] as u32;
+        }
+        Ok(picked)
     }
-    Ok(picked)
 }
 
 #[cfg(test)]

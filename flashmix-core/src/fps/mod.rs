@@ -20,11 +20,12 @@
 //!   `min_dist` slice (one entry per point), and its time is `O(N * M)`;
 //! - [`bucketed_sample`], which skips whole kd-tree buckets a pick cannot change
 //!   ([`bucketed`]): several times faster on LiDAR scans, for four scratch slices of the
-//!   caller's.
+//!   caller's. Its tree does not depend on the start: [`BucketTree`] builds it once and
+//!   samples one scan from several starts.
 
 pub mod bucketed;
 
-pub use bucketed::{Bounded, BucketScratch, Node, bucketed_sample, tree_len};
+pub use bucketed::{Bounded, BucketScratch, BucketTree, Node, bucketed_sample, tree_len};
 
 /// Why sampling could not run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

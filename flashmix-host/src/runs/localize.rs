@@ -241,7 +241,8 @@ impl<'m, 'b> ScanLocalizer<'m, 'b> {
         index: u64,
         scratch: &mut [f32],
     ) -> Result<Estimate, LocalizeError> {
-        let (s, mut front) = self.front.process_timed(scan, index)?;
+        let k = self.front.starts.max(1) as u64;
+        let (s, others, front) = self.front.process_starts(scan, index, k)?;
         let mut regress = 0.0;
         let mut run = |descriptors: &[f32]| {
             let clock = Instant::now();
@@ -255,8 +256,7 @@ impl<'m, 'b> ScanLocalizer<'m, 'b> {
         let first = run(&s.descriptors)?;
         let mut starts = vec![first];
         let mut sampled = s.idx.clone();
-        for k in 1..self.front.starts.max(1) as u64 {
-            let (idx, d) = self.front.restart(&s, index, k, &scan.source, &mut front)?;
+        for (idx, d) in others {
             starts.push(run(&d)?);
             sampled.extend(idx);
         }

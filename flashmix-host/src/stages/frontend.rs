@@ -12,7 +12,7 @@ use crate::io::scan::PosedScan;
 use crate::stages::backbone::Backbone;
 use crate::stages::preprocess::{PreprocessConfig, PreprocessStats, preprocess};
 use flashmix_core::blob::InputSource;
-use flashmix_core::fps::{BucketScratch, FpsError, Node, bucketed_sample, tree_len};
+use flashmix_core::fps::{BucketScratch, BucketTree, FpsError, Node, tree_len};
 use std::path::Path;
 
 /// Where farthest point sampling starts on each scan.
@@ -254,6 +254,21 @@ impl FrontEnd<'_> {
         scan: &PosedScan,
         index: u64,
     ) -> Result<(Sampled, FrontTimes), FrontEndError> {
+        self.process_starts(scan, index, 1)
+            .map(|(first, _, times)| (first, times))
+    }
+
+    /// The whole front end on scan `index` from `starts` sampling starts, the scan
+    /// preprocessed once and its kd-tree built once ([`sample_starts`]): start 0 as
+    /// [`FrontEnd::process`] gives it, and for each further start `k` the M indices and
+    /// descriptors the buffer build gives its pass `k` ([`restart_index`]). With the
+    /// seconds each stage took, over every start.
+    pub fn process_starts(
+        &self,
+        scan: &PosedScan,
+        index: u64,
+        starts: u64,
+    ) -> Result<(Sampled, Vec<Restart>, FrontTimes), FrontEndError> {
         let mut times = FrontTimes::default();
         let mut clock = std::time::Instant::now();
         let mut lap = |slot: &mut f64| {
@@ -263,52 +278,30 @@ impl FrontEnd<'_> {
         };
         let (voxels, stats) = self.voxels_counted(scan)?;
         lap(&mut times.preprocess);
-        let idx = self.sample_from(&voxels, index, &scan.source)?;
+        let n = voxels.len();
+        let at: Vec<usize> = (0..starts.max(1))
+            .map(|k| self.start.start(restart_index(index, k), n))
+            .collect();
+        let picks =
+            sample_starts(&voxels, &at, self.points).map_err(|error| FrontEndError::Sampling {
+                source_name: scan.source.clone(),
+                error,
+            })?;
         lap(&mut times.sample);
-        let descriptors = self.describe(&voxels, &idx);
+        let mut described = picks.into_iter().map(|idx| {
+            let descriptors = self.describe(&voxels, &idx);
+            (idx, descriptors)
+        });
+        let (idx, descriptors) = described.next().unwrap_or_default();
+        let others = described.collect();
         lap(&mut times.describe);
-        let sampled = Sampled {
+        let first = Sampled {
             voxels,
             idx,
             descriptors,
             stats,
         };
-        Ok((sampled, times))
-    }
-
-    /// The M voxel indices FPS picks from scan `index`'s start.
-    fn sample_from(
-        &self,
-        voxels: &[[f32; 3]],
-        index: u64,
-        source: &str,
-    ) -> Result<Vec<u32>, FrontEndError> {
-        let start = self.start.start(index, voxels.len());
-        sample(voxels, start, self.points).map_err(|error| FrontEndError::Sampling {
-            source_name: source.to_string(),
-            error,
-        })
-    }
-
-    /// Start `k` of scan `index` (already through [`FrontEnd::process`] as `first`, its
-    /// start 0): the M indices and descriptors FPS and the backbone give from the start
-    /// the buffer build gives its pass `k` ([`restart_index`]), without preprocessing
-    /// the scan again. Adds the seconds sampling and describing took to `times`.
-    pub fn restart(
-        &self,
-        first: &Sampled,
-        index: u64,
-        k: u64,
-        source: &str,
-        times: &mut FrontTimes,
-    ) -> Result<(Vec<u32>, Vec<f32>), FrontEndError> {
-        let clock = std::time::Instant::now();
-        let idx = self.sample_from(&first.voxels, restart_index(index, k), source)?;
-        let sampled = clock.elapsed().as_secs_f64();
-        let descriptors = self.describe(&first.voxels, &idx);
-        times.sample += sampled;
-        times.describe += clock.elapsed().as_secs_f64() - sampled;
-        Ok((idx, descriptors))
+        Ok((first, others, times))
     }
 
     /// The backbone's descriptors of `points[q]` for each `q` in `queries`.
@@ -328,6 +321,10 @@ impl FrontEnd<'_> {
     }
 }
 
+/// A further sampling start of a scan ([`FrontEnd::process_starts`]): its M voxel indices
+/// and their descriptors.
+pub type Restart = (Vec<u32>, Vec<f32>);
+
 /// `points` without repeats (the starts of one scan share many, and a scan with fewer
 /// voxel points than M repeats some), each where it first comes.
 pub fn distinct(points: Vec<[f32; 3]>) -> Vec<[f32; 3]> {
@@ -341,8 +338,17 @@ pub fn distinct(points: Vec<[f32; 3]>) -> Vec<[f32; 3]> {
 /// Farthest point sampling of `m` of `points` from `start`: the core's bucketed sampler
 /// on freshly allocated scratch, with the exact sampler's picks.
 pub fn sample(points: &[[f32; 3]], start: usize, m: usize) -> Result<Vec<u32>, FpsError> {
+    let mut picks = sample_starts(points, &[start], m)?;
+    Ok(picks.pop().unwrap_or_default())
+}
+
+/// [`sample`] from each of `starts`, the kd-tree built once ([`BucketTree`]).
+pub fn sample_starts(
+    points: &[[f32; 3]],
+    starts: &[usize],
+    m: usize,
+) -> Result<Vec<Vec<u32>>, FpsError> {
     let n = points.len();
-    let mut idx = vec![0u32; m];
     let (mut sorted, mut order, mut md) = (vec![[0f32; 3]; n], vec![0u64; n], vec![0f32; n]);
     let mut nodes = vec![Node::default(); tree_len(n)];
     let scratch = BucketScratch {
@@ -351,8 +357,15 @@ pub fn sample(points: &[[f32; 3]], start: usize, m: usize) -> Result<Vec<u32>, F
         min_dist: &mut md,
         nodes: &mut nodes,
     };
-    bucketed_sample(points, start, &mut idx, scratch)?;
-    Ok(idx)
+    let mut tree = BucketTree::build(points, scratch)?;
+    starts
+        .iter()
+        .map(|&start| {
+            let mut idx = vec![0u32; m];
+            tree.sample(start, &mut idx)?;
+            Ok(idx)
+        })
+        .collect()
 }
 
 /// Fails unless the model at `model` (whose blob records `recorded`) reads descriptors
@@ -441,6 +454,44 @@ mod tests {
                     .all(|(p, q)| p[2] == q[2])
             );
         }
+    }
+
+    #[test]
+    fn starts_from_one_tree_give_each_start_as_its_own_pass_does() {
+        use crate::stages::backbone::Geometric;
+        // A scan of a few thousand voxels: about 80 buckets, so the starts share a tree.
+        let points: Vec<[f32; 3]> = (0..6000)
+            .map(|i| {
+                let a = i as f32 * 0.013;
+                let r = 5.0 + (i % 97) as f32 * 0.4;
+                [r * a.cos(), r * a.sin(), (i % 11) as f32 * 0.3 - 1.0]
+            })
+            .collect();
+        let scan = PosedScan {
+            source: "test".into(),
+            scan: Scan::from_points(points, None),
+            pose: Isometry3::identity(),
+        };
+        let backbone = Geometric::default();
+        let front = FrontEnd::seeded(PreprocessConfig::default(), 64, 11, &backbone);
+        let index = 3;
+        let (first, more, _) = front.process_starts(&scan, index, 5).unwrap();
+        let own = front.process(&scan, index).unwrap();
+        assert_eq!(
+            (&first.idx, &first.descriptors),
+            (&own.idx, &own.descriptors)
+        );
+        assert_eq!(more.len(), 4);
+        for (k, (idx, descriptors)) in (1..).zip(&more) {
+            let own = front.process(&scan, restart_index(index, k)).unwrap();
+            assert_eq!(
+                (idx, descriptors),
+                (&own.idx, &own.descriptors),
+                "start {k}"
+            );
+            assert_ne!(idx, &first.idx, "start {k} is another sampling");
+        }
+        assert!(front.process_starts(&scan, index, 1).unwrap().1.is_empty());
     }
 
     #[test]
