@@ -288,10 +288,7 @@ impl FrontEnd<'_> {
                 error,
             })?;
         lap(&mut times.sample);
-        let mut described = picks.into_iter().map(|idx| {
-            let descriptors = self.describe(&voxels, &idx);
-            (idx, descriptors)
-        });
+        let mut described = self.describe_starts(&voxels, picks).into_iter();
         let (idx, descriptors) = described.next().unwrap_or_default();
         let others = described.collect();
         lap(&mut times.describe);
@@ -302,6 +299,38 @@ impl FrontEnd<'_> {
             stats,
         };
         Ok((first, others, times))
+    }
+
+    /// Each start's picks with their descriptors. Several starts are described in one
+    /// backbone call over the voxels they picked, each voxel once (the starts share many,
+    /// and the call builds its neighbour search once), then each start's rows gathered:
+    /// the same rows as a call a start, since a point's descriptor is its own.
+    fn describe_starts(&self, points: &[[f32; 3]], picks: Vec<Vec<u32>>) -> Vec<Restart> {
+        if picks.len() < 2 {
+            return picks
+                .into_iter()
+                .map(|idx| {
+                    let descriptors = self.describe(points, &idx);
+                    (idx, descriptors)
+                })
+                .collect();
+        }
+        let mut union = picks.concat();
+        union.sort_unstable();
+        union.dedup();
+        let rows = self.describe(points, &union);
+        let d = self.backbone.channels();
+        picks
+            .into_iter()
+            .map(|idx| {
+                let mut descriptors = Vec::with_capacity(idx.len() * d);
+                for q in &idx {
+                    let r = union.binary_search(q).unwrap_or_default();
+                    descriptors.extend_from_slice(&rows[r * d..(r + 1) * d]);
+                }
+                (idx, descriptors)
+            })
+            .collect()
     }
 
     /// The backbone's descriptors of `points[q]` for each `q` in `queries`.
@@ -456,9 +485,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn starts_from_one_tree_give_each_start_as_its_own_pass_does() {
-        use crate::stages::backbone::Geometric;
+    /// Checks that [`FrontEnd::process_starts`] with `backbone` gives every start what its
+    /// own pass gives (one start per call).
+    fn starts_match_their_own_passes(backbone: &dyn Backbone) {
         // A scan of a few thousand voxels: about 80 buckets, so the starts share a tree.
         let points: Vec<[f32; 3]> = (0..6000)
             .map(|i| {
@@ -472,8 +501,7 @@ mod tests {
             scan: Scan::from_points(points, None),
             pose: Isometry3::identity(),
         };
-        let backbone = Geometric::default();
-        let front = FrontEnd::seeded(PreprocessConfig::default(), 64, 11, &backbone);
+        let front = FrontEnd::seeded(PreprocessConfig::default(), 64, 11, backbone);
         let index = 3;
         let (first, more, _) = front.process_starts(&scan, index, 5).unwrap();
         let own = front.process(&scan, index).unwrap();
@@ -484,14 +512,20 @@ mod tests {
         assert_eq!(more.len(), 4);
         for (k, (idx, descriptors)) in (1..).zip(&more) {
             let own = front.process(&scan, restart_index(index, k)).unwrap();
-            assert_eq!(
-                (idx, descriptors),
-                (&own.idx, &own.descriptors),
-                "start {k}"
-            );
+            assert_eq!(idx, &own.idx, "start {k}");
+            // Bit for bit: one backbone call for all starts gives each row as its own did.
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(descriptors), bits(&own.descriptors), "start {k}");
             assert_ne!(idx, &first.idx, "start {k} is another sampling");
         }
         assert!(front.process_starts(&scan, index, 1).unwrap().1.is_empty());
+    }
+
+    #[test]
+    fn starts_from_one_tree_and_one_backbone_call_give_each_start_as_its_own_pass_does() {
+        starts_match_their_own_passes(&crate::stages::backbone::Geometric::default());
+        #[cfg(feature = "learned")]
+        starts_match_their_own_passes(&crate::stages::backbone::Learned::shipped());
     }
 
     #[test]
