@@ -105,6 +105,11 @@ impl PointAugment {
         (delta, [self.shift_m * u(2), self.shift_m * u(3)])
     }
 
+    /// Whether every pass is the scan unchanged (no turn, no shift).
+    pub fn is_identity(&self) -> bool {
+        self.yaw_deg == 0.0 && self.shift_m == 0.0
+    }
+
     /// `scan` changed as pass `pass` of scan `index` draws it (pass 0: unchanged).
     pub fn apply(&self, scan: &PosedScan, seed: u64, index: u64, pass: u64) -> PosedScan {
         let mut out = scan.clone();

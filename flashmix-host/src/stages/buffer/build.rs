@@ -17,7 +17,7 @@ use crate::io::error::ReadError;
 use crate::io::read::ScanIter;
 use crate::io::scan::PosedScan;
 use crate::stages::backbone::Backbone;
-use crate::stages::frontend::{FrontEnd, PointAugment, preprocess_hash, restart_index};
+use crate::stages::frontend::{FrontEnd, PointAugment, Sampled, preprocess_hash, restart_index};
 use crate::stages::preprocess::PreprocessConfig;
 use half::vec::HalfFloatVecExt;
 use indicatif::ProgressBar;
@@ -215,6 +215,41 @@ fn process(
     let (m, d) = (front.points, front.backbone.channels());
     let passes = cfg.passes.max(1) as u64;
     let mut out = Vec::with_capacity(passes as usize * record_size(m, d));
+    let counts_of = |s: &Sampled| ScanCounts {
+        scans: 1,
+        read: s.stats.input,
+        non_finite: scan.scan.dropped_non_finite,
+        range: s.stats.range,
+        ground: s.stats.ground,
+        voxels: s.voxels.len(),
+        sparse: usize::from(s.voxels.len() < m),
+    };
+    // A record of `pass`, the scan as that pass saw it (its pose turned with its points).
+    let record = |pass: &PosedScan,
+                  voxels: &[[f32; 3]],
+                  idx: &[u32],
+                  descriptors: &[f32],
+                  out: &mut Vec<u8>| {
+        Record {
+            sequence,
+            voxel_points: voxels.len() as u32,
+            timestamp: pass.scan.timestamp,
+            pose: pass.pose,
+            xyz: idx.iter().map(|&i| voxels[i as usize]).collect(),
+            descriptors: Vec::from_f32_slice(descriptors),
+        }
+        .encode(out);
+    };
+    if cfg.augment.is_identity() {
+        // Every pass is the same points from another start (a test buffer's): one
+        // preprocessing, one kd-tree and one backbone call for all of them.
+        let (s, others, _) = front.process_starts(scan, index, passes)?;
+        record(scan, &s.voxels, &s.idx, &s.descriptors, &mut out);
+        for (idx, descriptors) in &others {
+            record(scan, &s.voxels, idx, descriptors, &mut out);
+        }
+        return Ok((out, counts_of(&s)));
+    }
     let mut counts = ScanCounts::default();
     for pass in 0..passes {
         let changed;
@@ -227,25 +262,9 @@ fn process(
         // Pass 0 samples as a one-pass build does; the others from starts of their own.
         let s = front.process(scan, restart_index(index, pass))?;
         if pass == 0 {
-            counts = ScanCounts {
-                scans: 1,
-                read: s.stats.input,
-                non_finite: scan.scan.dropped_non_finite,
-                range: s.stats.range,
-                ground: s.stats.ground,
-                voxels: s.voxels.len(),
-                sparse: usize::from(s.voxels.len() < m),
-            };
+            counts = counts_of(&s);
         }
-        Record {
-            sequence,
-            voxel_points: s.voxels.len() as u32,
-            timestamp: scan.scan.timestamp,
-            pose: scan.pose,
-            xyz: s.points(),
-            descriptors: Vec::from_f32_slice(&s.descriptors),
-        }
-        .encode(&mut out);
+        record(scan, &s.voxels, &s.idx, &s.descriptors, &mut out);
     }
     Ok((out, counts))
 }
