@@ -15,6 +15,7 @@
 //! [`Outcome`] says why, so a refinement cannot make a pose worse by much.
 
 use super::map::RefineMap;
+use super::near::{Nearest, Neighbourhoods};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Isometry3, Matrix6, UnitQuaternion, Vector3, Vector6};
 
@@ -205,6 +206,8 @@ impl Refiner {
         if src.len() < s.min_points.max(6) {
             return keep(Outcome::TooFewPoints, 0.0, 0.0, 0);
         }
+        // Each scan point's stored points nearby: most steps need no query of the tree.
+        let mut near = Neighbourhoods::new(&self.points, &self.map.points, src.len());
         let mut pose = *prior;
         let (mut steps, mut level, mut at_end) = (0, 0usize, false);
         let n = s.iterations.max(1);
@@ -217,7 +220,7 @@ impl Refiner {
             } else {
                 s.start_m * (s.end_m / s.start_m).powf(level as f64 / (n - 1) as f64)
             };
-            let pairs = self.pairs(&src, &pose, reach);
+            let pairs = self.pairs(&src, &pose, reach, &mut near);
             // The first pairs are at the regressed pose: its fitness comes with them.
             let fit0 = *fit0.get_or_insert(pairs.inliers as f64 / src.len() as f64);
             // Pairs thin out as the reach shrinks: the steps so far stand and are judged.
@@ -247,7 +250,7 @@ impl Refiner {
         let fit0 = fit0.unwrap_or(0.0);
         // The pairs at the registered pose at the last step's reach: its fitness (which
         // does not depend on the reach) and covariance.
-        let last = self.pairs(&src, &pose, last_reach);
+        let last = self.pairs(&src, &pose, last_reach, &mut near);
         let fit = last.inliers as f64 / src.len() as f64;
         let shift = (pose.translation.vector - prior.translation.vector).norm();
         let turn = pose.rotation.angle_to(&prior.rotation).to_degrees();
@@ -280,17 +283,6 @@ impl Refiner {
         }
     }
 
-    /// The nearest stored point to `p` and its squared distance.
-    fn nearest(&self, p: &Vector3<f64>) -> (usize, f64) {
-        let q = [p.x as f32, p.y as f32, p.z as f32];
-        let r = self
-            .points
-            .query(&q)
-            .nearest_one::<SquaredEuclidean<f32>>()
-            .execute();
-        (r.item as usize, r.distance as f64)
-    }
-
     /// Distance from `pose`'s position to the nearest training position.
     fn distance_to_training(&self, pose: &Isometry3<f64>) -> f64 {
         let t = pose.translation.vector;
@@ -305,7 +297,13 @@ impl Refiner {
     /// The point-to-plane normal equations of the pairs within `reach` at `pose` (turn
     /// about the sensor, then shift), and how many scan points lie within
     /// [`IcpSettings::inlier_m`] of a stored point.
-    fn pairs(&self, src: &[Vector3<f64>], pose: &Isometry3<f64>, reach: f64) -> Pairs {
+    fn pairs(
+        &self,
+        src: &[Vector3<f64>],
+        pose: &Isometry3<f64>,
+        reach: f64,
+        near: &mut Neighbourhoods,
+    ) -> Pairs {
         let mut out = Pairs {
             h: Matrix6::zeros(),
             g: Vector6::zeros(),
@@ -315,10 +313,16 @@ impl Refiner {
         };
         let width = reach / 3.0;
         let inlier2 = self.settings.inlier_m.powi(2);
-        for s in src {
+        for (i, s) in src.iter().enumerate() {
             let turned = pose.rotation * s;
             let p = turned + pose.translation.vector;
-            let (k, d2) = self.nearest(&p);
+            let q = [p.x as f32, p.y as f32, p.z as f32];
+            // A point with no stored point within the reach nor the inlier distance
+            // counts for neither.
+            let (k, d2) = match near.nearest(i, q, reach.max(self.settings.inlier_m)) {
+                Nearest::At(k, d2) => (k, f64::from(d2)),
+                Nearest::Beyond => continue,
+            };
             out.inliers += usize::from(d2 <= inlier2);
             let n = Vector3::from(self.map.normals[k].map(|v| v as f64));
             if d2 > reach * reach || n == Vector3::zeros() {

@@ -12,11 +12,13 @@
 //!
 //! - [`map`]: the stored points, built from a training buffer;
 //! - [`mod@file`]: `refine.fmr`, the file beside the model that carries them;
-//! - [`icp`]: the registration and the checks that decide whether it is kept.
+//! - [`icp`]: the registration and the checks that decide whether it is kept;
+//! - [`near`]: the nearest stored points of the scan points, step after step.
 
 pub mod file;
 pub mod icp;
 pub mod map;
+pub mod near;
 
 pub use file::REFINE_FILE;
 pub use icp::{IcpSettings, Outcome, Refinement, Refiner};
