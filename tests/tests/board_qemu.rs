@@ -24,9 +24,11 @@ use flashmix_host::stages::buffer;
 use flashmix_host::stages::model;
 use flashmix_tests::data;
 use indicatif::ProgressBar;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 const TARGET: &str = "thumbv7em-none-eabihf";
@@ -173,7 +175,8 @@ fn firmware(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// Runs `elf` under QEMU with a timeout; returns its exit status and output.
+/// Runs `elf` under QEMU with a timeout; returns its exit status and output. The output
+/// is read as it comes, so a firmware that prints more than a pipe holds cannot stall.
 fn qemu(elf: &Path, limit: Duration) -> (Option<i32>, String) {
     let mut child = Command::new("qemu-system-arm")
         .args(["-machine", "mps2-an500", "-cpu", "cortex-m7", "-nographic"])
@@ -185,6 +188,8 @@ fn qemu(elf: &Path, limit: Duration) -> (Option<i32>, String) {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    let stdout = drain(child.stdout.take());
+    let stderr = drain(child.stderr.take());
     let start = Instant::now();
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
@@ -197,10 +202,19 @@ fn qemu(elf: &Path, limit: Duration) -> (Option<i32>, String) {
         }
         std::thread::sleep(Duration::from_millis(50));
     };
-    let out = child.wait_with_output().unwrap();
-    let text =
-        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    let text = stdout.join().unwrap() + &stderr.join().unwrap();
     (status, text)
+}
+
+/// Reads `pipe` to its end on a thread of its own.
+fn drain<R: Read + Send + 'static>(pipe: Option<R>) -> JoinHandle<String> {
+    std::thread::spawn(move || {
+        let mut bytes = Vec::new();
+        if let Some(mut p) = pipe {
+            p.read_to_end(&mut bytes).unwrap();
+        }
+        String::from_utf8_lossy(&bytes).into_owned()
+    })
 }
 
 /// Builds the QEMU firmware with `data`, runs it, and checks every pose line against the
