@@ -8,6 +8,7 @@
 //! what the descriptors were always built with; the tree is built on the first such
 //! query. So every descriptor is the same, bit for bit, as with the kd-tree alone.
 
+use flashmix_core::fps::SamplePoint;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use std::num::NonZero;
 use std::sync::OnceLock;
@@ -64,13 +65,6 @@ impl<'a> Knn<'a> {
     pub fn points(&self) -> &'a [[f32; 3]] {
         self.points
     }
-}
-
-/// Squared distance as kiddo computes it: `((dx² + dy²) + dz²)` with `d = a - b`.
-#[inline(always)]
-fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
-    let d = |i: usize| (a[i] - b[i]) * (a[i] - b[i]);
-    d(0) + d(1) + d(2)
 }
 
 /// Edge of a grid cell in metres. The 32 nearest of a point that farthest point sampling
@@ -211,7 +205,8 @@ impl Grid {
             out.clear();
             for run in runs {
                 for (q, i) in &self.sorted[run] {
-                    let d = dist2(q, p);
+                    // `((dx² + dy²) + dz²)`, as kiddo computes it.
+                    let d = q.dist2(p);
                     if d < bound {
                         out.push((*i, d));
                     }

@@ -17,6 +17,7 @@
 //! point (unless two lie at exactly the same distance) at the same squared distance,
 //! computed in f32 as the tree computes it.
 
+use flashmix_core::fps::SamplePoint;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
 /// The nearest stored point to a scan point, as far as the caller asked.
@@ -167,19 +168,14 @@ fn nearest_of(near: &[Kept], q: [f32; 3], moved: f64) -> Option<(usize, f32)> {
         if kept.from_at - moved > best_m + Neighbourhoods::SLACK {
             break;
         }
-        let d2 = squared(q, kept.point);
+        // Summed over the axes in order, as the tree's metric sums them.
+        let d2 = q.dist2(&kept.point);
         if best.is_none_or(|(_, b)| d2 < b) {
             best = Some((kept.index as usize, d2));
             best_m = f64::from(d2).sqrt();
         }
     }
     best
-}
-
-/// Squared distance in f32, summed over the axes in order as the tree's metric sums it.
-fn squared(a: [f32; 3], b: [f32; 3]) -> f32 {
-    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
-    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
 
 /// Distance in f64; NaN (never below a bound) where `b` is NaN.
@@ -275,10 +271,8 @@ mod tests {
         assert_eq!(near.lookups(), looked);
         // Asked again at a long reach, it has to go to the tree.
         let q = [4.0, 3.0, 1.802];
-        assert_eq!(
-            near.nearest(0, q, 6.0),
-            Nearest::At(truth(&tree, q).0, truth(&tree, q).1)
-        );
+        let (k, d2) = truth(&tree, q);
+        assert_eq!(near.nearest(0, q, 6.0), Nearest::At(k, d2));
         assert!(near.lookups() > looked);
     }
 }
