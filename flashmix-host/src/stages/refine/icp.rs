@@ -14,6 +14,7 @@
 //! it, and near where training scans were taken. Otherwise the regressed pose stands and
 //! [`Outcome`] says why, so a refinement cannot make a pose worse by much.
 
+use super::grid::Grid;
 use super::map::RefineMap;
 use super::near::{Nearest, Neighbourhoods};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -153,6 +154,8 @@ pub struct Refinement {
 pub struct Refiner {
     map: RefineMap,
     points: ImmutableKdTree<f32, 3>,
+    /// The same points in columns, for the neighbourhoods' queries.
+    grid: Grid,
     positions: ImmutableKdTree<f32, 3>,
     settings: IcpSettings,
 }
@@ -175,6 +178,7 @@ impl Refiner {
         let pos: Vec<[f32; 3]> = map.positions.iter().map(|p| p.map(|v| v as f32)).collect();
         let positions = ImmutableKdTree::new_from_slice(&pos).ok()?;
         Some(Refiner {
+            grid: Grid::new(&map.points),
             map,
             points,
             positions,
@@ -206,8 +210,8 @@ impl Refiner {
         if src.len() < s.min_points.max(6) {
             return keep(Outcome::TooFewPoints, 0.0, 0.0, 0);
         }
-        // Each scan point's stored points nearby: most steps need no query of the tree.
-        let mut near = Neighbourhoods::new(&self.points, &self.map.points, src.len());
+        // Each scan point's stored points nearby: most steps need no query.
+        let mut near = Neighbourhoods::new(&self.points, &self.grid, &self.map.points, src.len());
         let mut pose = *prior;
         let (mut steps, mut level, mut at_end) = (0, 0usize, false);
         let n = s.iterations.max(1);

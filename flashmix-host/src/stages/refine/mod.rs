@@ -13,9 +13,11 @@
 //! - [`map`]: the stored points, built from a training buffer;
 //! - [`mod@file`]: `refine.fmr`, the file beside the model that carries them;
 //! - [`icp`]: the registration and the checks that decide whether it is kept;
-//! - [`near`]: the nearest stored points of the scan points, step after step.
+//! - [`near`]: the nearest stored points of the scan points, step after step;
+//! - [`grid`]: the stored points in columns, for the neighbourhoods' queries.
 
 pub mod file;
+pub mod grid;
 pub mod icp;
 pub mod map;
 pub mod near;

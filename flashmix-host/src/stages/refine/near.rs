@@ -3,9 +3,9 @@
 //! A registration asks for the nearest stored point of every scan point at every step,
 //! and on a town's million stored points each query of the kd-tree is a chain of cache
 //! misses (several microseconds). Between steps a scan point moves little: once the
-//! registration has locked on, millimetres. So where a point last went to the tree,
-//! [`Neighbourhoods`] keeps every stored point within [`Neighbourhoods::RADIUS`] of it,
-//! and answers from those while they are sure to hold the answer:
+//! registration has locked on, millimetres. So where a point last looked, [`Neighbourhoods`]
+//! keeps every stored point within [`Neighbourhoods::RADIUS`] of it (from the stored
+//! points' [`Grid`]), and answers from those while they are sure to hold the answer:
 //!
 //! - a point that moved `d` from there, with a kept point at distance `r` and
 //!   `r + d <= RADIUS`, has that kept point as its nearest (every stored point not kept
@@ -13,10 +13,12 @@
 //! - a point whose kept points all lie beyond the caller's `reach`, as does
 //!   `RADIUS - d`, has no stored point within `reach` ([`Nearest::Beyond`]);
 //!
-//! and goes to the tree again otherwise. The answers are the tree's: the same stored
+//! and looks again otherwise: in the grid, or where no stored point lies within
+//! `RADIUS`, in the kd-tree for the nearest. The answers are the tree's: the same stored
 //! point (unless two lie at exactly the same distance) at the same squared distance,
 //! computed in f32 as the tree computes it.
 
+use super::grid::Grid;
 use flashmix_core::fps::SamplePoint;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
@@ -29,19 +31,21 @@ pub enum Nearest {
     Beyond,
 }
 
-/// Each scan point's stored points nearby, from where it last went to the tree.
+/// Each scan point's stored points nearby, from where it last looked.
 pub struct Neighbourhoods<'t> {
     tree: &'t ImmutableKdTree<f32, 3>,
-    /// The points the tree was built from, in its order.
+    /// The same points in columns.
+    grid: &'t Grid,
+    /// The points the tree and the grid were built from, in their order.
     points: &'t [[f32; 3]],
-    /// Where each scan point last went to the tree; NaN where it has not.
+    /// Where each scan point last looked; NaN where it has not.
     at: Vec<[f32; 3]>,
     /// The stored points within `clear` of `at`, nearest it first.
     near: Vec<Vec<Kept>>,
     /// How far around `at` every stored point is kept (metres): [`Neighbourhoods::RADIUS`],
     /// or where none lies that near, the distance to the nearest (the one kept).
     clear: Vec<f64>,
-    /// Queries of the tree so far.
+    /// Queries of the grid and the tree so far.
     lookups: usize,
 }
 
@@ -53,14 +57,17 @@ impl<'t> Neighbourhoods<'t> {
     /// Slack (metres) for the rounding of f32 coordinates and distances in the bounds.
     const SLACK: f64 = 1e-4;
 
-    /// Neighbourhoods of `scan_points` scan points in `tree`, built from `points`.
+    /// Neighbourhoods of `scan_points` scan points in `tree` and `grid`, both built from
+    /// `points`.
     pub fn new(
         tree: &'t ImmutableKdTree<f32, 3>,
+        grid: &'t Grid,
         points: &'t [[f32; 3]],
         scan_points: usize,
     ) -> Self {
         Neighbourhoods {
             tree,
+            grid,
             points,
             at: vec![[f32::NAN; 3]; scan_points],
             near: vec![Vec::new(); scan_points],
@@ -69,7 +76,7 @@ impl<'t> Neighbourhoods<'t> {
         }
     }
 
-    /// Queries of the tree so far.
+    /// Queries of the grid and the tree so far.
     pub fn lookups(&self) -> usize {
         self.lookups
     }
@@ -99,27 +106,24 @@ impl<'t> Neighbourhoods<'t> {
         self.look_up(i, q, empty)
     }
 
-    /// Scan point `i`'s nearest stored point from the tree, keeping its neighbourhood;
-    /// `empty` where no stored point is known to lie within [`Neighbourhoods::RADIUS`].
+    /// Scan point `i`'s nearest stored point, keeping its neighbourhood from the grid;
+    /// from the tree where the neighbourhood is empty, or is known to be (`empty`).
     fn look_up(&mut self, i: usize, q: [f32; 3], empty: bool) -> Nearest {
         let near = &mut self.near[i];
         near.clear();
         self.at[i] = q;
         if !empty {
             self.lookups += 1;
-            self.tree
-                .query(&q)
-                .within::<SquaredEuclidean<f32>>(Self::RADIUS * Self::RADIUS)
-                .unsorted()
-                .with_points()
-                .visit(|r| {
-                    near.push(Kept {
-                        index: r.item,
-                        point: r.point,
-                        from_at: f64::from(r.distance).sqrt(),
-                    })
-                });
-            near.sort_unstable_by(|a, b| a.from_at.total_cmp(&b.from_at));
+            self.grid.within(q, Self::RADIUS, |w| {
+                near.push(Kept {
+                    index: w.index,
+                    point: w.point,
+                    from_at: f64::from(w.d2).sqrt(),
+                })
+            });
+            near.sort_unstable_by(|a, b| {
+                a.from_at.total_cmp(&b.from_at).then(a.index.cmp(&b.index))
+            });
             if let Some((k, d2)) = nearest_of(near, q, 0.0) {
                 self.clear[i] = f64::from(Self::RADIUS);
                 return Nearest::At(k, d2);
@@ -148,7 +152,7 @@ impl<'t> Neighbourhoods<'t> {
     }
 }
 
-/// A stored point kept near where a scan point went to the tree.
+/// A stored point kept near where a scan point last looked.
 #[derive(Clone, Copy, Debug)]
 struct Kept {
     index: u32,
@@ -229,7 +233,8 @@ mod tests {
         ) {
             let points = stored();
             let tree = ImmutableKdTree::new_from_slice(&points).unwrap();
-            let mut near = Neighbourhoods::new(&tree, &points, starts.len());
+            let grid = Grid::new(&points);
+            let mut near = Neighbourhoods::new(&tree, &grid, &points, starts.len());
             let mut at: Vec<[f32; 3]> = starts.iter().map(|&(x, y, z)| [x, y, z]).collect();
             for (s, (&(dx, dy, dz), &reach)) in steps.iter().zip(&reaches).enumerate() {
                 // Steps shrink geometrically, 0.3 m to 0.1 mm.
@@ -259,7 +264,8 @@ mod tests {
     fn a_point_far_from_every_stored_point_is_beyond_a_short_reach_and_found_at_a_long_one() {
         let points = stored();
         let tree = ImmutableKdTree::new_from_slice(&points).unwrap();
-        let mut near = Neighbourhoods::new(&tree, &points, 1);
+        let grid = Grid::new(&points);
+        let mut near = Neighbourhoods::new(&tree, &grid, &points, 1);
         let q = [4.0, 3.0, 1.8];
         let (k, d2) = truth(&tree, q);
         // 0.7 m above the floor's nearest point and below the loose point at 2.5 m.
