@@ -29,6 +29,34 @@ fn cloud(n: usize) -> Vec<[f32; 3]> {
         .collect()
 }
 
+/// The bucketed sampler's buffers for `n` points, allocated once and lent to each run.
+struct Buffers<P: Bounded> {
+    points: Vec<P>,
+    order: Vec<u64>,
+    min_dist: Vec<P::Dist>,
+    nodes: Vec<Node<P>>,
+}
+
+impl<P: Bounded> Buffers<P> {
+    fn new(n: usize) -> Self {
+        Buffers {
+            points: vec![P::default(); n],
+            order: vec![0; n],
+            min_dist: vec![P::FAR; n],
+            nodes: vec![Node::default(); tree_len(n)],
+        }
+    }
+
+    fn scratch(&mut self) -> BucketScratch<'_, P> {
+        BucketScratch {
+            points: &mut self.points,
+            order: &mut self.order,
+            min_dist: &mut self.min_dist,
+            nodes: &mut self.nodes,
+        }
+    }
+}
+
 /// The bucketed sampler picking `m` of `pts`, its scratch allocated once.
 fn bench_bucketed<P: Bounded>(
     g: &mut BenchmarkGroup<'_, WallTime>,
@@ -36,20 +64,10 @@ fn bench_bucketed<P: Bounded>(
     pts: &[P],
     m: usize,
 ) {
-    let n = pts.len();
-    let (mut sorted, mut order) = (vec![P::default(); n], vec![0u64; n]);
-    let (mut md, mut nodes) = (vec![P::FAR; n], vec![Node::default(); tree_len(n)]);
+    let mut buffers = Buffers::new(pts.len());
     let mut out = vec![0u32; m];
     g.bench_function(name, |b| {
-        b.iter(|| {
-            let scratch = BucketScratch {
-                points: &mut sorted,
-                order: &mut order,
-                min_dist: &mut md,
-                nodes: &mut nodes,
-            };
-            bucketed_sample(black_box(pts), 0, &mut out, scratch).unwrap()
-        })
+        b.iter(|| bucketed_sample(black_box(pts), 0, &mut out, buffers.scratch()).unwrap())
     });
 }
 
@@ -84,31 +102,18 @@ fn bench_starts(c: &mut Criterion) {
     let (n, m, k) = (4_700usize, 128usize, 8usize);
     let pts = cloud(n);
     let starts: Vec<usize> = (0..k).map(|j| j * n / k).collect();
-    let (mut sorted, mut order) = (vec![[0f32; 3]; n], vec![0u64; n]);
-    let (mut md, mut nodes) = (vec![0f32; n], vec![Node::default(); tree_len(n)]);
+    let mut buffers = Buffers::new(n);
     let mut out = vec![0u32; m];
     g.bench_function(format!("tree-a-start/{k}x{m}_of_{n}"), |b| {
         b.iter(|| {
             for &start in &starts {
-                let scratch = BucketScratch {
-                    points: &mut sorted,
-                    order: &mut order,
-                    min_dist: &mut md,
-                    nodes: &mut nodes,
-                };
-                bucketed_sample(black_box(&pts), start, &mut out, scratch).unwrap();
+                bucketed_sample(black_box(&pts), start, &mut out, buffers.scratch()).unwrap();
             }
         })
     });
     g.bench_function(format!("one-tree/{k}x{m}_of_{n}"), |b| {
         b.iter(|| {
-            let scratch = BucketScratch {
-                points: &mut sorted,
-                order: &mut order,
-                min_dist: &mut md,
-                nodes: &mut nodes,
-            };
-            let mut tree = BucketTree::build(black_box(&pts), scratch).unwrap();
+            let mut tree = BucketTree::build(black_box(&pts), buffers.scratch()).unwrap();
             for &start in &starts {
                 tree.sample(start, &mut out).unwrap();
             }
