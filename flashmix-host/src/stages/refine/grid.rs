@@ -74,9 +74,12 @@ impl Grid {
             .max(1024);
         let mut cell = Self::CELL;
         let dims = loop {
-            // In f64: a span of 1e38 m over 0.51 m columns does not overflow to infinity.
-            let n =
-                |i: usize| ((f64::from(hi[i]) - f64::from(lo[i])) / f64::from(cell)) as usize + 1;
+            // In f64, and saturating: a span of 1e38 m over 0.51 m columns overflows
+            // neither the float nor the count (the columns then widen until they fit).
+            let n = |i: usize| {
+                let span = (f64::from(hi[i]) - f64::from(lo[i])) / f64::from(cell);
+                (span as usize).saturating_add(1)
+            };
             let dims = [n(0), n(1)];
             if dims[0].checked_mul(dims[1]).is_some_and(|c| c <= most) {
                 break dims;
@@ -220,6 +223,7 @@ mod tests {
             [0.0, -0.5, 0.5],
             [f32::NAN, 0.0, 0.0],
             [1e12, -1e12, 3.0],
+            [3e38, -3e38, 0.0],
         ];
         let grid = Grid::new(&points);
         let mut got = Vec::new();
@@ -233,5 +237,10 @@ mod tests {
         got.clear();
         grid.within([1e12, -1e12, 3.0], 0.5, |w| got.push(w.index));
         assert_eq!(got, vec![4]);
+        got.clear();
+        // At the edge of what f32 holds: the columns widen until they fit, and a query
+        // there still finds its point.
+        grid.within([3e38, -3e38, 0.0], 0.5, |w| got.push(w.index));
+        assert_eq!(got, vec![5]);
     }
 }
