@@ -8,6 +8,7 @@
 //! what the descriptors were always built with; the tree is built on the first such
 //! query. So every descriptor is the same, bit for bit, as with the kd-tree alone.
 
+use crate::stages::bins::counting_sort;
 use flashmix_core::fps::SamplePoint;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use std::num::NonZero;
@@ -126,22 +127,15 @@ impl Grid {
             cell,
             dims,
             slack: extent * 1e-5,
-            starts: vec![0; dims[0] * dims[1] * dims[2] + 1],
-            sorted: vec![([0.0; 3], 0); points.len()],
+            starts: Vec::new(),
+            sorted: Vec::new(),
         };
-        let cells: Vec<u32> = points.iter().map(|p| grid.cell_of(p) as u32).collect();
-        for &c in &cells {
-            grid.starts[c as usize + 1] += 1;
-        }
-        for c in 1..grid.starts.len() {
-            grid.starts[c] += grid.starts[c - 1];
-        }
-        let mut next = grid.starts.clone();
-        for (i, (p, &c)) in points.iter().zip(&cells).enumerate() {
-            let slot = &mut next[c as usize];
-            grid.sorted[*slot as usize] = (*p, i as u32);
-            *slot += 1;
-        }
+        let cells: Vec<(u32, u32)> = (points.iter().enumerate())
+            .map(|(i, p)| (grid.cell_of(p) as u32, i as u32))
+            .collect();
+        let (starts, order) = counting_sort(dims[0] * dims[1] * dims[2], &cells);
+        grid.starts = starts;
+        grid.sorted = order.iter().map(|&i| (points[i as usize], i)).collect();
         Some(grid)
     }
 

@@ -15,6 +15,7 @@
 //! [`Grid::COLUMNS_PER_POINT`] times the points (a long drive), the columns widen,
 //! doubling until they do not: still correct, with more points read a query.
 
+use crate::stages::bins::counting_sort;
 use flashmix_core::fps::SamplePoint;
 
 /// The stored points in columns.
@@ -90,30 +91,19 @@ impl Grid {
             origin: lo,
             cell,
             dims,
-            starts: vec![0; dims[0] * dims[1] + 1],
+            starts: Vec::new(),
             points: Vec::new(),
             index: Vec::new(),
         };
-        // Counting sort into columns, then each column by height (then index).
+        // Into columns, then each column by height (then index).
         let columns: Vec<(u32, u32)> = points
             .iter()
             .enumerate()
             .filter(|(_, p)| finite(p))
             .map(|(i, p)| (grid.column(grid.coords(p[0], p[1])) as u32, i as u32))
             .collect();
-        for &(c, _) in &columns {
-            grid.starts[c as usize + 1] += 1;
-        }
-        for c in 1..grid.starts.len() {
-            grid.starts[c] += grid.starts[c - 1];
-        }
-        let mut next = grid.starts.clone();
-        let mut index = vec![0u32; columns.len()];
-        for &(c, i) in &columns {
-            let slot = &mut next[c as usize];
-            index[*slot as usize] = i;
-            *slot += 1;
-        }
+        let (starts, mut index) = counting_sort(dims[0] * dims[1], &columns);
+        grid.starts = starts;
         for c in grid.starts.windows(2) {
             index[c[0] as usize..c[1] as usize].sort_unstable_by(|&a, &b| {
                 points[a as usize][2]
